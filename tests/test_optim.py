@@ -1,0 +1,152 @@
+"""Tests for the ASGA and CSGA projections (nnrl.optim)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra import numpy as hnp
+
+import nnrl
+
+
+def _apply(tx, params, grads):
+  state = tx.init(params)
+  updates, _ = tx.update(grads, state, params)
+  return optax.apply_updates(params, updates)
+
+
+def test_asga_reflects_negative_results_by_hand():
+  params = {"w": jnp.array([0.5, 0.1, 0.0, 2.0])}
+  updates = {"w": jnp.array([0.25, -0.3, -0.5, -1.0])}
+  new = _apply(nnrl.asga(), params, updates)
+  np.testing.assert_allclose(new["w"], [0.75, 0.2, 0.5, 1.0], rtol=0, atol=1e-7)
+
+
+def test_csga_clips_negative_results_by_hand():
+  params = {"w": jnp.array([0.5, 0.1, 0.0, 2.0])}
+  updates = {"w": jnp.array([0.25, -0.3, -0.5, -1.0])}
+  new = _apply(nnrl.csga(), params, updates)
+  np.testing.assert_allclose(new["w"], [0.75, 0.0, 0.0, 1.0], rtol=0, atol=1e-7)
+
+
+def test_asga_with_sgd_is_the_paper_update():
+  # theta <- |theta + eta * dJ/dtheta| with ascent; optax minimises -J, so sgd
+  # produces -eta * d(-J)/dtheta = +eta * dJ/dtheta.
+  params = jnp.array([0.02, 0.01, 0.3])
+  grad_of_loss = jnp.array([1.0, 0.5, -1.0])  # loss = -J
+  tx = optax.chain(optax.sgd(0.1), nnrl.asga())
+  new = _apply(tx, params, grad_of_loss)
+  np.testing.assert_allclose(new, [0.08, 0.04, 0.4], atol=1e-7)
+
+
+def test_asga_with_adam_stays_non_negative_and_moves():
+  params = jnp.full((5,), 1e-3)
+  tx = optax.chain(optax.adam(0.1), nnrl.asga())
+  state = tx.init(params)
+  for _ in range(3):
+    updates, state = tx.update(jnp.ones(5), state, params)
+    params = optax.apply_updates(params, updates)
+  assert jnp.all(params >= 0)
+  # Adam's first step is -lr * sign(g): 1e-3 - 0.1 reflects to 0.099.
+  assert jnp.all(params > 1e-3)
+
+
+@pytest.mark.parametrize("projection", [nnrl.asga, nnrl.csga])
+def test_params_none_raises(projection):
+  tx = projection()
+  state = tx.init({"w": jnp.ones(2)})
+  with pytest.raises(ValueError, match="params"):
+    tx.update({"w": jnp.ones(2)}, state)
+
+
+def test_masked_constrains_only_the_actor():
+  params = {"actor": jnp.array([0.1]), "critic": jnp.array([0.1])}
+  grads = {"actor": jnp.array([1.0]), "critic": jnp.array([1.0])}
+  tx = optax.chain(
+      optax.sgd(0.3),
+      optax.masked(nnrl.asga(), {"actor": True, "critic": False}),
+  )
+  new = _apply(tx, params, grads)
+  np.testing.assert_allclose(new["actor"], [0.2], atol=1e-7)
+  np.testing.assert_allclose(new["critic"], [-0.2], atol=1e-7)
+
+
+def test_partition_constrains_only_the_actor():
+  params = {"actor": jnp.array([0.1]), "critic": jnp.array([0.1])}
+  grads = {"actor": jnp.array([1.0]), "critic": jnp.array([1.0])}
+  tx = optax.partition(
+      {"nonneg": optax.chain(optax.sgd(0.3), nnrl.asga()), "free": optax.sgd(0.3)},
+      {"actor": "nonneg", "critic": "free"},
+  )
+  new = _apply(tx, params, grads)
+  np.testing.assert_allclose(new["actor"], [0.2], atol=1e-7)
+  np.testing.assert_allclose(new["critic"], [-0.2], atol=1e-7)
+
+
+@pytest.mark.parametrize("projection", [nnrl.asga, nnrl.csga])
+def test_jitted_update_does_not_recompile(projection):
+  tx = optax.chain(optax.sgd(0.1), projection())
+  traces = []
+
+  @jax.jit
+  def step(params, grads, state):
+    traces.append(None)  # runs only while tracing
+    updates, state = tx.update(grads, state, params)
+    return optax.apply_updates(params, updates), state
+
+  params = jnp.array([0.1, 0.2])
+  state = tx.init(params)
+  params, state = step(params, jnp.array([1.0, 3.0]), state)
+  params, state = step(params, jnp.array([-1.0, 2.0]), state)
+  assert len(traces) == 1
+  assert jnp.all(params >= 0)
+
+
+def test_non_finite_updates_are_not_hidden():
+  params = jnp.array([0.5, 0.5, 0.5])
+  updates = jnp.array([jnp.nan, jnp.inf, -jnp.inf])
+  asga_new = _apply(nnrl.asga(), params, updates)
+  assert jnp.isnan(asga_new[0])
+  assert asga_new[1] == jnp.inf and asga_new[2] == jnp.inf
+  csga_new = _apply(nnrl.csga(), params, updates)
+  assert jnp.isnan(csga_new[0])
+  assert csga_new[1] == jnp.inf and csga_new[2] == 0.0
+
+
+# Finite float32 including subnormals, tiny and huge magnitudes.
+_finite = st.floats(width=32, allow_nan=False, allow_infinity=False, allow_subnormal=True)
+_non_negative = st.floats(
+    min_value=0.0, width=32, allow_nan=False, allow_infinity=False, allow_subnormal=True
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    params=hnp.arrays(np.float32, 16, elements=_non_negative),
+    updates=hnp.arrays(np.float32, 16, elements=_finite),
+)
+def test_asga_applied_params_are_non_negative_and_reflected(params, updates):
+  new = np.asarray(_apply(nnrl.asga(), jnp.asarray(params), jnp.asarray(updates)))
+  assert np.all(new >= 0), (params, updates, new)
+  with np.errstate(over="ignore"):
+    exact = np.abs(params + updates)  # float32, one rounding, as XLA computes it
+  finite = np.isfinite(exact)
+  assert np.all(new[~finite] == np.inf)
+  with np.errstate(over="ignore"):
+    ulp = np.spacing(np.maximum(params, exact)[finite])
+  # XLA's CPU kernels flush subnormals to zero: allow an error below the
+  # smallest normal float as well (documented in nnrl.asga).
+  ulp = np.maximum(ulp, np.finfo(np.float32).smallest_normal)
+  assert np.all(np.abs(new[finite] - exact[finite]) <= ulp), (params, updates, new)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    params=hnp.arrays(np.float32, 16, elements=_non_negative),
+    updates=hnp.arrays(np.float32, 16, elements=_finite),
+)
+def test_csga_applied_params_are_non_negative(params, updates):
+  new = np.asarray(_apply(nnrl.csga(), jnp.asarray(params), jnp.asarray(updates)))
+  assert np.all(new >= 0)
