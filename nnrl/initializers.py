@@ -20,7 +20,7 @@ def exponential(rate: float = 100.0) -> Initializer:
 
   Args:
     rate: the rate ``lambda > 0`` of the distribution (the paper uses 100, so the
-      mean weight is 0.01).
+      mean weight is 0.01); a Python number or a (possibly traced) scalar.
 
   Returns:
     An initialiser ``(key, shape, dtype) -> jax.Array`` in the style of
@@ -30,7 +30,8 @@ def exponential(rate: float = 100.0) -> Initializer:
     Kirtas et al., 2023, "Using Part-based Representations for Explainable Deep
     Reinforcement Learning".
   """
-  if not rate > 0:
+  # A traced rate (a hyperparameter sweep vmaps over it) cannot be checked here.
+  if isinstance(rate, (int, float)) and not rate > 0:
     raise ValueError(f"exponential: rate must be > 0, got {rate!r}")
 
   def init(key: jax.Array, shape, dtype=jnp.float32) -> jax.Array:

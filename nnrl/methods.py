@@ -1,0 +1,88 @@
+"""The methods the paper compares, as named configurations of the actor.
+
+A method fixes how the actor's parameters start and which projection, if any,
+keeps them non-negative after every update:
+
+=================  ==========================  ==========================
+method             actor initialisation        projection (last in chain)
+=================  ==========================  ==========================
+``asga``           Exp(rate), weights & biases ``nnrl.asga()``: |p + u|
+``csga-kaiming``   Kaiming normal, then clipped ``nnrl.csga()``: max(0, p + u)
+``csga-xavier``    Xavier normal, then clipped  ``nnrl.csga()``
+``unconstrained``  LeCun normal (flax default)  none (standard PPO)
+=================  ==========================  ==========================
+
+CSGA's initial parameters are clipped to ``max(0, theta)`` so that the actor it
+trains is non-negative from the start, as the clipping rule implies (REFERENCE).
+"""
+
+import dataclasses
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from nnrl.initializers import exponential
+from nnrl.networks import Actor
+from nnrl.optim import asga, csga
+
+
+@dataclasses.dataclass(frozen=True)
+class Method:
+  """One actor training method.
+
+  Attributes:
+    name: the name used on the command line and in outputs.
+    init: "exponential", "kaiming", "xavier" or "lecun".
+    projection: factory of the projection chained last, or None.
+    clip_init: whether the initial parameters are clipped at 0.
+  """
+
+  name: str
+  init: str
+  projection: Callable[[], optax.GradientTransformation] | None
+  clip_init: bool = False
+
+  @property
+  def non_negative(self) -> bool:
+    return self.projection is not None
+
+
+METHODS: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("asga", "exponential", asga),
+        Method("csga-kaiming", "kaiming", csga, clip_init=True),
+        Method("csga-xavier", "xavier", csga, clip_init=True),
+        Method("unconstrained", "lecun", None),
+    )
+}
+
+
+def init_actor(method: Method, key: jax.Array, observation_size: int, num_actions: int,
+               exponential_rate: jax.typing.ArrayLike = 100.0):
+  """Initial actor parameters of ``method`` (a flax params dict).
+
+  Args:
+    method: the method.
+    key: PRNG key.
+    observation_size: length of an observation.
+    num_actions: number of discrete actions.
+    exponential_rate: rate of the exponential initialiser (may be traced, so a
+      sweep can vmap over it).
+  """
+  if method.init == "exponential":
+    init = exponential(exponential_rate)
+    actor = Actor(num_actions=num_actions, kernel_init=init, bias_init=init)
+  else:
+    kernel_init = {
+        "kaiming": jax.nn.initializers.he_normal(),
+        "xavier": jax.nn.initializers.glorot_normal(),
+        "lecun": jax.nn.initializers.lecun_normal(),
+    }[method.init]
+    actor = Actor(num_actions=num_actions, kernel_init=kernel_init)
+  params = actor.init(key, jnp.zeros((observation_size,)))["params"]
+  if method.clip_init:
+    params = jax.tree.map(lambda p: jnp.maximum(p, 0.0), params)
+  return params
