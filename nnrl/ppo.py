@@ -266,8 +266,11 @@ class Trainer:
     return TrainState(
         actor_params=actor_params,
         critic_params=critic_params,
-        actor_opt_state=_set_learning_rate(self.actor_tx.init(actor_params), hparams.actor_lr),
-        critic_opt_state=_set_learning_rate(self.critic_tx.init(critic_params), hparams.critic_lr),
+        # asarray(float32) drops a weak type, so the chunk's output state has
+        # exactly the input's types and a jitted chunk never retraces.
+        actor_opt_state=_set_learning_rate(self.actor_tx.init(actor_params), jnp.asarray(hparams.actor_lr, jnp.float32)),
+        critic_opt_state=_set_learning_rate(self.critic_tx.init(critic_params),
+                                            jnp.asarray(hparams.critic_lr, jnp.float32)),
         env_state=env_state,
         episode_prob_sum=jnp.zeros((self.config.num_envs,)),
         key=key,

@@ -132,9 +132,11 @@ class Runner:
     checkpointer = self._checkpointer(method)
     if method in self.restored:
       chunks_done, state = self.restored.pop(method)
+      saved = chunks_done
       print(f"{method}: resuming from checkpoint {chunks_done}", file=sys.stderr)
     else:
       chunks_done, state = 0, jax.jit(jax.vmap(trainer.init))(self.keys, self.hparams)
+      saved = None
     state = self._place(state)
 
     start = time.perf_counter()
@@ -150,7 +152,8 @@ class Runner:
     episodes = np.asarray(state.episodes)
     while not self._finished(state) and chunks_done < ppo.max_chunks:
       if stop.signal is not None:
-        checkpointer.save(chunks_done, state)
+        if saved != chunks_done:
+          checkpointer.save(chunks_done, state)
         bar.close()
         print(f"interrupted: checkpoint {chunks_done} of {method} saved. Resume with:\n"
               f"  python -m nnrl.train --resume {plan.out}", file=sys.stderr)
@@ -167,8 +170,10 @@ class Runner:
       bar.set_postfix(ret=f"{self._recent_return(state):.1f}", steps_s=f"{steps_done / run_s:,.0f}")
       if chunks_done % plan.config.checkpoint_every == 0:
         checkpointer.save(chunks_done, state)
+        saved = chunks_done
     bar.close()
-    checkpointer.save(chunks_done, state)
+    if saved != chunks_done:
+      checkpointer.save(chunks_done, state)
     return self._finish_method(method, state, writers, compile_s, run_s, steps_done)
 
   def _finished(self, state) -> bool:

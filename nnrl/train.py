@@ -65,6 +65,8 @@ class TrainConfig:
   """Override the preset: transitions per gradient step."""
   update_epochs: int | None = None
   """Override the preset: epochs over each rollout."""
+  updates_per_chunk: int | None = None
+  """Override the preset: PPO updates per jitted chunk (progress and checkpoint granularity)."""
   actor_lr: float | None = None
   """Override the preset: actor learning rate."""
   critic_lr: float | None = None
@@ -125,7 +127,7 @@ def make_plan(config: TrainConfig) -> Plan:
   if len(set(config.methods)) != len(config.methods):
     raise UsageError(f"--methods lists a method twice: {' '.join(config.methods)}")
   for name in ("seeds", "episodes", "checkpoint_every", "eval_episodes", "num_envs", "rollout_length",
-               "minibatch_size", "update_epochs", "actor_lr", "critic_lr", "exponential_rate"):
+               "minibatch_size", "update_epochs", "updates_per_chunk", "actor_lr", "critic_lr", "exponential_rate"):
     _positive(name, getattr(config, name))
   if config.reset_noise < 0:
     raise UsageError(f"--reset-noise must be >= 0, got {config.reset_noise}")
@@ -136,7 +138,7 @@ def make_plan(config: TrainConfig) -> Plan:
       _positive("sweep_actor_lrs", lr)
   preset = PRESETS[config.preset]
   overrides = {k: getattr(config, k) for k in ("episodes", "num_envs", "rollout_length", "minibatch_size",
-                                               "update_epochs") if getattr(config, k) is not None}
+                                               "update_epochs", "updates_per_chunk") if getattr(config, k) is not None}
   ppo = dataclasses.replace(preset.ppo, **overrides)
   try:
     ppo.validate()

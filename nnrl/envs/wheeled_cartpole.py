@@ -1,0 +1,220 @@
+"""The Deepbots wheeled cart-pole as a pure, jittable MJX environment.
+
+The world is the Webots cart-pole the paper trained on (see REFERENCE.md): a 2 kg cart on
+four velocity-controlled wheels balancing a free 1 m pole. Two MJCF models ship in
+`nnrl.mjcf`:
+
+* ``"rolling"`` (default, ``wheeled_cartpole_rolling.xml``): wheels that roll without
+  slipping. One velocity actuator on the cart's slide joint (gear 1 / wheel radius, so its
+  control is the wheel speed in rad/s) whose force limit is the traction friction allows.
+  Two dofs, no contacts or constraints: cheap in MJX.
+* ``"contact"`` (``wheeled_cartpole.xml``): four wheel hinges with velocity servos that move
+  the cart through wheel-floor friction contacts. Faithful, several times slower in MJX.
+
+Interface (one env, no batch axis; see `nnrl.envs.wrap_for_training` for the batched,
+time-limited, auto-resetting version a trainer uses):
+
+* ``reset(key [2] uint32) -> State``; ``step(State, action int32 []) -> State``.
+* Actions: 0 = forward (every wheel +5 rad/s, the cart moves toward +x), 1 = backward
+  (-5 rad/s). One action lasts 32 ms (``n_substeps`` physics steps in a ``lax.scan``).
+* ``State.obs`` float32 [4] = (cart position, cart velocity, pole angle, pole angular
+  velocity), each mapped linearly from [-range, +range] (`OBSERVATION_RANGES`: 0.4 m,
+  0.2 m/s, 0.23 rad, 1.5 rad/s) to [0, 1] and clipped; 0.5 is centred / upright / still.
+  A positive pole angle leans the tip toward +x.
+* ``State.reward`` float32 [] = 1.0 every step; ``State.done`` float32 [] = termination only:
+  |pole angle| > 15 degrees (0.2618 rad) or |cart position| > 0.39 m. The 195-step limit is a
+  truncation applied by the wrapper.
+* Start state: the upright rest state plus independent U(-reset_noise, +reset_noise)
+  perturbations (default 0.05, as classic gym CartPole) of cart position (m), cart velocity
+  (m/s), pole angle (rad) and pole angular velocity (rad/s). In the contact model the wheel
+  speeds are set to roll with the perturbed cart velocity.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+import os
+import pathlib
+
+from brax.envs.base import Env, State
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+import numpy as np
+
+OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angular velocity")
+ACTION_NAMES = ("forward", "backward")
+# Half-widths of the observation ranges, in the order of OBSERVATION_NAMES (m, m/s, rad, rad/s).
+OBSERVATION_RANGES = (0.4, 0.2, 0.23, 1.5)
+
+CONTROL_DT = 0.032  # Webots basicTimeStep: one action per 32 ms.
+WHEEL_SPEED = 5.0  # rad/s commanded on every wheel; about 0.2 m/s at radius 0.04 m.
+MAX_POLE_ANGLE = 0.2618  # 15 degrees.
+MAX_CART_POSITION = 0.39
+
+MODEL_FILES = {"rolling": "wheeled_cartpole_rolling.xml", "contact": "wheeled_cartpole.xml"}
+CART_JOINT, POLE_JOINT = "cart_x", "pole_hinge"
+# Optional joints: the contact model's vertical slide and wheel hinges.
+CART_HEIGHT_JOINT = "cart_z"
+WHEEL_JOINTS = ("wheel_fl", "wheel_fr", "wheel_rl", "wheel_rr")
+WHEEL_RADIUS = 0.04
+
+
+def default_xml_path(model: str) -> str:
+  """Returns the path of the shipped MJCF file for ``model`` ("rolling" or "contact")."""
+  if model not in MODEL_FILES:
+    raise ValueError(f"unknown model {model!r}; expected one of {sorted(MODEL_FILES)}")
+  try:
+    mjcf_dir = importlib.resources.files("nnrl.mjcf")
+  except ModuleNotFoundError:
+    # Source checkout on PYTHONPATH without `pip install`: nnrl.mjcf is only mapped onto
+    # the top-level mjcf/ folder by the installed package, so find that folder directly.
+    mjcf_dir = pathlib.Path(__file__).resolve().parents[2] / "mjcf"
+  return str(mjcf_dir / MODEL_FILES[model])
+
+
+def load_mj_model(xml_path: str) -> mujoco.MjModel:
+  """Loads an MJCF file, raising a one-line ``ValueError`` naming the file on failure."""
+  if not os.path.isfile(xml_path):
+    raise ValueError(f"{xml_path}: MJCF file not found")
+  try:
+    mj_model = mujoco.MjModel.from_xml_path(xml_path)
+  except Exception as error:  # mujoco raises a bare ValueError with a multi-line message.
+    first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    raise ValueError(f"{xml_path}: malformed MJCF: {first_line}") from None
+  missing = [
+      name for name in (CART_JOINT, POLE_JOINT)
+      if mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, name) < 0
+  ]
+  if missing:
+    raise ValueError(f"{xml_path}: model has no joint named {', '.join(map(repr, missing))}")
+  if mj_model.nu == 0:
+    raise ValueError(f"{xml_path}: model has no actuators (needs wheel-speed velocity actuators)")
+  return mj_model
+
+
+def _joint_addresses(mj_model: mujoco.MjModel, name: str) -> tuple[int, int] | None:
+  """(qpos address, dof address) of the joint ``name``, or None if the model lacks it."""
+  joint_id = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, name)
+  if joint_id < 0:
+    return None
+  return int(mj_model.jnt_qposadr[joint_id]), int(mj_model.jnt_dofadr[joint_id])
+
+
+class WheeledCartPole(Env):
+  """Wheeled cart-pole, two discrete actions, observations in [0, 1] (see module docstring).
+
+  Attributes:
+    mj_model: the MuJoCo C model (for cross-checks and benchmarks).
+    mjx_model: the same model on device, put once here.
+    n_substeps: physics steps per 32 ms control step.
+    rest_qpos: float [nq], the upright rest state (contact model: wheels settled on the floor).
+  """
+
+  def __init__(self, model: str = "rolling", xml_path: str | None = None,
+               reset_noise: float = 0.05):
+    """Loads the MJCF and puts it on device.
+
+    Args:
+      model: "rolling" (contact-free, fast; default) or "contact" (wheel-floor friction).
+      xml_path: an MJCF file to use instead of the shipped one for ``model``. It must have
+        joints named "cart_x" (slide along x) and "pole_hinge", and velocity actuators whose
+        control is the wheel speed in rad/s (all receive the same command).
+      reset_noise: half-width of the uniform start-state perturbation (see module docstring).
+
+    Raises:
+      ValueError: unknown model, missing or malformed file, or missing joints/actuators.
+    """
+    self.model_name = model
+    self.xml_path = xml_path if xml_path is not None else default_xml_path(model)
+    self.reset_noise = float(reset_noise)
+    self.mj_model = load_mj_model(self.xml_path)
+    self.n_substeps = max(1, round(CONTROL_DT / self.mj_model.opt.timestep))
+
+    self._cart_qpos, self._cart_dof = _joint_addresses(self.mj_model, CART_JOINT)
+    self._pole_qpos, self._pole_dof = _joint_addresses(self.mj_model, POLE_JOINT)
+    wheels = [_joint_addresses(self.mj_model, name) for name in WHEEL_JOINTS]
+    self._wheel_dofs = np.array([dof for _, dof in filter(None, wheels)], dtype=np.int32)
+
+    self.rest_qpos = self._settled_rest_qpos()
+    mj_data = mujoco.MjData(self.mj_model)
+    mj_data.qpos[:] = self.rest_qpos
+    mujoco.mj_forward(self.mj_model, mj_data)
+    self.mjx_model = mjx.put_model(self.mj_model)
+    # reset() only swaps qpos/qvel into this template: mjx.step recomputes every derived
+    # quantity from them first, so an mjx.forward in reset would be wasted work.
+    self._template_data = mjx.put_data(self.mj_model, mj_data)
+    self._observation_scale = 0.5 / np.asarray(OBSERVATION_RANGES, dtype=np.float32)
+
+  def _settled_rest_qpos(self) -> np.ndarray:
+    """Upright rest qpos; with a vertical slide, the height where the wheels rest loaded."""
+    rest_qpos = self.mj_model.qpos0.copy()
+    height = _joint_addresses(self.mj_model, CART_HEIGHT_JOINT)
+    if height is not None:
+      mj_data = mujoco.MjData(self.mj_model)
+      for _ in range(round(0.5 / self.mj_model.opt.timestep)):
+        mujoco.mj_step(self.mj_model, mj_data)
+      rest_qpos[height[0]] = mj_data.qpos[height[0]]
+    return rest_qpos
+
+  @property
+  def observation_size(self) -> int:
+    return len(OBSERVATION_NAMES)
+
+  @property
+  def action_size(self) -> int:
+    """Number of discrete actions."""
+    return len(ACTION_NAMES)
+
+  @property
+  def backend(self) -> str:
+    return "mjx"
+
+  @property
+  def dt(self) -> float:
+    """Seconds of simulated time per control step."""
+    return self.n_substeps * float(self.mj_model.opt.timestep)
+
+  def observe(self, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+    """Normalised observation float32 [4] from qpos [nq] and qvel [nv]."""
+    raw = jnp.stack([qpos[self._cart_qpos], qvel[self._cart_dof],
+                     qpos[self._pole_qpos], qvel[self._pole_dof]])
+    return jnp.clip(0.5 + raw * self._observation_scale, 0.0, 1.0).astype(jnp.float32)
+
+  def terminated(self, qpos: jax.Array) -> jax.Array:
+    """float32 [] 1.0 if the pole fell past 15 degrees or the cart left +-0.39 m."""
+    fallen = jnp.abs(qpos[self._pole_qpos]) > MAX_POLE_ANGLE
+    off_track = jnp.abs(qpos[self._cart_qpos]) > MAX_CART_POSITION
+    return (fallen | off_track).astype(jnp.float32)
+
+  def reset(self, rng: jax.Array) -> State:
+    """Starts an episode near upright rest. rng: uint32 [2] key."""
+    noise = jax.random.uniform(rng, (4,), minval=-self.reset_noise, maxval=self.reset_noise)
+    cart_x, cart_v, pole_angle, pole_v = noise[0], noise[1], noise[2], noise[3]
+    qpos = jnp.asarray(self.rest_qpos, dtype=jnp.float32)
+    qpos = qpos.at[self._cart_qpos].add(cart_x).at[self._pole_qpos].add(pole_angle)
+    qvel = jnp.zeros(self.mj_model.nv, dtype=jnp.float32)
+    qvel = qvel.at[self._cart_dof].set(cart_v).at[self._pole_dof].set(pole_v)
+    # Wheels rolling with the cart: forward cart motion is positive spin about +y.
+    qvel = qvel.at[self._wheel_dofs].set(cart_v / WHEEL_RADIUS)
+    data = self._template_data.replace(qpos=qpos, qvel=qvel)
+    zero = jnp.zeros((), dtype=jnp.float32)
+    return State(pipeline_state=data, obs=self.observe(qpos, qvel), reward=zero, done=zero)
+
+  def step(self, state: State, action: jax.Array) -> State:
+    """Applies one discrete action (int32 [], 0 forward / 1 backward) for 32 ms."""
+    wheel_speed = jnp.where(action == 0, WHEEL_SPEED, -WHEEL_SPEED).astype(jnp.float32)
+    data = state.pipeline_state.replace(
+        ctrl=jnp.full((self.mj_model.nu,), wheel_speed, dtype=jnp.float32))
+
+    def substep(data, _):
+      return mjx.step(self.mjx_model, data), None
+
+    data, _ = jax.lax.scan(substep, data, None, length=self.n_substeps)
+    return state.replace(
+        pipeline_state=data,
+        obs=self.observe(data.qpos, data.qvel),
+        reward=jnp.ones((), dtype=jnp.float32),
+        done=self.terminated(data.qpos),
+    )

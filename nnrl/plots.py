@@ -1,0 +1,249 @@
+"""Figures and tables of the explainability analysis (`nnrl.explain`).
+
+Figures are drawn on a bare `matplotlib.figure.Figure` rendered by Agg: no pyplot, so no
+display and no global backend state is touched.
+
+References:
+  Kirtas et al., "Using Part-based Representations for Explainable Deep Reinforcement
+  Learning", ECML PKDD 2023 (arXiv:2408.11455), Figures 2 and 3.
+"""
+
+from __future__ import annotations
+
+import textwrap
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from nnrl.networks import ACTOR_LAYERS, RELU_CAP
+
+_SEQUENTIAL, _DIVERGING = "viridis", "RdBu_r"
+_START_COLOUR, _RESULT_COLOURS = "0.7", ("tab:blue", "tab:orange")
+
+
+def _wrap(names: Sequence[str], width: int = 10) -> list[str]:
+  return [textwrap.fill(name, width) for name in names]
+
+
+def _heatmap(ax, values: np.ndarray, vmin: float, vmax: float, cmap: str, annotate: bool,
+             fontsize: float = 8):
+  """Draws a 2-D array with an optional value in every cell; returns the image."""
+  image = ax.imshow(values, cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
+  if annotate:
+    middle = (vmin + vmax) / 2
+    top = float(np.max(np.abs(values)))
+    # Enough digits for small actors (weights near the Exp(100) init are about 0.01).
+    number_format = ".2f" if top >= 0.1 else ".3f" if top >= 0.01 else ".1e"
+    for (row, col), value in np.ndenumerate(values):
+      # Dark text on the light end of the colormap, light text on the dark end.
+      light = value > middle if cmap == _SEQUENTIAL else abs(value - middle) > (vmax - vmin) / 4
+      colour = "black" if light == (cmap == _SEQUENTIAL) else "white"
+      # An exact 0 (a dead synapse, a silent unit) is written "0", apart from small values.
+      text = "0" if value == 0 else format(value, number_format)
+      ax.text(col, row, text, ha="center", va="center", fontsize=fontsize, color=colour)
+  return image
+
+
+def _weight_scale(kernel: np.ndarray) -> tuple[float, float, str]:
+  """(vmin, vmax, cmap): 0..max for a non-negative kernel, symmetric about 0 otherwise."""
+  top = float(np.max(np.abs(kernel))) or 1.0
+  return (0.0, top, _SEQUENTIAL) if kernel.min() >= 0 else (-top, top, _DIVERGING)
+
+
+def _shared_scale(responses: dict, hidden: int) -> tuple[float, float]:
+  """Colour range of a hidden layer's response: 0 to its largest value in either state.
+
+  A fixed 0..2 (the ReLU2 cap) would paint a small actor's responses uniformly dark.
+  """
+  top = float(np.max(responses[ACTOR_LAYERS[hidden]]))
+  return 0.0, top if top > 0 else RELU_CAP
+
+
+def plot_part_based(actor_params: dict, responses: dict, state_labels: Sequence[str], path: str,
+                    observation_names: Sequence[str], action_names: Sequence[str],
+                    title: str = "") -> None:
+  """The paper's Figure 2: two states' layer responses around the actor's weights.
+
+  Rows: state 0 (observation, each layer's response, action probabilities); the three
+  kernels, each under the response it produces (biases omitted, as in the paper); state 1.
+  Every cell is annotated with its value. Colours: observation and probabilities 0..1,
+  each hidden layer 0..its largest response in either state (shared by the two states so
+  that they compare), logits and signed kernels symmetric about 0, non-negative kernels 0..max.
+
+  Args:
+    actor_params: one actor's params (numpy leaves, no seed axis).
+    responses: `nnrl.explain.layer_responses` of the two states (every leaf [2, width]).
+    state_labels: the names of the two states.
+    path: PNG file to write.
+    observation_names, action_names: axis labels.
+    title: figure title.
+  """
+  columns = [  # (response key, panel title, tick labels, colour scale or None = shared range)
+      ("observation", "observation (normalised)", _wrap(observation_names), (0.0, 1.0)),
+      (ACTOR_LAYERS[0], f"{ACTOR_LAYERS[0]} response (ReLU2)", None, _shared_scale(responses, 0)),
+      (ACTOR_LAYERS[1], f"{ACTOR_LAYERS[1]} response (ReLU2)", None, _shared_scale(responses, 1)),
+      (ACTOR_LAYERS[2], "output (logits)", list(action_names), None),
+      ("probabilities", "action probabilities", list(action_names), (0.0, 1.0)),
+  ]
+  widths = [responses[key].shape[-1] for key, *_ in columns]
+  # Two-unit panels get room for their titles; wider panels keep one cell per unit.
+  grid_widths = [max(width, 3) for width in widths]
+  grid_widths[0] = 1.4 * widths[0]  # room for the observation names
+  # Fixed margins instead of a constrained layout: as readable, and twice as fast to draw.
+  fig = Figure(figsize=(17, 9))
+  grid = fig.add_gridspec(3, len(columns), width_ratios=grid_widths, height_ratios=[1, 4.5, 1],
+                          left=0.07, right=0.99, top=0.92, bottom=0.07, wspace=0.3, hspace=0.3)
+  logits = responses[ACTOR_LAYERS[2]]
+  logit_scale = float(np.max(np.abs(logits))) or 1.0
+  for row, state in zip((0, 2), range(2)):
+    for col, (key, name, ticks, scale) in enumerate(columns):
+      ax = fig.add_subplot(grid[row, col])
+      vmin, vmax = scale if scale else (-logit_scale, logit_scale)
+      cmap = _SEQUENTIAL if scale else _DIVERGING
+      _heatmap(ax, responses[key][state][None, :], vmin, vmax, cmap, annotate=True,
+               fontsize=8 if widths[col] > 4 else 9)
+      ax.set_yticks([])
+      ax.set_xticks(range(widths[col]), ticks if ticks else range(widths[col]), fontsize=8)
+      ax.set_title(name, fontsize=9)
+      if col == 0:
+        ax.set_ylabel(textwrap.fill(state_labels[state], 14), fontsize=9, rotation=0,
+                      ha="right", va="center")
+
+  legend = fig.add_subplot(grid[1, 0])
+  legend.axis("off")
+  legend.text(0.0, 0.5, "weights (right):\nrows = inputs,\ncolumns = the units\nof the response\nabove them\n\n"
+              "biases omitted", fontsize=9, va="center", transform=legend.transAxes)
+  input_ticks = [_wrap(observation_names), None, None]
+  for col, (layer, ticks) in enumerate(zip(ACTOR_LAYERS, input_ticks), start=1):
+    kernel = np.asarray(actor_params[layer]["kernel"])
+    vmin, vmax, cmap = _weight_scale(kernel)
+    ax = fig.add_subplot(grid[1, col if col < 3 else slice(3, 5)])
+    image = _heatmap(ax, kernel, vmin, vmax, cmap, annotate=kernel.size <= 40, fontsize=8)
+    ax.set_title(f"weights {col}: {layer} kernel {kernel.shape[0]}x{kernel.shape[1]}", fontsize=9)
+    ax.set_yticks(range(kernel.shape[0]), ticks if ticks else range(kernel.shape[0]), fontsize=8)
+    if not ticks:
+      ax.set_ylabel(f"{ACTOR_LAYERS[col - 2]} unit", fontsize=8, labelpad=1)
+    ax.set_xticks(range(kernel.shape[1]),
+                  list(action_names) if layer == ACTOR_LAYERS[-1] else range(kernel.shape[1]),
+                  fontsize=8)
+    fig.colorbar(image, ax=ax, location="bottom", shrink=0.8, aspect=30, pad=0.08)
+  fig.suptitle(f"Part-based representation of the actor ({title})" if title else
+               "Part-based representation of the actor", fontsize=12)
+  fig.savefig(path, dpi=110)
+
+
+def plot_input_optimisation(optimised: dict, path: str, observation_names: Sequence[str],
+                            action_names: Sequence[str], title: str = "",
+                            paper_epochs: int = 5) -> None:
+  """The paper's Figure 3: inputs optimised toward each action, and the loss curves.
+
+  Args:
+    optimised: one actor's `nnrl.explain.input_optimisation` (numpy, no seed axis):
+      "starts" [R, 4], "results" [R, A, 4], "losses" [R, A, steps + 1],
+      "start_probabilities" [R, A], "result_probabilities" [R, A].
+    path: PNG file to write.
+    observation_names, action_names: labels.
+    title: figure title.
+    paper_epochs: the paper's number of optimisation epochs, marked on the loss plot.
+  """
+  starts, results, losses = optimised["starts"], optimised["results"], optimised["losses"]
+  num_starts, num_actions = results.shape[:2]
+  fig = Figure(figsize=(11, 3.0 * num_starts + 3), layout="constrained")
+  grid = fig.add_gridspec(num_starts + 1, num_actions, height_ratios=[1] * num_starts + [1.1])
+  positions = np.arange(len(observation_names))
+  for r in range(num_starts):
+    label = "0.5 everywhere" if r == 0 else "N(0.5, 0.2) draw"
+    for a, action in enumerate(action_names):
+      ax = fig.add_subplot(grid[r, a])
+      ax.bar(positions - 0.2, starts[r], 0.4, color=_START_COLOUR, label="start")
+      ax.bar(positions + 0.2, results[r, a], 0.4, color=_RESULT_COLOURS[a % 2], label="optimised")
+      ax.axhline(0.5, color="0.4", lw=0.8, ls=":")
+      ax.set_ylim(0, 1.05)
+      ax.set_xticks(positions, _wrap(observation_names, 12), fontsize=8)
+      p_start, p_result = optimised["start_probabilities"][r, a], optimised["result_probabilities"][r, a]
+      ax.set_title(f"({chr(97 + r)}.{a + 1}) start {label} -> {action}: "
+                   f"p({action}) {p_start:.2f} -> {p_result:.2f}", fontsize=9)
+      if r == 0 and a == 0:
+        ax.legend(fontsize=7, loc="upper left")
+  ax = fig.add_subplot(grid[num_starts, :])
+  steps = np.arange(losses.shape[-1])
+  for r in range(num_starts):
+    for a, action in enumerate(action_names):
+      ax.plot(steps + 1, np.maximum(losses[r, a], 1e-12), color=_RESULT_COLOURS[a % 2],
+              ls=("-", "--", ":")[r % 3], label=f"({chr(97 + r)}.{a + 1}) {action}")
+  ax.axvline(paper_epochs + 1, color="0.3", lw=0.8)
+  ax.text(paper_epochs + 1, 0.98, f" after {paper_epochs} steps (paper: {paper_epochs} epochs)",
+          transform=ax.get_xaxis_transform(), fontsize=8, va="top")
+  ax.set_xscale("log")
+  ax.set_yscale("log")
+  ax.set_xlabel("step + 1")
+  ax.set_ylabel("MSE to one-hot action")
+  ax.legend(fontsize=7, ncol=num_starts, loc="lower left")
+  fig.suptitle(f"Input optimisation with the actor frozen ({title})" if title else
+               "Input optimisation with the actor frozen", fontsize=12)
+  fig.savefig(path, dpi=110)
+
+
+def _table(header: Sequence[str], rows: list[Sequence]) -> list[str]:
+  lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+  return lines + ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
+
+
+def markdown_report(results: dict, action_names: Sequence[str]) -> str:
+  """explain.md: the numbers of explain.json side by side (seed mean, then per seed)."""
+  settings, methods = results["settings"], results["methods"]
+  layers = list(ACTOR_LAYERS)
+
+  def numbers_row(numbers):
+    ratio = numbers["cancellation_ratio_per_layer"]
+    moved = [numbers["input_optimisation"][a]["most_moved_input"] for a in action_names]
+    greedy = numbers.get("greedy_return")
+    return ([f"{greedy:.1f}" if greedy is not None else "-", f"{numbers['min_param']:.3g}",
+             f"{numbers['zero_share']:.1%}", f"{numbers['cancellation_ratio']:.3f}"]
+            + [f"{ratio[k]:.3f}" for k in layers]
+            + [f"{numbers['cancellation_ratio_with_biases']:.3f}"] + moved)
+
+  header = (["greedy return", "min actor param", "zero params", "cancellation"]
+            + [f"cancel. {k}" for k in layers] + ["cancel. with biases"]
+            + [f"most moved ({a})" for a in action_names])
+  steps, epochs = settings["input_optimisation_steps"], settings["paper_epochs"]
+  lines = ["# Explainability of the trained actors", "",
+           f"States for the cancellation ratio: {settings['states']}. "
+           f"Figures: seed {settings['figure_seed']}.", "",
+           "## Mean over seeds", ""]
+  lines += _table(["method", "seeds"] + header,
+                  [[m, len(n["per_seed"])] + numbers_row(n["mean"]) for m, n in methods.items()])
+  lines += ["", f"## Input optimisation: {steps} steps vs the paper's {epochs} epochs", "",
+            "Mean over starts and seeds; *converged by* = the last step whose loss change is "
+            "at least 1e-6 (the largest over starts and seeds).", ""]
+  rows = []
+  for method, numbers in methods.items():
+    for action in action_names:
+      x = numbers["mean"]["input_optimisation"][action]
+      rows.append([method, action,
+                   f"{x['target_probability_start']:.3f} -> {x['target_probability_result']:.3f}",
+                   f"{x[f'loss_after_{epochs}_steps']:.2e}", f"{x['loss_final']:.2e}",
+                   x["converged_by_step"] if x["converged_by_step"] < steps else f"not within {steps}"])
+  lines += _table(["method", "target", "p(target) start -> end", f"loss after {epochs} steps",
+                   f"loss after {steps} steps", "converged by step"], rows)
+  lines += ["", "## Per seed", ""]
+  lines += _table(["method", "seed"] + header,
+                  [[m, n["seed"]] + numbers_row(n) for m, x in methods.items() for n in x["per_seed"]])
+  lines += ["", "## Definitions", "",
+            "- *min actor param*, *zero params*: over every actor kernel and bias; exactly-zero "
+            "parameters are dead synapses.",
+            "- *cancellation*: over the states, the terms `input_i * W_ij` of every layer (inputs: "
+            "the observation, then the ReLU2 responses), `sum |negative terms| / sum |all terms|`, "
+            "pooled over states, units and layers (per layer in the `cancel.` columns). Biases are "
+            "not terms; *with biases* counts each bias as one more term per unit and state. "
+            "A non-negative actor on non-negative inputs scores exactly 0.",
+            f"- *most moved*: the input whose mean |optimised - start| over the starts is largest, "
+            f"after {steps} SGD steps (lr {settings['input_optimisation_lr']}) chained with ASGA "
+            "(reflection at 0) and clipping at 1, minimising the MSE between the policy and the "
+            "one-hot action. An input pushed toward 0 settles at lr * gradient / 2 (the "
+            "reflection's fixed point), not at 0.",
+            "- Figure 2 states: " + "; ".join(f"{k} = {tuple(v)}" for k, v in
+                                              settings["figure_states"].items())
+            + " (cart position, cart velocity, pole angle, pole angular velocity).", ""]
+  return "\n".join(lines)

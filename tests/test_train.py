@@ -1,0 +1,228 @@
+"""End-to-end tests of ``python -m nnrl.train``: outputs, bad input, interruption, resume."""
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from nnrl import artifacts
+from nnrl.train import TrainConfig, main, prepare
+
+# A run small enough for the test suite: 1 method, 2 seeds, a few seconds of training.
+TINY = ["--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8", "--rollout-length", "16",
+        "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2", "--eval-episodes", "8",
+        "--no-progress", "--no-explain"]
+
+
+def _tree(path):
+  """Every file under path (relative) -> size, to tell that nothing was written."""
+  if not os.path.exists(path):
+    return None
+  return {os.path.relpath(os.path.join(d, f), path): os.path.getsize(os.path.join(d, f))
+          for d, _, files in os.walk(path) for f in files}
+
+
+def _same_results(dir_a, dir_b, method="asga"):
+  pa, pb = artifacts.load_params(dir_a, method), artifacts.load_params(dir_b, method)
+  for a, b in zip(jax.tree.leaves(pa), jax.tree.leaves(pb), strict=True):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+  with open(os.path.join(dir_a, "metrics", f"{method}.csv")) as fa, open(os.path.join(dir_b, "metrics", f"{method}.csv")) as fb:
+    assert fa.read() == fb.read()
+  ra, rb = (json.load(open(os.path.join(d, "results", f"{method}.json"))) for d in (dir_a, dir_b))
+  assert ra["training"] == rb["training"] and ra["evaluation_returns"] == rb["evaluation_returns"]
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+  """One uninterrupted tiny run, the yardstick of the interruption tests."""
+  out = str(tmp_path_factory.mktemp("reference") / "run")
+  assert main(TINY + ["--out", out]) == 0
+  return out
+
+
+def test_writes_every_output(reference_run):
+  out = reference_run
+  for name in ("config.json", "table.md", "table.csv", "training.png", "metrics/asga.csv", "results/asga.json"):
+    assert os.path.getsize(os.path.join(out, name)) > 0, name
+  assert os.listdir(os.path.join(out, "tensorboard", "asga", "run_0"))
+  config = artifacts.load_config(out)
+  assert config["methods"] == ["asga"] and config["seeds"] == 2
+  with open(os.path.join(out, "metrics", "asga.csv")) as f:
+    rows = list(csv.DictReader(f))
+  assert {r["seed"] for r in rows} == {"0", "1"}
+  assert sum(r["seed"] == "0" for r in rows) == 60  # exactly the requested episodes
+  params = artifacts.load_params(out, "asga")
+  assert all(leaf.shape[0] == 2 for leaf in jax.tree.leaves(params))
+  assert min(float(np.min(x)) for x in jax.tree.leaves(params["actor"])) >= 0
+  table = open(os.path.join(out, "table.md")).read()
+  assert "| asga |" in table and "+-" in table
+  results = json.load(open(os.path.join(out, "results", "asga.json")))
+  assert len(results["evaluation_returns"][0]) == 8
+  assert all(1 <= r <= 195 for r in results["evaluation"])
+
+
+def test_same_config_twice_is_bitwise_identical(reference_run, tmp_path):
+  out = str(tmp_path / "again")
+  assert main(TINY + ["--out", out]) == 0
+  _same_results(reference_run, out)
+
+
+class _StopAfter:
+  """Stands in for the signal handler: asks to stop after some chunk boundaries."""
+
+  def __init__(self, chunks, signum=signal.SIGINT):
+    self.checks, self.chunks, self.signum = 0, chunks, signum
+
+  @property
+  def signal(self):
+    self.checks += 1
+    return self.signum if self.checks > self.chunks else None
+
+
+def test_interrupt_then_resume_equals_uninterrupted(reference_run, tmp_path, capsys):
+  from nnrl.runner import Runner
+
+  out = str(tmp_path / "interrupted")
+  plan, resuming = prepare(_config(TINY + ["--out", out]))
+  assert Runner(plan, resuming).run(_StopAfter(chunks=2)) == 130
+  assert "python -m nnrl.train --resume" in capsys.readouterr().err
+  assert not os.path.exists(os.path.join(out, "results", "asga.json"))
+  assert main(["--resume", out, "--no-progress"]) == 0
+  _same_results(reference_run, out)
+
+
+def _config(argv) -> TrainConfig:
+  import tyro
+  return tyro.cli(TrainConfig, args=argv)
+
+
+def _latest_checkpoint(out):
+  directory = os.path.join(out, "checkpoints", "asga")
+  steps = [int(d) for d in os.listdir(directory) if d.isdigit()] if os.path.isdir(directory) else []
+  return max(steps, default=-1)
+
+
+LONGER = [a if a != "60" else "600" for a in TINY]  # long enough to be killed mid-run
+
+
+@pytest.fixture(scope="module")
+def longer_reference(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("longer") / "run")
+  assert main(LONGER + ["--out", out]) == 0
+  return out
+
+
+@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGTERM])
+def test_killed_process_resumes_to_the_same_result(longer_reference, tmp_path, signum):
+  out = str(tmp_path / "killed")
+  process = subprocess.Popen([sys.executable, "-m", "nnrl.train", *LONGER, "--out", out, "--checkpoint-every", "1"],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+  deadline = time.time() + 300
+  while _latest_checkpoint(out) < 2 and process.poll() is None and time.time() < deadline:
+    time.sleep(0.02)
+  process.send_signal(signum)
+  _, err = process.communicate(timeout=120)
+  assert process.returncode == (-9 if signum == signal.SIGKILL else 143), err
+  if signum == signal.SIGTERM:
+    assert f"python -m nnrl.train --resume {out}" in err
+  assert not os.path.exists(os.path.join(out, "results", "asga.json")), "the run ended before it was killed"
+  assert main(["--resume", out, "--no-progress"]) == 0
+  _same_results(longer_reference, out)
+
+
+def test_nonfinite_run_is_reported_and_others_complete(tmp_path, capsys):
+  out = str(tmp_path / "nan")
+  argv = TINY + ["--out", out, "--sweep", "--sweep-actor-lrs", "0.1", "inf", "--seeds", "1"]
+  assert main(argv) == 0
+  err = capsys.readouterr().err
+  assert "asga seed 0 (actor lr inf): non-finite loss or parameters at update 0" in err
+  results = json.load(open(os.path.join(out, "results", "asga.json")))
+  assert results["failed_seeds"] == [1] and results["nonfinite_update"] == [-1, 0]
+  assert results["episodes"][0] == 60
+  assert os.path.getsize(os.path.join(out, "table.md")) > 0
+
+
+@pytest.mark.parametrize("extra, message", [
+    (["--methods", "foo"], "unknown method 'foo'"),
+    (["--preset", "foo"], "unknown preset 'foo'"),
+    (["--seeds", "0"], "--seeds must be > 0"),
+    (["--episodes=-3"], "--episodes must be > 0"),
+    (["--actor-lr", "0"], "--actor-lr must be > 0"),
+    (["--critic-lr=-1"], "--critic-lr must be > 0"),
+    (["--exponential-rate", "0"], "--exponential-rate must be > 0"),
+    (["--minibatch-size", "48"], "minibatch-size 48 does not divide"),
+    (["--env-model", "foo"], "foo"),
+    (["--mjcf", "/nonexistent/model.xml"], "/nonexistent/model.xml"),
+])
+def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, message):
+  out = str(tmp_path / "out")
+  assert main(TINY + ["--out", out] + extra) == 2
+  err = capsys.readouterr().err.strip()
+  assert message in err and len(err.splitlines()) == 1, err
+  assert not os.path.exists(out)
+
+
+def test_malformed_mjcf(tmp_path, capsys):
+  bad = tmp_path / "bad.xml"
+  bad.write_text("<mujoco><worldbody><body></mujoco>")
+  out = str(tmp_path / "out")
+  assert main(TINY + ["--out", out, "--mjcf", str(bad)]) == 2
+  err = capsys.readouterr().err.strip()
+  assert str(bad) in err and len(err.splitlines()) == 1
+  assert not os.path.exists(out)
+
+
+def test_refuses_a_folder_holding_another_run(reference_run, tmp_path, capsys):
+  out = str(tmp_path / "copy")
+  shutil.copytree(reference_run, out)
+  before = _tree(out)
+  assert main(TINY + ["--out", out, "--seeds", "3"]) == 2
+  assert "already holds a run" in capsys.readouterr().err
+  assert _tree(out) == before
+
+
+def test_resume_needs_a_checkpoint(tmp_path, capsys):
+  missing = str(tmp_path / "missing")
+  assert main(["--resume", missing]) == 2
+  assert "config.json is missing" in capsys.readouterr().err
+  empty = tmp_path / "empty"
+  empty.mkdir()
+  (empty / "config.json").write_text(json.dumps({"methods": ["asga"]}))
+  assert main(["--resume", str(empty)]) == 2
+  assert "no checkpoint" in capsys.readouterr().err
+
+
+def test_corrupt_checkpoint_is_refused(tmp_path, capsys):
+  from nnrl.runner import Runner
+
+  out = str(tmp_path / "corrupt")
+  plan, resuming = prepare(_config(TINY + ["--out", out]))
+  assert Runner(plan, resuming).run(_StopAfter(chunks=1)) == 130
+  step_dir = os.path.join(out, "checkpoints", "asga", str(_latest_checkpoint(out)))
+  for directory, _, files in os.walk(step_dir):
+    for name in files:
+      if name != "commit_success.txt" and not name.startswith("_CHECKPOINT"):
+        with open(os.path.join(directory, name), "wb") as f:
+          f.write(b"garbage")
+  capsys.readouterr()
+  before = _tree(out)
+  assert main(["--resume", out]) == 2
+  err = capsys.readouterr().err.strip()
+  assert "corrupt" in err and len(err.splitlines()) == 1, err
+  assert _tree(out) == before
+
+
+def test_exit_code_from_the_command_line(tmp_path):
+  result = subprocess.run([sys.executable, "-m", "nnrl.train", "--methods", "nope", "--out", str(tmp_path / "x")],
+                          capture_output=True, text=True, timeout=120)
+  assert result.returncode == 2
+  assert result.stderr.strip().splitlines() == [
+      "nnrl.train: error: unknown method 'nope': choose from asga, csga-kaiming, csga-xavier, unconstrained"]
