@@ -20,11 +20,7 @@ Usage:
 from __future__ import annotations
 
 import argparse
-import datetime
-import importlib.metadata
 import os
-import pathlib
-import platform
 import time
 
 import jax
@@ -36,7 +32,7 @@ import numpy as np
 from nnrl.envs import WheeledCartPole, wrap_for_training
 from nnrl.envs import wheeled_cartpole as wc
 
-RESULTS = pathlib.Path(__file__).resolve().parent / "RESULTS.md"
+from _common import append_results, machine  # bench/ is on sys.path when run as a script
 
 
 def _alternating(steps: int) -> np.ndarray:
@@ -118,19 +114,6 @@ def c_rollout(env: WheeledCartPole, batch: int, steps: int, threads: int) -> flo
   return batch * steps / elapsed
 
 
-def machine() -> str:
-  cpu = platform.processor() or "unknown cpu"
-  try:
-    with open("/proc/cpuinfo") as cpuinfo:
-      cpu = next(line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name"))
-  except (OSError, StopIteration):
-    pass
-  import brax  # pylint: disable=g-import-not-at-top
-  return (f"{datetime.date.today().isoformat()}, {cpu}, {os.cpu_count()} cores, "
-          f"jax {jax.__version__} ({jax.default_backend()}), mujoco {mujoco.__version__}, "
-          f"mujoco-mjx {importlib.metadata.version('mujoco-mjx')}, brax {brax.__version__}")
-
-
 def main():
   parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   parser.add_argument("--quick", action="store_true", help="fewer batch sizes and steps (< 1 min)")
@@ -177,10 +160,7 @@ def main():
                "mj_step loop of the same model / of the contact model.")
   table = "\n".join(lines)
   print(table)
-  if not RESULTS.exists():
-    RESULTS.write_text("# Benchmark results\n\nAppended by the scripts in bench/; newest last.\n")
-  with RESULTS.open("a") as results:
-    results.write("\n" + table + "\n")
+  append_results(table)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import json
 import os
 from typing import Any
 
+import jax
 import orbax.checkpoint as ocp
 
 CONFIG_FILE = "config.json"
@@ -30,6 +31,9 @@ def save_params(run_dir: str, method: str, params: dict[str, Any]) -> None:
   """Saves ``{"actor": ..., "critic": ...}`` (leading seed axis) of one method."""
   path = params_dir(run_dir, method)
   checkpointer = ocp.StandardCheckpointer()
+  # Host (numpy) copies carry no device layout, so a run trained sharded over
+  # several devices loads anywhere.
+  params = jax.device_get(params)
   # orbax writes to a temporary folder and renames it on commit: atomic.
   checkpointer.save(path, params, force=True)
   checkpointer.wait_until_finished()

@@ -56,7 +56,8 @@ class Checkpointer:
   def save(self, step: int, state: Any) -> None:
     """Writes ``state`` as checkpoint ``step`` and waits until it is committed."""
     os.makedirs(self.directory, exist_ok=True)
-    self._manager.save(step, args=ocp.args.StandardSave(_flat(state)), force=True)
+    # Host copies: a checkpoint of a sharded run resumes on any device layout.
+    self._manager.save(step, args=ocp.args.StandardSave(jax.device_get(_flat(state))), force=True)
     self._manager.wait_until_finished()
 
   def restore(self, like: Any, step: int | None = None) -> tuple[int, Any]:

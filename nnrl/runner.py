@@ -140,7 +140,10 @@ class Runner:
     state = self._place(state)
 
     start = time.perf_counter()
-    chunk = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0).lower(state).compile()
+    # Explicit shardings keep every leaf of the output on the run axis (XLA would
+    # replicate zero-size leaves), so the next chunk takes it as it is.
+    shard = {} if self.sharding is None else {"in_shardings": self.sharding, "out_shardings": self.sharding}
+    chunk = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0, **shard).lower(state).compile()
     compile_s = time.perf_counter() - start
 
     from tensorboardX import SummaryWriter  # imported late: it is slow to import

@@ -226,3 +226,20 @@ def test_exit_code_from_the_command_line(tmp_path):
   assert result.returncode == 2
   assert result.stderr.strip().splitlines() == [
       "nnrl.train: error: unknown method 'nope': choose from asga, csga-kaiming, csga-xavier, unconstrained"]
+
+
+def test_two_devices_agree_with_one_device(reference_run, tmp_path):
+  # The run axis is sharded over two (virtual CPU) devices. XLA's CPU kernels
+  # add up in an order that depends on the per-device batch shape, so the
+  # numbers agree to rounding, not bit for bit (measured: 7e-8 on the params).
+  out = str(tmp_path / "sharded")
+  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+  result = subprocess.run([sys.executable, "-m", "nnrl.train", *TINY, "--out", out], env=env,
+                          capture_output=True, text=True, timeout=600)
+  assert result.returncode == 0, result.stderr
+  assert "sharding 2 runs over 2 devices" in result.stderr
+  one, two = artifacts.load_params(reference_run, "asga"), artifacts.load_params(out, "asga")
+  for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
+  ra, rb = (json.load(open(os.path.join(d, "results", "asga.json"))) for d in (reference_run, out))
+  np.testing.assert_allclose(ra["training"], rb["training"], rtol=0.1)

@@ -1,0 +1,60 @@
+"""Helpers shared by the bench/ scripts: the machine description and bench/RESULTS.md.
+
+The scripts run as ``python bench/<name>.py``, so this folder is on ``sys.path`` and they
+import this module as ``_common``.
+"""
+
+from __future__ import annotations
+
+import datetime
+import importlib.metadata
+import os
+import pathlib
+import platform
+import resource
+
+import jax
+
+RESULTS = pathlib.Path(__file__).resolve().parent / "RESULTS.md"
+RESULTS_HEADER = "# Benchmark results\n\nAppended by the scripts in bench/; newest last.\n"
+
+
+def cpu_name() -> str:
+  """The CPU model from /proc/cpuinfo (or platform.processor())."""
+  cpu = platform.processor() or "unknown cpu"
+  try:
+    with open("/proc/cpuinfo") as cpuinfo:
+      cpu = next(line.split(":", 1)[1].strip() for line in cpuinfo if line.startswith("model name"))
+  except (OSError, StopIteration):
+    pass
+  return cpu
+
+
+def machine() -> str:
+  """One line: date, CPU, cores, and the versions of jax (backend), mujoco, mjx, brax."""
+  import brax  # pylint: disable=g-import-not-at-top
+  import mujoco  # pylint: disable=g-import-not-at-top
+  return (f"{datetime.date.today().isoformat()}, {cpu_name()}, {os.cpu_count()} cores, "
+          f"jax {jax.__version__} ({jax.default_backend()}), mujoco {mujoco.__version__}, "
+          f"mujoco-mjx {importlib.metadata.version('mujoco-mjx')}, brax {brax.__version__}")
+
+
+def load_average() -> str:
+  """The 1-minute load average, e.g. "3.52" (other jobs on the machine make timings noisy)."""
+  try:
+    return f"{os.getloadavg()[0]:.2f}"
+  except OSError:
+    return "n/a"
+
+
+def peak_rss_mib() -> float:
+  """Peak resident memory of this process so far, MiB (Linux ru_maxrss is in KiB)."""
+  return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def append_results(text: str) -> None:
+  """Appends ``text`` (a markdown section) to bench/RESULTS.md, creating the file if needed."""
+  if not RESULTS.exists():
+    RESULTS.write_text(RESULTS_HEADER)
+  with RESULTS.open("a") as results:
+    results.write("\n" + text.rstrip("\n") + "\n")
