@@ -69,6 +69,7 @@ from brax.training.agents.ppo import train as brax_ppo
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 import numpy as np
 
 from nnrl.envs import WheeledCartPole, wrap_for_training
@@ -80,10 +81,16 @@ from nnrl.ppo import HParams, PPOConfig, make_train
 from _common import append_results, load_average, machine  # bench/ is on sys.path
 
 if "device_put_replicated" not in vars(jax):
-  # brax 0.14.2's ppo.train still calls jax.device_put_replicated, which jax 0.10 removed from
-  # the public namespace (the implementation is still there); restore it for Brax's sake.
-  from jax._src import api as _jax_api  # pylint: disable=g-import-not-at-top
-  jax.device_put_replicated = _jax_api.device_put_replicated
+  # brax 0.14.2's ppo.train still calls jax.device_put_replicated, which jax 0.10 removed.
+  # Stand-in: stack a leading device axis and shard it over a mesh whose axis is named like
+  # Brax's pmap axis ("i"). (jax's own leftover implementation names the mesh axis
+  # "_device_put_replicated", which makes Brax's training_epoch compile twice, once for the
+  # initial state and once for its own outputs.)
+  def _device_put_replicated(tree, devices):
+    sharding = NamedSharding(Mesh(np.array(devices), ("i",)), PartitionSpec("i"))
+    return jax.device_put(jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * len(devices)), tree), sharding)
+
+  jax.device_put_replicated = _device_put_replicated
 
 NNRL_METHODS = ("unconstrained", "asga")
 EVAL_KEY = 10**6

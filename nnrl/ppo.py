@@ -55,6 +55,8 @@ class PPOConfig:
     max_grad_norm: global-norm gradient clipping of each network (Deepbots: 0.5).
     entropy_coef: entropy bonus weight (the paper uses none).
     normalize_advantages: standardise advantages over each rollout.
+    anneal_lr: decay both learning rates linearly to 0 over the run's episodes
+      (as CleanRL's PPO does over its steps); a fixed rate otherwise.
     episodes: training episodes per seed; the run ends when every seed has them.
     episode_length: time limit (truncation) in control steps.
     updates_per_chunk: PPO updates per jitted chunk (progress granularity).
@@ -72,6 +74,7 @@ class PPOConfig:
   max_grad_norm: float = 0.5
   entropy_coef: float = 0.0
   normalize_advantages: bool = True
+  anneal_lr: bool = False
   episodes: int = 10_000
   episode_length: int = 195
   updates_per_chunk: int = 10
@@ -140,6 +143,7 @@ class TrainState:
     env_steps: control steps taken so far.
     nonfinite_update: index of the update whose loss or parameters went
       non-finite (the run then stops changing), or -1.
+    hparams: this run's traced hyperparameters (the base learning rates).
     episode_log: the first ``config.episodes`` training episodes, in the order
       they ended: [episodes, 4] rows of (return, length, mean probability of the
       chosen action, update index); rows not yet reached are 0. Kept on device
@@ -157,6 +161,7 @@ class TrainState:
   episodes: jax.Array
   env_steps: jax.Array
   nonfinite_update: jax.Array
+  hparams: HParams
   episode_log: jax.Array
 
   @property
@@ -278,6 +283,7 @@ class Trainer:
         episodes=jnp.int32(0),
         env_steps=jnp.int32(0),
         nonfinite_update=jnp.int32(-1),
+        hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
         episode_log=jnp.zeros((self.config.episodes, len(EPISODE_FIELDS)), jnp.float32),
     )
 
@@ -367,7 +373,12 @@ class Trainer:
       return jax.lax.scan(minibatch_step, carry, shuffled)
 
     key, epoch_key = jax.random.split(state.key)
-    carry = (state.actor_params, state.critic_params, state.actor_opt_state, state.critic_opt_state)
+    actor_opt, critic_opt = state.actor_opt_state, state.critic_opt_state
+    if cfg.anneal_lr:
+      remaining = jnp.clip(1.0 - episodes_before / cfg.episodes, 0.0, 1.0)
+      actor_opt = _set_learning_rate(actor_opt, state.hparams.actor_lr * remaining)
+      critic_opt = _set_learning_rate(critic_opt, state.hparams.critic_lr * remaining)
+    carry = (state.actor_params, state.critic_params, actor_opt, critic_opt)
     new, losses = jax.lax.scan(epoch, carry, jax.random.split(epoch_key, cfg.update_epochs))
     actor_loss, critic_loss, entropy, kl = jax.tree.map(jnp.mean, losses)
 

@@ -60,4 +60,38 @@ PAPER = Preset(
     exponential_rate=100.0,
 )
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER,)}
+TUNED = Preset(
+    name="tuned",
+    description="tuned on the paper's task: Adam inside ASGA, larger minibatches, annealed learning rates",
+    ppo=PPOConfig(
+        num_envs=64,
+        rollout_length=32,
+        # Plain SGD cannot move an actor started at Exp(.) (weights ~ 1/rate):
+        # its gradients are tiny. Adam rescales them; ASGA still projects last,
+        # so the actor stays non-negative.
+        actor_optimizer="adam",
+        critic_optimizer="adam",
+        minibatch_size=128,
+        update_epochs=8,
+        gamma=0.99,
+        gae_lambda=0.95,
+        clip_eps=0.2,
+        max_grad_norm=0.5,
+        entropy_coef=0.0,
+        # Unnormalised advantages gave steadier returns across seeds here.
+        normalize_advantages=False,
+        # With a fixed rate the stochastic policy keeps swinging (KL ~0.02 per
+        # update); decaying both rates to 0 lets every seed settle.
+        anneal_lr=True,
+        # Balanced by about 3000 episodes; 7000 leaves the annealing time to settle.
+        episodes=7_000,
+        episode_length=195,
+        updates_per_chunk=10,
+    ),
+    actor_lr=0.01,
+    critic_lr=0.005,
+    # Larger initial weights (mean 0.1) than the paper's rate 100 learn faster.
+    exponential_rate=10.0,
+)
+
+PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER, TUNED)}

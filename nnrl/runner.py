@@ -232,7 +232,7 @@ class Runner:
     results = {
         "method": method,
         "runs": [{"actor_lr": lr, "seed": seed} for lr, seed in plan.run_labels()],
-        "training": [report.training_score(log[:c]) if c else float("nan") for log, c in zip(logs, counts)],
+        "training": [report.training_score(log[:c, 0]) if c else float("nan") for log, c in zip(logs, counts)],
         "evaluation": eval_returns.mean(1).tolist(),
         "evaluation_returns": eval_returns.tolist(),
         "episodes": counts.tolist(),
@@ -269,12 +269,13 @@ class Runner:
     report.plot_training(os.path.join(plan.out, "training.png"), curves)
     print("\n" + markdown)
     if plan.config.explain and not plan.config.sweep:
+      from nnrl.explain import explain_run
       try:
-        from nnrl.explain import explain_run
-      except ImportError:
-        explain_run = None
-      if explain_run is not None:
         explain_run(plan.out, methods=list(results))
+      except Exception as error:  # training outputs are written: keep them, say what failed
+        print(f"nnrl.train: explain failed ({type(error).__name__}: {error}); the training outputs are "
+              f"complete, rerun it with: python -m nnrl.explain {plan.out}", file=sys.stderr)
+        return 1
     print(f"outputs in {plan.out}/", file=sys.stderr)
     return 0
 

@@ -67,6 +67,9 @@ def test_writes_every_output(reference_run):
   results = json.load(open(os.path.join(out, "results", "asga.json")))
   assert len(results["evaluation_returns"][0]) == 8
   assert all(1 <= r <= 195 for r in results["evaluation"])
+  for seed in (0, 1):  # training = mean return of the last 100 training episodes
+    returns = [float(r["return"]) for r in rows if r["seed"] == str(seed)]
+    assert results["training"][seed] == pytest.approx(np.mean(returns[-100:]))
 
 
 def test_same_config_twice_is_bitwise_identical(reference_run, tmp_path):

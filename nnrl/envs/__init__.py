@@ -13,6 +13,15 @@ Typical use by a trainer (B envs; details in `nnrl.envs.autoreset`)::
   # [B]: at a step where done == 1, the finished episode's return and length.
 """
 
+import contextlib
+import io
+
+# mujoco.mjx prints "Failed to import warp" on import when its optional GPU
+# backend (NVIDIA Warp) is absent, as it always is on a CPU; keep that line out
+# of every user's output. Real import errors still raise.
+with contextlib.redirect_stdout(io.StringIO()):
+  from mujoco import mjx  # noqa: F401
+
 from nnrl.envs.autoreset import RandomAutoResetWrapper, wrap_for_training
 from nnrl.envs.wheeled_cartpole import (
     ACTION_NAMES,

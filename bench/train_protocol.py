@@ -1,0 +1,126 @@
+"""The trainer's targets, measured: the paper protocol, the tuned preset, and throughput.
+
+1. The default command, ``python -m nnrl.train`` (asga, csga-kaiming, csga-xavier x 5 seeds,
+   ``paper`` preset), timed end to end as a user runs it (compile, evaluation and the
+   explain step included); compile time per method from its results.
+2. ``python -m nnrl.train --preset tuned`` on all four methods: per-seed training score (mean
+   of the last 100 training episodes) and evaluation (100 greedy episodes from random
+   starts), and the smallest actor parameter. Target for asga: every seed >= 180 training
+   and >= 190 evaluation, every actor parameter >= 0.
+3. Training throughput (env steps/s while training, from each run's results) against the
+   env alone at the same batch (the same number of seeds x envs, ``wrap_for_training``,
+   random actions, jitted ``lax.scan``), measured in this same process right after.
+
+Prints a markdown table and appends it, with the machine description, to bench/RESULTS.md.
+
+Usage:
+  python bench/train_protocol.py           # everything (about 10 minutes on 2 cores)
+  python bench/train_protocol.py --quick   # 1000 episodes, asga only: a smoke test
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from _common import append_results, load_average, machine  # bench/ is on sys.path
+
+from nnrl.envs import WheeledCartPole, wrap_for_training
+from nnrl.presets import PRESETS
+
+ALL_METHODS = ("asga", "csga-kaiming", "csga-xavier", "unconstrained")
+
+
+def run_command(args: list[str]) -> tuple[float, dict]:
+  """Runs ``python -m nnrl.train ARGS``; returns (wall seconds, {method: results})."""
+  start = time.perf_counter()
+  subprocess.run([sys.executable, "-m", "nnrl.train", *args, "--no-progress"], check=True)
+  wall = time.perf_counter() - start
+  out = args[args.index("--out") + 1]
+  results = {}
+  for name in sorted(os.listdir(os.path.join(out, "results"))):
+    with open(os.path.join(out, "results", name)) as f:
+      results[name.removesuffix(".json")] = json.load(f)
+  return wall, results
+
+
+def env_only_steps_per_second(num_runs: int, num_envs: int, steps: int = 256) -> float:
+  """Control steps/s of the training env alone, vmapped over runs like the trainer."""
+  env = wrap_for_training(WheeledCartPole(), 195)
+
+  def rollout(key):
+    state = env.reset(jax.random.split(key, num_envs))
+
+    def step(state, key):
+      action = jax.random.bernoulli(key, 0.5, (num_envs,)).astype(jnp.int32)
+      state = env.step(state, action)
+      return state, state.obs.sum() + state.done.sum()  # used, so nothing is optimised away
+
+    _, checksum = jax.lax.scan(step, state, jax.random.split(key, steps))
+    return checksum.sum()
+
+  keys = jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)])
+  compiled = jax.jit(jax.vmap(rollout)).lower(keys).compile()
+  compiled(keys).block_until_ready()
+  start = time.perf_counter()
+  compiled(keys + 1).block_until_ready()
+  return num_runs * num_envs * steps / (time.perf_counter() - start)
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+  parser.add_argument("--quick", action="store_true", help="1000 episodes, asga only")
+  parser.add_argument("--seeds", type=int, default=5)
+  args = parser.parse_args()
+  extra = ["--episodes", "1000"] if args.quick else []
+  tuned_methods = ("asga",) if args.quick else ALL_METHODS
+  lines = [f"## bench/train_protocol.py{' --quick' if args.quick else ''}", "",
+           f"{machine()}; load average at start {load_average()}.", ""]
+  with tempfile.TemporaryDirectory() as tmp:
+    paper_out = os.path.join(tmp, "paper")
+    paper_args = ["--out", paper_out, "--seeds", str(args.seeds), *extra]
+    if args.quick:
+      paper_args += ["--methods", "asga"]
+    paper_wall, paper = run_command(paper_args)
+    tuned_wall, tuned = run_command(["--preset", "tuned", "--methods", *tuned_methods, "--out",
+                                     os.path.join(tmp, "tuned"), "--seeds", str(args.seeds), "--no-explain",
+                                     *extra])
+  lines += [f"Default command (`python -m nnrl.train{' ' + ' '.join(paper_args[2:]) if paper_args[2:] else ''}`):"
+            f" **{paper_wall:.0f} s** wall, target <= 300 s; compile per method: "
+            + ", ".join(f"{m} {r['compile_s']:.1f} s" for m, r in paper.items()) + ".", "",
+            f"`--preset tuned` run: {tuned_wall:.0f} s wall.", ""]
+  lines += ["| preset | method | training per seed | evaluation per seed | min actor param | train s | env steps/s |",
+            "| --- | --- | --- | --- | --- | ---: | ---: |"]
+  for preset, results in (("paper", paper), ("tuned", tuned)):
+    for method, r in results.items():
+      lines.append(f"| {preset} | {method} | {' '.join(f'{x:.1f}' for x in r['training'])} | "
+                   f"{' '.join(f'{x:.1f}' for x in r['evaluation'])} | {r['min_actor_param']:.3g} | "
+                   f"{r['train_s']:.1f} | {r['steps_per_s']:,.0f} |")
+  asga = tuned["asga"]
+  met = (min(asga["training"]) >= 180 and min(asga["evaluation"]) >= 190 and asga["min_actor_param"] >= 0)
+  lines += ["", f"asga with the tuned preset: min training {min(asga['training']):.1f} (target 180), "
+            f"min evaluation {min(asga['evaluation']):.1f} (target 190), min actor param "
+            f"{asga['min_actor_param']:.3g}: target {'met' if met else 'NOT met'}.", ""]
+  lines += ["| preset | batch (runs x envs) | training env steps/s | env alone steps/s | ratio (target >= 0.8) |",
+            "| --- | --- | ---: | ---: | ---: |"]
+  for preset, results in (("paper", paper), ("tuned", tuned)):
+    num_envs = PRESETS[preset].ppo.num_envs
+    alone = env_only_steps_per_second(args.seeds, num_envs)
+    training = np.mean([r["steps_per_s"] for r in results.values()])
+    lines.append(f"| {preset} | {args.seeds} x {num_envs} | {training:,.0f} | {alone:,.0f} | {training / alone:.2f} |")
+  text = "\n".join(lines) + "\n"
+  print(text)
+  append_results(text)
+
+
+if __name__ == "__main__":
+  main()
