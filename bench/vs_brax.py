@@ -45,12 +45,19 @@ asga chunk, Brax epoch, ... Each trainer's time excludes the others'. Reported p
   random starts on the unwrapped env, ``nnrl.evaluate.evaluate`` for nnrl and the same loop
   with Brax's deterministic inference fn for Brax; time limit 195.
 
+Also timed, interleaved the same way: "env only", the same env steps through
+``wrap_for_training`` with random actions and no learning (the physics floor every trainer
+pays), and with ``--what-if-fast-shuffle`` both nnrl methods again with the per-epoch
+``jax.random.permutation`` swapped for a single-sort permutation (a proposed fix to
+nnrl/ppo.py, patched into ``nnrl.ppo`` here only while that trainer is traced).
+
 jax caches are cleared before each trainer's set-up so no trainer reuses another's traces.
 Prints a markdown table and appends it, with the machine description, to bench/RESULTS.md.
 
 Usage:
   python bench/vs_brax.py            # 10 chunks x 49 updates x 2048 steps ~ 1.0M steps each
   python bench/vs_brax.py --quick    # 5 chunks x 10 updates ~ 0.1M steps each, < 3 min
+  python bench/vs_brax.py --what-if-fast-shuffle   # + nnrl with the proposed shuffle fix
 """
 
 from __future__ import annotations
@@ -76,6 +83,7 @@ from nnrl.envs import WheeledCartPole, wrap_for_training
 from nnrl.evaluate import evaluate
 from nnrl.methods import METHODS
 from nnrl.networks import relu2
+from nnrl import ppo as nnrl_ppo
 from nnrl.ppo import HParams, PPOConfig, make_train
 
 from _common import append_results, load_average, machine  # bench/ is on sys.path
@@ -216,11 +224,47 @@ class Record:
     return self.setup_s + sum(self.chunk_s)
 
 
+def single_sort_permutation(key: jax.Array, n: int) -> jax.Array:
+  """A uniformly random permutation of range(n) from ONE single-operand sort.
+
+  The low bits of random uint32 words are replaced by the index and the words sorted;
+  equal high bits (about one pair per 2048 items) keep index order, a negligible bias.
+  ``jax.random.permutation`` instead runs two key-value sorts, which XLA:CPU does about
+  4x slower than this (see --what-if-fast-shuffle).
+  """
+  shift = max(1, (n - 1).bit_length())
+  words = jax.random.bits(key, (n,), jnp.uint32) >> shift << shift
+  return (jax.lax.sort(words | jnp.arange(n, dtype=jnp.uint32)) & ((1 << shift) - 1)).astype(jnp.int32)
+
+
+class _RandomWithFastPermutation:
+  """jax.random, except permutation (used only while tracing the what-if trainer)."""
+
+  def __getattr__(self, name):
+    return getattr(jax.random, name)
+
+  @staticmethod
+  def permutation(key, x, axis=0, independent=False):
+    del axis, independent
+    return single_sort_permutation(key, int(x))
+
+
+class _JaxWithFastPermutation:
+  """The jax module as nnrl.ppo sees it in the what-if run."""
+
+  random = _RandomWithFastPermutation()
+
+  def __getattr__(self, name):
+    return getattr(jax, name)
+
+
 class NnrlRun:
   """One nnrl method: set-up and compile, then one chunk per ``chunk()`` call."""
 
-  def __init__(self, method: str, config: PPOConfig, lr: float, seed: int, clock: CompileClock):
-    self.record = Record(f"nnrl {method}", config.batch_size * config.updates_per_chunk)
+  def __init__(self, method: str, config: PPOConfig, lr: float, seed: int, clock: CompileClock,
+               fast_shuffle: bool = False):
+    name = f"nnrl {method}" + (" (what-if: single-sort shuffle)" if fast_shuffle else "")
+    self.record = Record(name, config.batch_size * config.updates_per_chunk)
     self.config = config
     jax.clear_caches()
     clock.active = self.record.name
@@ -230,7 +274,12 @@ class NnrlRun:
     keys = jax.random.PRNGKey(seed)[None]
     hparams = jax.tree.map(lambda x: x[None], HParams.create(lr, lr))
     self.state = jax.block_until_ready(jax.jit(jax.vmap(self.trainer.init))(keys, hparams))
-    self._chunk = jax.jit(jax.vmap(self.trainer.run_chunk), donate_argnums=0).lower(self.state).compile()
+    if fast_shuffle:  # nnrl.ppo's only jax.random.permutation is the per-epoch shuffle
+      nnrl_ppo.jax = _JaxWithFastPermutation()
+    try:
+      self._chunk = jax.jit(jax.vmap(self.trainer.run_chunk), donate_argnums=0).lower(self.state).compile()
+    finally:
+      nnrl_ppo.jax = jax
     self.record.setup_s = time.perf_counter() - start
     clock.active = None
     self.applied: list[np.ndarray] = []
@@ -255,6 +304,39 @@ class NnrlRun:
       self.record.note += f"; {int((~applied).sum())} updates masked (episode cap or non-finite)"
 
 
+class EnvOnlyRun:
+  """The physics floor: the same env steps through wrap_for_training, random actions, no learning."""
+
+  def __init__(self, num_envs: int, steps: int, clock: CompileClock):
+    self.record = Record(f"env only ({num_envs} envs, wrap_for_training, no learning)", num_envs * steps)
+    jax.clear_caches()
+    clock.active = self.record.name
+    start = time.perf_counter()
+    env = wrap_for_training(WheeledCartPole(), 195)
+
+    def roll(state, key):
+      def step(state, step_key):
+        actions = jax.random.bernoulli(step_key, 0.5, (num_envs,)).astype(jnp.int32)
+        return env.step(state, actions), None
+      return jax.lax.scan(step, state, jax.random.split(key, steps))[0]
+
+    self.state = env.reset(jax.random.split(jax.random.PRNGKey(0), num_envs))
+    self.key = jax.random.PRNGKey(1)
+    self._roll = jax.jit(roll).lower(self.state, self.key).compile()
+    self.record.setup_s = time.perf_counter() - start
+    clock.active = None
+    self.record.note = "not a trainer: what every trainer here pays for physics + auto-reset"
+
+  def chunk(self) -> None:
+    tick = time.perf_counter()
+    self.key, key = jax.random.split(self.key)
+    self.state = jax.block_until_ready(self._roll(self.state, key))
+    self.record.chunk_s.append(time.perf_counter() - tick)
+
+  def evaluate(self, num_episodes: int) -> None:
+    del num_episodes
+
+
 def run(args) -> tuple[list[Record], dict[str, float], dict[str, Any]]:
   chunks, updates = (5, 10) if args.quick else (args.chunks, args.updates_per_chunk)
   steps_per_update = args.num_envs * args.rollout
@@ -270,6 +352,9 @@ def run(args) -> tuple[list[Record], dict[str, float], dict[str, Any]]:
       episodes=max(1, total_steps // 8), episode_length=195, updates_per_chunk=updates)
   clock = CompileClock()
   nnrl_runs = [NnrlRun(m, config, args.lr, args.seed, clock) for m in NNRL_METHODS]
+  if args.what_if_fast_shuffle:
+    nnrl_runs += [NnrlRun(m, config, args.lr, args.seed, clock, fast_shuffle=True) for m in NNRL_METHODS]
+  nnrl_runs.append(EnvOnlyRun(args.num_envs, updates * args.rollout, clock))
   for nnrl_run in nnrl_runs:
     print(f"{nnrl_run.record.name}: set-up + compile {nnrl_run.record.setup_s:.1f} s", flush=True)
 
@@ -341,6 +426,10 @@ def main():
   parser.add_argument("--brax-reset", choices=("first", "random"), default="first",
                       help="Brax's own wrap (reset to each env's first state) or nnrl's "
                            "wrap_for_training (fresh random start per episode)")
+  parser.add_argument("--what-if-fast-shuffle", action="store_true",
+                      help="also run both nnrl methods with the per-epoch jax.random.permutation "
+                           "replaced by a single-sort permutation (a proposed nnrl fix, patched in "
+                           "here only while tracing; nnrl/ is unchanged)")
   parser.add_argument("--no-append", action="store_true", help="print only; leave RESULTS.md alone")
   args = parser.parse_args()
 
@@ -348,7 +437,8 @@ def main():
   records, compile_s, layout = run(args)
   brax_record = records[0]
   command = "python bench/vs_brax.py" + (" --quick" if args.quick else "") + (
-      " --brax-reset random" if args.brax_reset == "random" else "")
+      " --brax-reset random" if args.brax_reset == "random" else "") + (
+      " --what-if-fast-shuffle" if args.what_if_fast_shuffle else "")
   lines = [
       f"### nnrl vs Brax PPO ({'quick' if args.quick else 'full'}): {machine()}", "",
       f"Command: `{command}`. Load average (1 min) before / after: {load_before} / {load_average()}.", "",
@@ -356,8 +446,8 @@ def main():
       f"{args.num_envs * args.rollout} env steps per update, minibatches of {args.minibatch}, "
       f"{args.epochs} epochs, {layout['chunks']} chunks x {layout['updates']} updates = "
       f"{layout['total_steps']:,} env steps; Adam lr {args.lr:g}; 1 seed. Brax: {layout['brax']}; "
-      "categorical 2-logit policy. Chunks interleaved (Brax epoch, nnrl unconstrained chunk, "
-      "nnrl asga chunk, ...).", "",
+      "categorical 2-logit policy. Chunks interleaved (Brax epoch, then one chunk of each other row, "
+      "repeat).", "",
       "| trainer | env steps/s (steady) | vs Brax | startup s (trace + compile + set-up) "
       "| XLA compile s | wall s | env steps/s over wall | greedy eval return (of 195) | notes |",
       "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
@@ -365,7 +455,8 @@ def main():
     lines.append(
         f"| {r.name} | {r.steps_per_s:,.0f} | {r.steps_per_s / brax_record.steps_per_s:.2f} "
         f"| {r.startup_s:.1f} | {compile_s.get(r.name, float('nan')):.1f} | {r.wall_s:.1f} "
-        f"| {layout['total_steps'] / r.wall_s:,.0f} | {r.eval_return:.1f} | {r.note} |")
+        f"| {layout['total_steps'] / r.wall_s:,.0f} | {'' if np.isnan(r.eval_return) else f'{r.eval_return:.1f}'} "
+        f"| {r.note} |")
   lines.append("")
   lines.append("Steady steps/s: median over chunks 2.. of one chunk's env steps / its time. Startup: set-up "
                "to end of the first chunk minus one steady chunk. XLA compile: jax.monitoring lowering + "

@@ -13,7 +13,7 @@ import os
 import shutil
 import sys
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -67,6 +67,11 @@ class Runner:
         critic_lr=jnp.full((plan.num_runs,), plan.critic_lr, jnp.float32),
         exponential_rate=jnp.full((plan.num_runs,), plan.exponential_rate, jnp.float32))
     self.sharding = run_sharding(plan.num_runs)
+    # On several hosts every process runs the same program; only the first writes files.
+    self.primary = jax.process_index() == 0
+    # One evaluation program for every method (their actors share a structure).
+    self._evaluate = jax.jit(jax.vmap(
+        lambda params, key: evaluate(self.env, params, key, cfg.eval_episodes, plan.ppo.episode_length)))
     self.restored: dict[str, tuple[int, Any]] = {}
     if resuming:  # read every checkpoint now: a corrupt one must fail before any work
       for method, trainer in self.trainers.items():
@@ -94,7 +99,7 @@ class Runner:
   # -- the run --------------------------------------------------------------------------
   def run(self, stop) -> int:
     plan = self.plan
-    if not self.resuming:
+    if not self.resuming and self.primary:
       if plan.config.overwrite and os.path.isdir(plan.out):
         shutil.rmtree(plan.out)
       os.makedirs(plan.out, exist_ok=True)
@@ -147,88 +152,65 @@ class Runner:
     compile_s = time.perf_counter() - start
 
     from tensorboardX import SummaryWriter  # imported late: it is slow to import
-    writers = [SummaryWriter(os.path.join(plan.out, "tensorboard", method, f"run_{i}"))
+    writers = [SummaryWriter(os.path.join(plan.out, "tensorboard", method, f"run_{i}"), write_to_disk=self.primary)
                for i in range(plan.num_runs)]
     bar = _progress(method, plan.num_runs * ppo.episodes, plan.config.progress)
     reported_bad: set[int] = set()
     run_s, steps_done = 0.0, 0
-    episodes = np.asarray(state.episodes)
-    while not self._finished(state) and chunks_done < ppo.max_chunks:
+    view = _host(_HostView.of(state))
+    while not view.finished(ppo.episodes) and chunks_done < ppo.max_chunks:
       if stop.signal is not None:
         if saved != chunks_done:
-          checkpointer.save(chunks_done, state)
+          checkpointer.save(chunks_done, _host(state))
         bar.close()
         print(f"interrupted: checkpoint {chunks_done} of {method} saved. Resume with:\n"
               f"  python -m nnrl.train --resume {plan.out}", file=sys.stderr)
         return EXIT_INTERRUPTED.get(stop.signal, 1)
       tick = time.perf_counter()
       state, metrics = chunk(state)
-      episodes = np.asarray(state.episodes)  # waits for the chunk
+      view, metrics = _host((_HostView.of(state), metrics))  # waits for the chunk
       run_s += time.perf_counter() - tick
       chunks_done += 1
       steps_done += plan.num_runs * ppo.batch_size * ppo.updates_per_chunk
-      self._log_losses(writers, state, metrics)
-      reported_bad |= self._report_nonfinite(method, state, reported_bad)
-      bar.n = int(np.minimum(episodes, ppo.episodes).sum())
-      bar.set_postfix(ret=f"{self._recent_return(state):.1f}", steps_s=f"{steps_done / run_s:,.0f}")
+      _log_losses(writers, view.update, metrics)
+      reported_bad |= self._report_nonfinite(method, view.nonfinite_update, reported_bad)
+      bar.n = int(np.minimum(view.episodes, ppo.episodes).sum())
+      bar.set_postfix(ret=f"{view.recent_return(ppo.episodes):.1f}", steps_s=f"{steps_done / run_s:,.0f}")
       if chunks_done % plan.config.checkpoint_every == 0:
-        checkpointer.save(chunks_done, state)
+        checkpointer.save(chunks_done, _host(state))
         saved = chunks_done
     bar.close()
     if saved != chunks_done:
-      checkpointer.save(chunks_done, state)
+      checkpointer.save(chunks_done, _host(state))
     return self._finish_method(method, state, writers, compile_s, run_s, steps_done)
 
-  def _finished(self, state) -> bool:
-    done = (np.asarray(state.episodes) >= self.plan.ppo.episodes) | (np.asarray(state.nonfinite_update) >= 0)
-    return bool(done.all())
-
-  def _recent_return(self, state) -> float:
-    log, count = np.asarray(state.episode_log[..., 0]), np.minimum(np.asarray(state.episodes), self.plan.ppo.episodes)
-    recent = [log[i, max(0, n - RECENT):n].mean() for i, n in enumerate(count) if n]
-    return float(np.mean(recent)) if recent else float("nan")
-
-  def _report_nonfinite(self, method, state, already: set[int]) -> set[int]:
-    bad = {i for i, u in enumerate(np.asarray(state.nonfinite_update)) if u >= 0} - already
+  def _report_nonfinite(self, method, nonfinite_update: np.ndarray, already: set[int]) -> set[int]:
+    bad = {i for i, u in enumerate(nonfinite_update) if u >= 0} - already
     for i in sorted(bad):
-      update = int(state.nonfinite_update[i])
-      print(f"\n{method} {self._label(i)}: non-finite loss or parameters at update {update}; this run "
+      print(f"\n{method} {self._label(i)}: non-finite loss or parameters at update {nonfinite_update[i]}; this run "
             f"stopped at its last good parameters, the others go on", file=sys.stderr)
     return bad
-
-  @staticmethod
-  def _log_losses(writers, state, metrics) -> None:
-    metrics = jax.device_get(metrics)
-    last = np.asarray(state.update)
-    for i, writer in enumerate(writers):
-      updates = last[i] - len(metrics.actor_loss[i]) + np.arange(len(metrics.actor_loss[i]))
-      for j, update in enumerate(updates):
-        if not metrics.applied[i, j]:
-          continue
-        for name in ("actor_loss", "critic_loss", "entropy", "approx_kl"):
-          writer.add_scalar(f"update/{name}", float(getattr(metrics, name)[i, j]), int(update))
 
   def _finish_method(self, method, state, writers, compile_s, run_s, steps_done) -> dict:
     plan = self.plan
     n = plan.ppo.episodes
-    logs = np.asarray(state.episode_log)  # [R, n, 4]
-    counts = np.minimum(np.asarray(state.episodes), n)
     eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(self.keys)
-    eval_fn = jax.jit(jax.vmap(lambda p, k: evaluate(self.env, p, k, plan.config.eval_episodes,
-                                                     plan.ppo.episode_length)))
-    eval_returns = np.asarray(eval_fn(state.actor_params, eval_keys))
-    min_param = np.stack([np.asarray(jnp.min(x.reshape(x.shape[0], -1), axis=1))
-                          for x in jax.tree.leaves(state.actor_params)]).min(0)
+    eval_returns = _host(self._evaluate(state.actor_params, eval_keys))
+    state = _host(state)
+    logs = state.episode_log  # [R, n, 4]
+    counts = np.minimum(state.episodes, n)
+    min_param = np.stack([x.reshape(x.shape[0], -1).min(axis=1) for x in jax.tree.leaves(state.actor_params)]).min(0)
     os.makedirs(os.path.join(plan.out, "metrics"), exist_ok=True)
-    report.write_episode_csv(os.path.join(plan.out, "metrics", f"{method}.csv"),
-                             [log[:c] for log, c in zip(logs, counts)], plan.run_labels())
+    if self.primary:
+      report.write_episode_csv(os.path.join(plan.out, "metrics", f"{method}.csv"),
+                               [log[:c] for log, c in zip(logs, counts)], plan.run_labels())
     for i, writer in enumerate(writers):
       for episode in range(counts[i]):
         writer.add_scalar("episode/return", float(logs[i, episode, 0]), episode)
         writer.add_scalar("episode/chosen_action_probability", float(logs[i, episode, 2]), episode)
       writer.close()
     artifacts.save_params(plan.out, method, {"actor": state.actor_params, "critic": state.critic_params})
-    failed = [i for i, u in enumerate(np.asarray(state.nonfinite_update)) if u >= 0]
+    failed = [i for i, u in enumerate(state.nonfinite_update) if u >= 0]
     results = {
         "method": method,
         "runs": [{"actor_lr": lr, "seed": seed} for lr, seed in plan.run_labels()],
@@ -236,16 +218,17 @@ class Runner:
         "evaluation": eval_returns.mean(1).tolist(),
         "evaluation_returns": eval_returns.tolist(),
         "episodes": counts.tolist(),
-        "env_steps": np.asarray(state.env_steps).tolist(),
+        "env_steps": state.env_steps.tolist(),
         "min_actor_param_per_run": min_param.tolist(),
         "min_actor_param": float(min_param.min()),
         "failed_seeds": failed,
-        "nonfinite_update": np.asarray(state.nonfinite_update).tolist(),
+        "nonfinite_update": state.nonfinite_update.tolist(),
         "compile_s": compile_s,
         "train_s": run_s,
         "steps_per_s": steps_done / run_s if run_s else float("nan"),
     }
-    _write_json_atomic(_results_path(plan.out, method), results)
+    if self.primary:
+      _write_json_atomic(_results_path(plan.out, method), results)
     print(f"{method}: compile {compile_s:.1f} s, train {run_s:.1f} s, {results['steps_per_s']:,.0f} env steps/s, "
           f"min actor param {results['min_actor_param']:.3g}", file=sys.stderr)
     return results
@@ -253,6 +236,8 @@ class Runner:
   def finish(self, results: dict) -> int:
     """Writes the table and figure for every method, then the explanations."""
     plan = self.plan
+    if not self.primary:
+      return 0
     if plan.config.sweep:
       table_results, curves = {}, {}
       for method, r in results.items():
@@ -278,6 +263,50 @@ class Runner:
         return 1
     print(f"outputs in {plan.out}/", file=sys.stderr)
     return 0
+
+
+def _host(tree):
+  """Numpy copies of a (possibly sharded) pytree, on every process.
+
+  On several hosts the run axis spans devices this process cannot address, so
+  the pieces are gathered (``process_allgather``); on one host it is a
+  ``device_get``.
+  """
+  if jax.process_count() == 1:
+    return jax.device_get(tree)
+  from jax.experimental import multihost_utils
+  return multihost_utils.process_allgather(tree, tiled=True)
+
+
+class _HostView(NamedTuple):
+  """What the host loop reads after each chunk (leaves [R, ...])."""
+
+  episodes: Any
+  nonfinite_update: Any
+  update: Any
+  returns: Any  # [R, episodes] the episode log's returns
+
+  @classmethod
+  def of(cls, state) -> "_HostView":
+    return cls(state.episodes, state.nonfinite_update, state.update, state.episode_log[..., 0])
+
+  def finished(self, target: int) -> bool:
+    return bool(((self.episodes >= target) | (self.nonfinite_update >= 0)).all())
+
+  def recent_return(self, target: int) -> float:
+    counts = np.minimum(self.episodes, target)
+    recent = [self.returns[i, max(0, n - RECENT):n].mean() for i, n in enumerate(counts) if n]
+    return float(np.mean(recent)) if recent else float("nan")
+
+
+def _log_losses(writers, last_update: np.ndarray, metrics) -> None:
+  """TensorBoard scalars of a chunk's applied updates (metrics leaves [R, U])."""
+  for i, writer in enumerate(writers):
+    count = len(metrics.actor_loss[i])
+    for j, update in enumerate(last_update[i] - count + np.arange(count)):
+      if metrics.applied[i, j]:
+        for name in ("actor_loss", "critic_loss", "entropy", "approx_kl"):
+          writer.add_scalar(f"update/{name}", float(getattr(metrics, name)[i, j]), int(update))
 
 
 def _select(results: dict, idx: list[int]) -> dict:

@@ -58,7 +58,7 @@ def _run(env, method, actor_lrs, chunks, seeds=(0, 1)):
   keys = jnp.stack([jax.random.PRNGKey(i) for i in seeds])
   hparams = HParams(jnp.asarray(actor_lrs, jnp.float32), jnp.full((2,), 0.003), jnp.full((2,), 100.0))
   state = init(keys, hparams)
-  initial = state.actor_params
+  initial, metrics = state.actor_params, None
   for _ in range(chunks):
     state, metrics = chunk(state)
   return initial, state, metrics, chunk
@@ -118,3 +118,20 @@ def test_same_seed_is_bitwise_identical_and_chunk_compiles_once(env):
   assert chunk._cache_size() == 1  # the second call reused the first compile
   for leaf in jax.tree.leaves((state.actor_params, state.critic_params, state.episode_log)):
     np.testing.assert_array_equal(leaf[0], leaf[1])
+
+
+def test_whole_run_program_equals_the_chunked_run(env):
+  # trainer.train is the whole run as one program; the CLI runs the same updates
+  # chunk by chunk and stops once every seed has its episodes.
+  trainer = make_train(SMALL, env, METHODS["asga"])
+  keys = jnp.stack([jax.random.PRNGKey(i) for i in (0, 1)])
+  hparams = HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003), jnp.full((2,), 100.0))
+  whole, metrics = jax.jit(jax.vmap(trainer.train))(keys, hparams)
+  assert metrics.actor_loss.shape == (2, SMALL.max_chunks, SMALL.updates_per_chunk)
+  _, chunked, _, _ = _run(env, "asga", [0.1, 0.1], chunks=0)
+  init, chunk = _programs(env, "asga")
+  while int(chunked.episodes.min()) < SMALL.episodes:
+    chunked, _ = chunk(chunked)
+  for a, b in zip(jax.tree.leaves((whole.actor_params, whole.critic_params, whole.episode_log)),
+                  jax.tree.leaves((chunked.actor_params, chunked.critic_params, chunked.episode_log))):
+    np.testing.assert_array_equal(a, b)
