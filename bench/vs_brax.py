@@ -47,9 +47,7 @@ asga chunk, Brax epoch, ... Each trainer's time excludes the others'. Reported p
 
 Also timed, interleaved the same way: "env only", the same env steps through
 ``wrap_for_training`` with random actions and no learning (the physics floor every trainer
-pays), and with ``--what-if-fast-shuffle`` both nnrl methods again with the per-epoch
-``jax.random.permutation`` swapped for a single-sort permutation (a proposed fix to
-nnrl/ppo.py, patched into ``nnrl.ppo`` here only while that trainer is traced).
+pays).
 
 jax caches are cleared before each trainer's set-up so no trainer reuses another's traces.
 Prints a markdown table and appends it, with the machine description, to bench/RESULTS.md.
@@ -57,7 +55,6 @@ Prints a markdown table and appends it, with the machine description, to bench/R
 Usage:
   python bench/vs_brax.py            # 10 chunks x 49 updates x 2048 steps ~ 1.0M steps each
   python bench/vs_brax.py --quick    # 5 chunks x 10 updates ~ 0.1M steps each, < 3 min
-  python bench/vs_brax.py --what-if-fast-shuffle   # + nnrl with the proposed shuffle fix
 """
 
 from __future__ import annotations
@@ -83,7 +80,6 @@ from nnrl.envs import WheeledCartPole, wrap_for_training
 from nnrl.evaluate import evaluate
 from nnrl.methods import METHODS
 from nnrl.networks import relu2
-from nnrl import ppo as nnrl_ppo
 from nnrl.ppo import HParams, PPOConfig, make_train
 
 from _common import append_results, load_average, machine  # bench/ is on sys.path
@@ -224,47 +220,11 @@ class Record:
     return self.setup_s + sum(self.chunk_s)
 
 
-def single_sort_permutation(key: jax.Array, n: int) -> jax.Array:
-  """A uniformly random permutation of range(n) from ONE single-operand sort.
-
-  The low bits of random uint32 words are replaced by the index and the words sorted;
-  equal high bits (about one pair per 2048 items) keep index order, a negligible bias.
-  ``jax.random.permutation`` instead runs two key-value sorts, which XLA:CPU does about
-  4x slower than this (see --what-if-fast-shuffle).
-  """
-  shift = max(1, (n - 1).bit_length())
-  words = jax.random.bits(key, (n,), jnp.uint32) >> shift << shift
-  return (jax.lax.sort(words | jnp.arange(n, dtype=jnp.uint32)) & ((1 << shift) - 1)).astype(jnp.int32)
-
-
-class _RandomWithFastPermutation:
-  """jax.random, except permutation (used only while tracing the what-if trainer)."""
-
-  def __getattr__(self, name):
-    return getattr(jax.random, name)
-
-  @staticmethod
-  def permutation(key, x, axis=0, independent=False):
-    del axis, independent
-    return single_sort_permutation(key, int(x))
-
-
-class _JaxWithFastPermutation:
-  """The jax module as nnrl.ppo sees it in the what-if run."""
-
-  random = _RandomWithFastPermutation()
-
-  def __getattr__(self, name):
-    return getattr(jax, name)
-
-
 class NnrlRun:
   """One nnrl method: set-up and compile, then one chunk per ``chunk()`` call."""
 
-  def __init__(self, method: str, config: PPOConfig, lr: float, seed: int, clock: CompileClock,
-               fast_shuffle: bool = False):
-    name = f"nnrl {method}" + (" (what-if: single-sort shuffle)" if fast_shuffle else "")
-    self.record = Record(name, config.batch_size * config.updates_per_chunk)
+  def __init__(self, method: str, config: PPOConfig, lr: float, seed: int, clock: CompileClock):
+    self.record = Record(f"nnrl {method}", config.batch_size * config.updates_per_chunk)
     self.config = config
     jax.clear_caches()
     clock.active = self.record.name
@@ -274,12 +234,7 @@ class NnrlRun:
     keys = jax.random.PRNGKey(seed)[None]
     hparams = jax.tree.map(lambda x: x[None], HParams.create(lr, lr))
     self.state = jax.block_until_ready(jax.jit(jax.vmap(self.trainer.init))(keys, hparams))
-    if fast_shuffle:  # nnrl.ppo's only jax.random.permutation is the per-epoch shuffle
-      nnrl_ppo.jax = _JaxWithFastPermutation()
-    try:
-      self._chunk = jax.jit(jax.vmap(self.trainer.run_chunk), donate_argnums=0).lower(self.state).compile()
-    finally:
-      nnrl_ppo.jax = jax
+    self._chunk = jax.jit(jax.vmap(self.trainer.run_chunk), donate_argnums=0).lower(self.state).compile()
     self.record.setup_s = time.perf_counter() - start
     clock.active = None
     self.applied: list[np.ndarray] = []
@@ -352,8 +307,6 @@ def run(args) -> tuple[list[Record], dict[str, float], dict[str, Any]]:
       episodes=max(1, total_steps // 8), episode_length=195, updates_per_chunk=updates)
   clock = CompileClock()
   nnrl_runs = [NnrlRun(m, config, args.lr, args.seed, clock) for m in NNRL_METHODS]
-  if args.what_if_fast_shuffle:
-    nnrl_runs += [NnrlRun(m, config, args.lr, args.seed, clock, fast_shuffle=True) for m in NNRL_METHODS]
   nnrl_runs.append(EnvOnlyRun(args.num_envs, updates * args.rollout, clock))
   for nnrl_run in nnrl_runs:
     print(f"{nnrl_run.record.name}: set-up + compile {nnrl_run.record.setup_s:.1f} s", flush=True)
@@ -426,10 +379,6 @@ def main():
   parser.add_argument("--brax-reset", choices=("first", "random"), default="first",
                       help="Brax's own wrap (reset to each env's first state) or nnrl's "
                            "wrap_for_training (fresh random start per episode)")
-  parser.add_argument("--what-if-fast-shuffle", action="store_true",
-                      help="also run both nnrl methods with the per-epoch jax.random.permutation "
-                           "replaced by a single-sort permutation (a proposed nnrl fix, patched in "
-                           "here only while tracing; nnrl/ is unchanged)")
   parser.add_argument("--no-append", action="store_true", help="print only; leave RESULTS.md alone")
   args = parser.parse_args()
 
@@ -437,8 +386,7 @@ def main():
   records, compile_s, layout = run(args)
   brax_record = records[0]
   command = "python bench/vs_brax.py" + (" --quick" if args.quick else "") + (
-      " --brax-reset random" if args.brax_reset == "random" else "") + (
-      " --what-if-fast-shuffle" if args.what_if_fast_shuffle else "")
+      " --brax-reset random" if args.brax_reset == "random" else "")
   lines = [
       f"### nnrl vs Brax PPO ({'quick' if args.quick else 'full'}): {machine()}", "",
       f"Command: `{command}`. Load average (1 min) before / after: {load_before} / {load_average()}.", "",

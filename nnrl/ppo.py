@@ -220,6 +220,20 @@ def _set_learning_rate(opt_state, lr: jax.Array):
   return (opt_state[0], inner._replace(hyperparams=hyperparams), *opt_state[2:])
 
 
+def shuffle_indices(key: jax.Array, n: int) -> jax.Array:
+  """A random permutation of ``range(n)`` [n] int32, from one single-operand sort.
+
+  Deliberately not ``jax.random.permutation``: XLA on CPU runs that as two
+  key-value sorts, which cost more than a whole epoch of minibatch steps here
+  (bench/vs_brax.py measured 0.93 ms of a 12.7 ms update). The index goes in
+  the low bits of random uint32 words and the words are sorted; words whose high
+  bits tie (about one pair per 2048 items) keep index order, a negligible bias.
+  """
+  shift = max(1, (n - 1).bit_length())
+  words = jax.random.bits(key, (n,), jnp.uint32) >> shift << shift
+  return (jax.lax.sort(words | jnp.arange(n, dtype=jnp.uint32)) & ((1 << shift) - 1)).astype(jnp.int32)
+
+
 def gae(values: jax.Array, next_values: jax.Array, rewards: jax.Array, terminated: jax.Array,
         episode_end: jax.Array, gamma: float, lam: float) -> tuple[jax.Array, jax.Array]:
   """Generalised advantage estimation over a rollout ([T, B] arrays).
@@ -367,7 +381,7 @@ class Trainer:
       return carry, (actor_loss, critic_loss, entropy, kl)
 
     def epoch(carry, key):
-      order = jax.random.permutation(key, cfg.batch_size)
+      order = shuffle_indices(key, cfg.batch_size)
       shuffled = jax.tree.map(
           lambda x: x[order].reshape((cfg.num_minibatches, cfg.minibatch_size) + x.shape[1:]), data)
       return jax.lax.scan(minibatch_step, carry, shuffled)

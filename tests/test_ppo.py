@@ -135,3 +135,15 @@ def test_whole_run_program_equals_the_chunked_run(env):
   for a, b in zip(jax.tree.leaves((whole.actor_params, whole.critic_params, whole.episode_log)),
                   jax.tree.leaves((chunked.actor_params, chunked.critic_params, chunked.episode_log))):
     np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("n", [1, 2, 8, 100, 2048])
+def test_shuffle_indices_is_a_permutation(n):
+  from nnrl.ppo import shuffle_indices
+
+  orders = jax.vmap(lambda k: shuffle_indices(k, n))(jax.random.split(jax.random.PRNGKey(0), 64))
+  for order in np.asarray(orders):
+    np.testing.assert_array_equal(np.sort(order), np.arange(n))
+  if n >= 8:  # different keys give different orders, and every position moves sometimes
+    assert len({tuple(o) for o in np.asarray(orders)}) == 64
+    assert (np.asarray(orders) != np.arange(n)).any(axis=0).all()

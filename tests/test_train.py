@@ -150,7 +150,8 @@ def test_nonfinite_run_is_reported_and_others_complete(tmp_path, capsys):
   results = json.load(open(os.path.join(out, "results", "asga.json")))
   assert results["failed_seeds"] == [1] and results["nonfinite_update"] == [-1, 0]
   assert results["episodes"][0] == 60
-  assert os.path.getsize(os.path.join(out, "table.md")) > 0
+  table = open(os.path.join(out, "table.md")).read()  # one row per sweep point
+  assert "| asga (actor lr 0.1) |" in table and "| asga (actor lr inf) |" in table
 
 
 @pytest.mark.parametrize("extra, message", [
