@@ -83,8 +83,10 @@ TUNED = Preset(
         # With a fixed rate the stochastic policy keeps swinging (KL ~0.02 per
         # update); decaying both rates to 0 lets every seed settle.
         anneal_lr=True,
-        # Balanced by about 3000 episodes; 7000 leaves the annealing time to settle.
-        episodes=7_000,
+        # The paper's 10^4 episodes. Balanced by about 3000; with 7000 the
+        # annealing ended too soon for every seed's last 100 stochastic
+        # episodes to average 180 (one of 5 seeds reached 176).
+        episodes=10_000,
         episode_length=195,
         updates_per_chunk=10,
     ),

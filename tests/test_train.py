@@ -247,3 +247,20 @@ def test_two_devices_agree_with_one_device(reference_run, tmp_path):
     np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
   ra, rb = (json.load(open(os.path.join(d, "results", "asga.json"))) for d in (reference_run, out))
   np.testing.assert_allclose(ra["training"], rb["training"], rtol=0.1)
+
+
+@pytest.mark.slow
+def test_default_command_end_to_end(tmp_path):
+  # The main job as a user runs it (3 methods x 5 seeds, paper preset, explain),
+  # shortened to 1000 episodes. `pytest -m slow` runs it.
+  out = str(tmp_path / "paper")
+  assert main(["--episodes", "1000", "--out", out, "--no-progress"]) == 0
+  for method in ("asga", "csga-kaiming", "csga-xavier"):
+    results = json.load(open(os.path.join(out, "results", f"{method}.json")))
+    assert results["episodes"] == [1000] * 5 and results["min_actor_param"] >= 0
+  for name in ("table.md", "training.png", "explain/part_based.png", "explain/input_optimisation.png",
+               "explain/explain.json", "explain/explain.md"):
+    assert os.path.getsize(os.path.join(out, name)) > 0, name
+  explained = json.load(open(os.path.join(out, "explain", "explain.json")))
+  for method in ("asga", "csga-kaiming", "csga-xavier"):
+    assert explained["methods"][method]["mean"]["cancellation_ratio"] == 0.0
