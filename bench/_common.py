@@ -58,3 +58,10 @@ def append_results(text: str) -> None:
     RESULTS.write_text(RESULTS_HEADER)
   with RESULTS.open("a") as results:
     results.write("\n" + text.rstrip("\n") + "\n")
+
+
+def publish(text: str, append: bool = True) -> None:
+  """Prints a results section and, unless ``append`` is False, appends it to RESULTS.md."""
+  print(text)
+  if append:
+    append_results(text)

@@ -35,13 +35,16 @@ import subprocess
 import sys
 import time
 
-from _common import append_results, load_average, machine, peak_rss_mib  # bench/ is on sys.path
+from _common import publish, load_average, machine, peak_rss_mib  # bench/ is on sys.path
 
 
 def worker(args) -> None:
   """Runs one seed count and prints a JSON line of its measurements."""
   # Imported here so that the parent process stays light (its RSS is not measured).
   import jax  # pylint: disable=g-import-not-at-top
+  # As nnrl.train does: one CPU device per core (or --cpu-devices), the seeds sharded over them.
+  jax.config.update("jax_num_cpu_devices", args.cpu_devices or len(os.sched_getaffinity(0)))
+  from nnrl.runner import pad_runs, run_layout  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
   from nnrl.envs import WheeledCartPole, wrap_for_training  # pylint: disable=g-import-not-at-top
   from nnrl.methods import METHODS  # pylint: disable=g-import-not-at-top
@@ -57,8 +60,15 @@ def worker(args) -> None:
   trainer = make_train(config, wrap_for_training(env, config.episode_length), METHODS[args.method])
   keys = jax.numpy.stack([jax.random.PRNGKey(seed) for seed in range(seeds)])
   hparams = jax.tree.map(lambda x: jax.numpy.broadcast_to(x, (seeds,)), preset.hparams())
-  state = jax.block_until_ready(jax.jit(jax.vmap(trainer.init))(keys, hparams))
-  chunk = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0).lower(state).compile()
+  state = jax.jit(jax.vmap(trainer.init))(keys, hparams)
+  padded, sharding = run_layout(seeds)
+  state = pad_runs(state, padded)
+  shard = {}
+  if sharding is not None:
+    state = jax.device_put(state, sharding)
+    shard = {"in_shardings": sharding, "out_shardings": sharding}
+  state = jax.block_until_ready(state)
+  chunk = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0, **shard).lower(state).compile()
   compile_s = time.perf_counter() - start
   rss_compiled = peak_rss_mib()
 
@@ -72,7 +82,8 @@ def worker(args) -> None:
     chunk_s.append(time.perf_counter() - tick)
   applied = np.asarray(metrics.applied)
   print(json.dumps({
-      "seeds": seeds, "compile_s": compile_s, "warmup_s": warmup_s, "chunk_s": chunk_s,
+      "seeds": seeds, "devices": 1 if sharding is None else len(sharding.mesh.devices), "padded": padded,
+      "compile_s": compile_s, "warmup_s": warmup_s, "chunk_s": chunk_s,
       "env_steps": seeds * args.chunks * config.updates_per_chunk * config.batch_size,
       "rss_start_mib": rss_start, "rss_compiled_mib": rss_compiled, "rss_peak_mib": peak_rss_mib(),
       "last_chunk_applied_fraction": float(applied.mean()),
@@ -82,7 +93,7 @@ def worker(args) -> None:
 def run_count(args, seeds: int) -> dict:
   command = [sys.executable, os.path.abspath(__file__), "--worker", str(seeds), "--chunks", str(args.chunks),
              "--updates-per-chunk", str(args.updates_per_chunk), "--method", args.method,
-             "--preset", args.preset]
+             "--preset", args.preset, "--cpu-devices", str(args.cpu_devices)]
   done = subprocess.run(command, capture_output=True, text=True, check=False)
   if done.returncode:
     raise RuntimeError(f"{seeds} seeds failed:\n{done.stderr[-3000:]}")
@@ -105,6 +116,8 @@ def main():
                       help="passes over the seed counts (alternating order); each count keeps its fastest")
   parser.add_argument("--method", default="asga", help="nnrl method (see nnrl.methods.METHODS)")
   parser.add_argument("--preset", default="paper", help="preset whose PPOConfig and learning rates are used")
+  parser.add_argument("--cpu-devices", type=int, default=0,
+                      help="JAX CPU devices the seeds are sharded over, as nnrl.train (0: one per core)")
   parser.add_argument("--no-append", action="store_true", help="print only; leave RESULTS.md alone")
   parser.add_argument("--worker", type=int, default=0, help=argparse.SUPPRESS)
   args = parser.parse_args()
@@ -128,7 +141,8 @@ def main():
   base_seeds = min(best)
   base_wall = sum(best[base_seeds]["chunk_s"])
   command = "python bench/seed_scaling.py" + (" --quick" if args.quick else "") + (
-      f" --rounds {args.rounds}" if args.rounds != 1 else "")
+      f" --rounds {args.rounds}" if args.rounds != 1 else "") + (
+      f" --cpu-devices {args.cpu_devices}" if args.cpu_devices else "")
   lines = [
       f"### Seed scaling ({'quick' if args.quick else 'full'}): {machine()}", "",
       f"Command: `{command}`. Load average (1 min) before / after: {load_before} / {load_average()}.", "",
@@ -137,23 +151,20 @@ def main():
       f"{config.actor_optimizer}/{config.critic_optimizer}), {args.updates_per_chunk} updates per chunk; "
       f"wall = {args.chunks} timed chunk(s) after a warm-up chunk; one subprocess per seed count"
       + (f", fastest of {args.rounds} rounds" if args.rounds > 1 else "") + ".", "",
-      "| seeds | compile s | wall s | env steps/s | per seed s | wall vs 1 seed | per-seed cost vs 1 seed "
+      "| seeds | devices (padded runs) | compile s | wall s | env steps/s | per seed s | wall vs 1 seed | per-seed cost vs 1 seed "
       "| peak RSS MiB | RSS after compile MiB | RSS after imports MiB |",
-      "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+      "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
   for seeds in sorted(best):
     r = best[seeds]
     wall = sum(r["chunk_s"])
     ratio = wall / base_wall
-    lines.append(f"| {seeds} | {r['compile_s']:.1f} | {wall:.2f} | {r['env_steps'] / wall:,.0f} | "
+    lines.append(f"| {seeds} | {r['devices']} ({r['padded']}) | {r['compile_s']:.1f} | {wall:.2f} | {r['env_steps'] / wall:,.0f} | "
                  f"{wall / seeds:.3f} | {ratio:.2f} | {ratio / (seeds / base_seeds):.2f} | "
                  f"{r['rss_peak_mib']:,.0f} | {r['rss_compiled_mib']:,.0f} | {r['rss_start_mib']:,.0f} |")
   if base_seeds == 1 and max(best) >= 20:
     verdict = "met" if sum(best[max(best)]["chunk_s"]) / base_wall <= 8 else "NOT met"
     lines += ["", f"Target ({max(best)} seeds cost at most 8x the wall time of 1 seed): {verdict}."]
-  table = "\n".join(lines)
-  print(table)
-  if not args.no_append:
-    append_results(table)
+  publish("\n".join(lines), append=not args.no_append)
 
 
 if __name__ == "__main__":

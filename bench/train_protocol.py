@@ -9,7 +9,8 @@
    and >= 190 evaluation, every actor parameter >= 0.
 3. Training throughput (env steps/s while training, from each run's results) against the
    env alone at the same batch (the same number of seeds x envs, ``wrap_for_training``,
-   random actions, jitted ``lax.scan``), measured in this same process right after.
+   random actions, jitted ``lax.scan``, sharded over the same CPU devices as the trainer),
+   measured in this same process right after.
 
 Prints a markdown table and appends it, with the machine description, to bench/RESULTS.md.
 
@@ -29,13 +30,18 @@ import tempfile
 import time
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 
-from _common import append_results, load_average, machine  # bench/ is on sys.path
+# As nnrl.train does by default: one CPU device per core, the runs sharded over them.
+jax.config.update("jax_num_cpu_devices", len(os.sched_getaffinity(0)))
 
-from nnrl.envs import WheeledCartPole, wrap_for_training
-from nnrl.presets import PRESETS
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from _common import load_average, machine, publish  # noqa: E402  (bench/ is on sys.path)
+
+from nnrl.envs import WheeledCartPole, wrap_for_training  # noqa: E402
+from nnrl.presets import PRESETS  # noqa: E402
+from nnrl.runner import pad_runs, run_layout  # noqa: E402
 
 ALL_METHODS = ("asga", "csga-kaiming", "csga-xavier", "unconstrained")
 
@@ -68,12 +74,16 @@ def env_only_steps_per_second(num_runs: int, num_envs: int, steps: int = 256) ->
     _, checksum = jax.lax.scan(step, state, jax.random.split(key, steps))
     return checksum.sum()
 
-  keys = jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)])
+  # The same layout as the trainer's: runs padded to the devices and sharded.
+  padded, sharding = run_layout(num_runs)
+  keys = pad_runs(jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)]), padded)
+  if sharding is not None:
+    keys = jax.device_put(keys, sharding)
   compiled = jax.jit(jax.vmap(rollout)).lower(keys).compile()
   compiled(keys).block_until_ready()
   start = time.perf_counter()
   compiled(keys + 1).block_until_ready()
-  return num_runs * num_envs * steps / (time.perf_counter() - start)
+  return num_runs * num_envs * steps / (time.perf_counter() - start)  # real runs only, as the trainer
 
 
 def main() -> None:
@@ -117,9 +127,7 @@ def main() -> None:
     alone = env_only_steps_per_second(args.seeds, num_envs)
     training = np.mean([r["steps_per_s"] for r in results.values()])
     lines.append(f"| {preset} | {args.seeds} x {num_envs} | {training:,.0f} | {alone:,.0f} | {training / alone:.2f} |")
-  text = "\n".join(lines) + "\n"
-  print(text)
-  append_results(text)
+  publish("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

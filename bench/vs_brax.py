@@ -82,7 +82,7 @@ from nnrl.methods import METHODS
 from nnrl.networks import relu2
 from nnrl.ppo import HParams, PPOConfig, make_train
 
-from _common import append_results, load_average, machine  # bench/ is on sys.path
+from _common import publish, load_average, machine  # bench/ is on sys.path
 
 if "device_put_replicated" not in vars(jax):
   # brax 0.14.2's ppo.train still calls jax.device_put_replicated, which jax 0.10 removed.
@@ -410,10 +410,7 @@ def main():
                "to end of the first chunk minus one steady chunk. XLA compile: jax.monitoring lowering + "
                "backend-compile durations. Eval: mean of "
                f"{args.eval_episodes} greedy episodes from the same random starts.")
-  table = "\n".join(lines)
-  print(table)
-  if not args.no_append:
-    append_results(table)
+  publish("\n".join(lines), append=not args.no_append)
 
 
 if __name__ == "__main__":

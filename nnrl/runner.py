@@ -32,19 +32,33 @@ EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: the shell's 128 + signa
 RECENT = 100  # episodes in the progress bar's recent mean
 
 
-def run_sharding(num_runs: int) -> NamedSharding | None:
-  """Shards the run axis (seeds x sweep points) over every visible device.
+def run_layout(num_runs: int) -> tuple[int, NamedSharding | None]:
+  """How the run axis (seeds x sweep points) spreads over the visible devices.
 
-  Returns None on one device, or when the runs do not split evenly (then a
-  note says so and everything stays on the first device).
+  Every device gets the same number of runs: the axis is padded up to a
+  multiple of the devices used (with copies of the last run, whose results are
+  dropped), so that 5 seeds still use both cores of a 2-core CPU.
+
+  Returns:
+    (padded number of runs, the sharding of the run axis or None on one device).
   """
-  devices = jax.devices()
+  devices = jax.devices()[:num_runs]
   if len(devices) == 1:
-    return None
-  if num_runs % len(devices):
-    print(f"note: {num_runs} runs do not split over {len(devices)} devices; using one device", file=sys.stderr)
-    return None
-  return NamedSharding(Mesh(np.array(devices), ("runs",)), PartitionSpec("runs"))
+    return num_runs, None
+  padded = -(-num_runs // len(devices)) * len(devices)
+  return padded, NamedSharding(Mesh(np.array(devices), ("runs",)), PartitionSpec("runs"))
+
+
+def pad_runs(tree, size: int):
+  """Pads the leading (run) axis of every leaf to ``size`` with copies of the last run."""
+  def pad(x):
+    missing = size - x.shape[0]
+    return x if missing == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], missing, axis=0)])
+  return jax.tree.map(pad, tree)
+
+
+def _unpad(tree, size: int):
+  return jax.tree.map(lambda x: x[:size], tree)
 
 
 class Runner:
@@ -66,7 +80,7 @@ class Runner:
         actor_lr=jnp.asarray([lr for lr, _ in plan.run_labels()], jnp.float32),
         critic_lr=jnp.full((plan.num_runs,), plan.critic_lr, jnp.float32),
         exponential_rate=jnp.full((plan.num_runs,), plan.exponential_rate, jnp.float32))
-    self.sharding = run_sharding(plan.num_runs)
+    self.padded_runs, self.sharding = run_layout(plan.num_runs)
     # On several hosts every process runs the same program; only the first writes files.
     self.primary = jax.process_index() == 0
     # One evaluation program for every method (their actors share a structure).
@@ -87,10 +101,17 @@ class Runner:
     return Checkpointer(os.path.join(self.plan.out, "checkpoints", method))
 
   def _abstract_state(self, trainer):
+    """The structure of a checkpoint: the state of the real (unpadded) runs."""
     return jax.eval_shape(jax.vmap(trainer.init), self.keys, self.hparams)
 
   def _place(self, state):
+    """Pads the run axis for the devices and puts it on them."""
+    state = pad_runs(state, self.padded_runs)
     return state if self.sharding is None else jax.device_put(state, self.sharding)
+
+  def _host_runs(self, tree):
+    """Numpy copies of the real runs of a padded, sharded tree."""
+    return _unpad(_host(tree), self.plan.num_runs)
 
   def _label(self, index: int) -> str:
     lr, seed = self.plan.run_labels()[index]
@@ -107,7 +128,9 @@ class Runner:
                          dict(config_to_json(plan.config), plan=self._plan_summary()))
     os.makedirs(os.path.join(plan.out, "results"), exist_ok=True)
     if self.sharding is not None:
-      print(f"sharding {plan.num_runs} runs over {len(jax.devices())} devices", file=sys.stderr)
+      padding = self.padded_runs - plan.num_runs
+      print(f"sharding {plan.num_runs} runs over {len(self.sharding.mesh.devices)} devices"
+            + (f" (+{padding} padding run{'s' * (padding > 1)})" if padding else ""), file=sys.stderr)
     results = {}
     for method in plan.config.methods:
       path = _results_path(plan.out, method)
@@ -157,18 +180,18 @@ class Runner:
     bar = _progress(method, plan.num_runs * ppo.episodes, plan.config.progress)
     reported_bad: set[int] = set()
     run_s, steps_done = 0.0, 0
-    view = _host(_HostView.of(state))
+    view = self._host_runs(_HostView.of(state))
     while not view.finished(ppo.episodes) and chunks_done < ppo.max_chunks:
       if stop.signal is not None:
         if saved != chunks_done:
-          checkpointer.save(chunks_done, _host(state))
+          checkpointer.save(chunks_done, self._host_runs(state))
         bar.close()
         print(f"interrupted: checkpoint {chunks_done} of {method} saved. Resume with:\n"
               f"  python -m nnrl.train --resume {plan.out}", file=sys.stderr)
         return EXIT_INTERRUPTED.get(stop.signal, 1)
       tick = time.perf_counter()
       state, metrics = chunk(state)
-      view, metrics = _host((_HostView.of(state), metrics))  # waits for the chunk
+      view, metrics = self._host_runs((_HostView.of(state), metrics))  # waits for the chunk
       run_s += time.perf_counter() - tick
       chunks_done += 1
       steps_done += plan.num_runs * ppo.batch_size * ppo.updates_per_chunk
@@ -177,11 +200,11 @@ class Runner:
       bar.n = int(np.minimum(view.episodes, ppo.episodes).sum())
       bar.set_postfix(ret=f"{view.recent_return(ppo.episodes):.1f}", steps_s=f"{steps_done / run_s:,.0f}")
       if chunks_done % plan.config.checkpoint_every == 0:
-        checkpointer.save(chunks_done, _host(state))
+        checkpointer.save(chunks_done, self._host_runs(state))
         saved = chunks_done
     bar.close()
     if saved != chunks_done:
-      checkpointer.save(chunks_done, _host(state))
+      checkpointer.save(chunks_done, self._host_runs(state))
     return self._finish_method(method, state, writers, compile_s, run_s, steps_done)
 
   def _report_nonfinite(self, method, nonfinite_update: np.ndarray, already: set[int]) -> set[int]:
@@ -194,9 +217,9 @@ class Runner:
   def _finish_method(self, method, state, writers, compile_s, run_s, steps_done) -> dict:
     plan = self.plan
     n = plan.ppo.episodes
-    eval_keys = jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(self.keys)
-    eval_returns = _host(self._evaluate(state.actor_params, eval_keys))
-    state = _host(state)
+    eval_keys = pad_runs(jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(self.keys), self.padded_runs)
+    eval_returns = self._host_runs(self._evaluate(state.actor_params, eval_keys))
+    state = self._host_runs(state)
     logs = state.episode_log  # [R, n, 4]
     counts = np.minimum(state.episodes, n)
     min_param = np.stack([x.reshape(x.shape[0], -1).min(axis=1) for x in jax.tree.leaves(state.actor_params)]).min(0)

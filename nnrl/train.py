@@ -77,6 +77,10 @@ class TrainConfig:
   """Also vmap over a grid of actor learning rates (--sweep-actor-lrs), one compile per method."""
   sweep_actor_lrs: tuple[float, ...] = (0.03, 0.1, 0.3)
   """The actor learning rates of --sweep."""
+  cpu_devices: int = 0
+  """JAX CPU devices to shard the runs over (0: one per CPU core). Each runs its share of the
+  seeds on its own thread; results then agree with a 1-device run to float rounding. Only the
+  CPU backend is affected."""
   explain: bool = True
   """Run nnrl.explain on the trained actors at the end."""
   progress: bool = True
@@ -129,6 +133,8 @@ def make_plan(config: TrainConfig) -> Plan:
   for name in ("seeds", "episodes", "checkpoint_every", "eval_episodes", "num_envs", "rollout_length",
                "minibatch_size", "update_epochs", "updates_per_chunk", "actor_lr", "critic_lr", "exponential_rate"):
     _positive(name, getattr(config, name))
+  if config.cpu_devices < 0:
+    raise UsageError(f"--cpu-devices must be >= 0 (0: one per core), got {config.cpu_devices}")
   if config.reset_noise < 0:
     raise UsageError(f"--reset-noise must be >= 0, got {config.reset_noise}")
   if config.sweep:
@@ -230,10 +236,24 @@ def _results_path(run_dir: str, method: str) -> str:
   return os.path.join(run_dir, "results", f"{method}.json")
 
 
+def _use_cpu_devices(count: int) -> None:
+  """Asks JAX for ``count`` CPU devices (0: one per core) before its backend starts.
+
+  XLA runs a small op on one thread, so one CPU device leaves the other cores
+  idle; several devices each run their share of the vmapped runs in parallel.
+  """
+  import jax
+  try:
+    jax.config.update("jax_num_cpu_devices", count or len(os.sched_getaffinity(0)))
+  except RuntimeError:
+    pass  # the backend is already running (main called again in one process): keep its devices
+
+
 def main(argv: list[str] | None = None) -> int:
   config = tyro.cli(TrainConfig, args=argv, description=__doc__.split("\n\n")[0])
   try:
     plan, resuming = prepare(config)
+    _use_cpu_devices(plan.config.cpu_devices)
     from nnrl.runner import Runner  # jax and the physics load only for valid input
     runner = Runner(plan, resuming)  # builds the env, checks checkpoints: may raise UsageError
   except UsageError as error:

@@ -19,7 +19,7 @@ from nnrl.train import TrainConfig, main, prepare
 # A run small enough for the test suite: 1 method, 2 seeds, a few seconds of training.
 TINY = ["--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8", "--rollout-length", "16",
         "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2", "--eval-episodes", "8",
-        "--no-progress", "--no-explain"]
+        "--no-progress", "--no-explain", "--cpu-devices", "1"]
 
 
 def _tree(path):
@@ -233,20 +233,23 @@ def test_exit_code_from_the_command_line(tmp_path):
 
 
 def test_two_devices_agree_with_one_device(reference_run, tmp_path):
-  # The run axis is sharded over two (virtual CPU) devices. XLA's CPU kernels
-  # add up in an order that depends on the per-device batch shape, so the
-  # numbers agree to rounding, not bit for bit (measured: 7e-8 on the params).
+  # Three runs on two (CPU) devices: the run axis is padded to four and sharded.
+  # XLA's CPU kernels add up in an order that depends on the per-device batch
+  # shape, so the numbers agree to rounding, not bit for bit.
   out = str(tmp_path / "sharded")
-  env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
-  result = subprocess.run([sys.executable, "-m", "nnrl.train", *TINY, "--out", out], env=env,
+  argv = TINY[:-1] + ["2"]  # --cpu-devices 2
+  result = subprocess.run([sys.executable, "-m", "nnrl.train", *argv, "--seeds", "3", "--out", out],
                           capture_output=True, text=True, timeout=600)
   assert result.returncode == 0, result.stderr
-  assert "sharding 2 runs over 2 devices" in result.stderr
+  assert "sharding 3 runs over 2 devices (+1 padding run)" in result.stderr
+  results = json.load(open(os.path.join(out, "results", "asga.json")))
+  assert results["episodes"] == [60, 60, 60] and len(results["evaluation"]) == 3
   one, two = artifacts.load_params(reference_run, "asga"), artifacts.load_params(out, "asga")
   for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
-    np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4)
-  ra, rb = (json.load(open(os.path.join(d, "results", "asga.json"))) for d in (reference_run, out))
-  np.testing.assert_allclose(ra["training"], rb["training"], rtol=0.1)
+    assert b.shape[0] == 3
+    np.testing.assert_allclose(np.asarray(a), np.asarray(b)[:2], atol=1e-4)
+  reference = json.load(open(os.path.join(reference_run, "results", "asga.json")))
+  np.testing.assert_allclose(reference["training"], results["training"][:2], rtol=0.1)
 
 
 @pytest.mark.slow
