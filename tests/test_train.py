@@ -44,13 +44,16 @@ def _same_results(dir_a, dir_b, method="asga"):
 def reference_run(tmp_path_factory):
   """One uninterrupted tiny run, the yardstick of the interruption tests."""
   out = str(tmp_path_factory.mktemp("reference") / "run")
-  assert main(TINY + ["--out", out]) == 0
+  # With the explain step, so that every output of the command is checked.
+  assert main([a for a in TINY if a != "--no-explain"] + ["--out", out]) == 0
   return out
 
 
 def test_writes_every_output(reference_run):
   out = reference_run
-  for name in ("config.json", "table.md", "table.csv", "training.png", "metrics/asga.csv", "results/asga.json"):
+  for name in ("config.json", "table.md", "table.csv", "training.png", "metrics/asga.csv", "results/asga.json",
+               "explain/part_based.png", "explain/input_optimisation.png", "explain/explain.json",
+               "explain/explain.md"):
     assert os.path.getsize(os.path.join(out, name)) > 0, name
   assert os.listdir(os.path.join(out, "tensorboard", "asga", "run_0"))
   config = artifacts.load_config(out)
