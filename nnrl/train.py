@@ -226,9 +226,9 @@ def prepare(argv_config: TrainConfig) -> tuple[Plan, bool]:
   if os.path.isfile(config_file) and not argv_config.overwrite:
     raise UsageError(f"--out {plan.out!r} already holds a run: pass --resume {plan.out} to continue it, "
                      "--overwrite to replace it, or another --out")
-  if os.path.isdir(plan.out) and os.listdir(plan.out) and not os.path.isfile(config_file) and not argv_config.overwrite:
-    raise UsageError(f"--out {plan.out!r} is a non-empty folder that is not an nnrl run: choose another --out "
-                     "or pass --overwrite")
+  if os.path.isdir(plan.out) and os.listdir(plan.out) and not os.path.isfile(config_file):
+    # Never --overwrite this: it would delete files that nnrl did not write.
+    raise UsageError(f"--out {plan.out!r} is a non-empty folder that is not an nnrl run: choose another --out")
   return plan, False
 
 

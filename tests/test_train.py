@@ -196,6 +196,25 @@ def test_refuses_a_folder_holding_another_run(reference_run, tmp_path, capsys):
   assert _tree(out) == before
 
 
+def test_overwrite_replaces_a_run(reference_run, tmp_path):
+  out = str(tmp_path / "old")
+  shutil.copytree(reference_run, out)
+  stale = os.path.join(out, "results", "stale.json")
+  open(stale, "w").write("{}")
+  assert main(TINY + ["--out", out, "--overwrite"]) == 0
+  assert not os.path.exists(stale)  # the old run's files are gone
+  _same_results(reference_run, out)
+
+
+def test_never_overwrites_a_folder_that_is_not_a_run(tmp_path, capsys):
+  out = tmp_path / "mine"
+  out.mkdir()
+  (out / "notes.txt").write_text("precious")
+  assert main(TINY + ["--out", str(out), "--overwrite"]) == 2
+  assert "not an nnrl run" in capsys.readouterr().err
+  assert (out / "notes.txt").read_text() == "precious"
+
+
 def test_resume_needs_a_checkpoint(tmp_path, capsys):
   missing = str(tmp_path / "missing")
   assert main(["--resume", missing]) == 2
