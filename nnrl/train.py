@@ -11,7 +11,9 @@ compiled once; the Python loop here only runs it chunk by chunk, reporting
 progress, writing checkpoints and catching Ctrl-C between chunks.
 """
 
+import contextlib
 import dataclasses
+import io
 import json
 import os
 import signal
@@ -249,9 +251,30 @@ def _use_cpu_devices(count: int) -> None:
     pass  # the backend is already running (main called again in one process): keep its devices
 
 
-def main(argv: list[str] | None = None) -> int:
-  config = tyro.cli(TrainConfig, args=argv, description=__doc__.split("\n\n")[0])
+def parse_args(argv: list[str] | None = None) -> TrainConfig:
+  """The command line as a TrainConfig; a malformed one raises UsageError (one line).
+
+  tyro reports a bad flag in a multi-line box on stderr; the box is caught and
+  its error line kept, so every input error reads the same way.
+  """
+  box = io.StringIO()
   try:
+    with contextlib.redirect_stderr(box):
+      return tyro.cli(TrainConfig, args=argv, prog="python -m nnrl.train", description=__doc__.split("\n\n")[0])
+  except SystemExit as exit_:
+    if exit_.code in (0, None):  # --help
+      raise
+    # The box: a title line, then the message, then a rule and the help text.
+    # (drawn in Unicode on a terminal, in ASCII when stderr is captured).
+    lines = [line.strip(" │|╭╮╰╯─-+") for line in box.getvalue().splitlines()]
+    content = [line for line in lines if line and not line.startswith("For full helptext")]
+    message = content[1] if len(content) > 1 else (content or ["malformed command line"])[0]
+    raise UsageError(f"{message} (see python -m nnrl.train --help)") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+  try:
+    config = parse_args(argv)
     plan, resuming = prepare(config)
     _use_cpu_devices(plan.config.cpu_devices)
     from nnrl.runner import Runner  # jax and the physics load only for valid input

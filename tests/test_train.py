@@ -177,6 +177,18 @@ def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, m
   assert not os.path.exists(out)
 
 
+@pytest.mark.parametrize("extra, message", [
+    (["--seeds", "x"], "Error parsing --seeds"),
+    (["--bogus", "3"], "Unrecognized options: --bogus"),
+])
+def test_malformed_command_line_is_one_line_exit_2(tmp_path, capsys, extra, message):
+  out = str(tmp_path / "out")
+  assert main(TINY + ["--out", out] + extra) == 2
+  err = capsys.readouterr().err.strip()
+  assert message in err and len(err.splitlines()) == 1, err
+  assert not os.path.exists(out)
+
+
 def test_malformed_mjcf(tmp_path, capsys):
   bad = tmp_path / "bad.xml"
   bad.write_text("<mujoco><worldbody><body></mujoco>")
