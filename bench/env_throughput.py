@@ -26,7 +26,7 @@ import time
 import jax
 import jax.numpy as jnp
 import mujoco
-from mujoco import mjx, rollout
+from mujoco import rollout
 import numpy as np
 
 from nnrl.envs import WheeledCartPole, wrap_for_training

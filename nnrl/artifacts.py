@@ -23,6 +23,19 @@ import orbax.checkpoint as ocp
 CONFIG_FILE = "config.json"
 
 
+def results_path(run_dir: str, method: str) -> str:
+  """``results/<method>.json``: written last, so its presence marks a finished method."""
+  return os.path.join(run_dir, "results", f"{method}.json")
+
+
+def write_json_atomic(path: str, data: Any) -> None:
+  """Writes JSON through a temporary file and a rename: never a half-written file."""
+  tmp = path + ".tmp"
+  with open(tmp, "w") as f:
+    json.dump(data, f, indent=2)
+  os.replace(tmp, path)
+
+
 def params_dir(run_dir: str, method: str) -> str:
   return os.path.join(os.path.abspath(run_dir), "params", method)
 

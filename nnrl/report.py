@@ -57,7 +57,7 @@ def table_rows(results: Mapping[str, Mapping]) -> list[dict]:
 def table_markdown(rows: Sequence[dict], max_return: int = 195) -> str:
   """The rows as the paper's Table 1 (mean +- variance), with std and seeds."""
   out = io.StringIO()
-  out.write(f"| method | training | evaluation | training std | evaluation std | min actor param |\n")
+  out.write("| method | training | evaluation | training std | evaluation std | min actor param |\n")
   out.write("| --- | --- | --- | --- | --- | --- |\n")
   for r in rows:
     out.write(f"| {r['method']} | {r['training_mean']:.2f} +- {r['training_var']:.2f} | "

@@ -26,7 +26,7 @@ from nnrl.envs import WheeledCartPole, wrap_for_training
 from nnrl.evaluate import evaluate
 from nnrl.methods import METHODS
 from nnrl.ppo import HParams, make_train
-from nnrl.train import Plan, UsageError, _results_path, _write_json_atomic, config_to_json
+from nnrl.train import Plan, UsageError, config_to_json
 
 EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: the shell's 128 + signal
 RECENT = 100  # episodes in the progress bar's recent mean
@@ -90,7 +90,7 @@ class Runner:
     if resuming:  # read every checkpoint now: a corrupt one must fail before any work
       for method, trainer in self.trainers.items():
         ckpt = self._checkpointer(method)
-        if not os.path.isfile(_results_path(plan.out, method)) and ckpt.latest_step() is not None:
+        if not os.path.isfile(artifacts.results_path(plan.out, method)) and ckpt.latest_step() is not None:
           try:
             self.restored[method] = ckpt.restore(self._abstract_state(trainer))
           except CheckpointError as error:
@@ -124,7 +124,7 @@ class Runner:
       if plan.config.overwrite and os.path.isdir(plan.out):
         shutil.rmtree(plan.out)
       os.makedirs(plan.out, exist_ok=True)
-      _write_json_atomic(os.path.join(plan.out, artifacts.CONFIG_FILE),
+      artifacts.write_json_atomic(os.path.join(plan.out, artifacts.CONFIG_FILE),
                          dict(config_to_json(plan.config), plan=self._plan_summary()))
     os.makedirs(os.path.join(plan.out, "results"), exist_ok=True)
     if self.sharding is not None:
@@ -133,7 +133,7 @@ class Runner:
             + (f" (+{padding} padding run{'s' * (padding > 1)})" if padding else ""), file=sys.stderr)
     results = {}
     for method in plan.config.methods:
-      path = _results_path(plan.out, method)
+      path = artifacts.results_path(plan.out, method)
       if os.path.isfile(path):
         with open(path) as f:
           results[method] = json.load(f)
@@ -251,7 +251,7 @@ class Runner:
         "steps_per_s": steps_done / run_s if run_s else float("nan"),
     }
     if self.primary:
-      _write_json_atomic(_results_path(plan.out, method), results)
+      artifacts.write_json_atomic(artifacts.results_path(plan.out, method), results)
     print(f"{method}: compile {compile_s:.1f} s, train {run_s:.1f} s, {results['steps_per_s']:,.0f} env steps/s, "
           f"min actor param {results['min_actor_param']:.3g}", file=sys.stderr)
     return results

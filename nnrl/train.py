@@ -18,12 +18,11 @@ import json
 import os
 import signal
 import sys
-import time
 from typing import Any
 
-import numpy as np
 import tyro
 
+from nnrl import artifacts
 from nnrl.methods import METHODS
 from nnrl.presets import PRESETS
 
@@ -175,13 +174,6 @@ def config_from_json(data: dict) -> TrainConfig:
   return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in fields})
 
 
-def _write_json_atomic(path: str, data: Any) -> None:
-  tmp = path + ".tmp"
-  with open(tmp, "w") as f:
-    json.dump(data, f, indent=2)
-  os.replace(tmp, path)
-
-
 # -- the command ------------------------------------------------------------------
 
 
@@ -208,7 +200,6 @@ def prepare(argv_config: TrainConfig) -> tuple[Plan, bool]:
   """Validates everything before any work; returns (plan, resuming)."""
   resuming = argv_config.resume is not None
   if resuming:
-    from nnrl import artifacts
     run_dir = argv_config.resume
     try:
       saved = artifacts.load_config(run_dir)
@@ -216,7 +207,7 @@ def prepare(argv_config: TrainConfig) -> tuple[Plan, bool]:
       raise UsageError(f"--resume {run_dir!r}: {error}") from None
     config = dataclasses.replace(config_from_json(saved), out=run_dir, resume=run_dir, progress=argv_config.progress)
     plan = make_plan(config)
-    done = [m for m in config.methods if os.path.isfile(_results_path(run_dir, m))]
+    done = [m for m in config.methods if os.path.isfile(artifacts.results_path(run_dir, m))]
     started = [m for m in config.methods if os.path.isdir(os.path.join(run_dir, "checkpoints", m))]
     if not done and not started:
       raise UsageError(f"--resume {run_dir!r}: the folder holds no checkpoint to resume from")
@@ -232,10 +223,6 @@ def prepare(argv_config: TrainConfig) -> tuple[Plan, bool]:
     # Never --overwrite this: it would delete files that nnrl did not write.
     raise UsageError(f"--out {plan.out!r} is a non-empty folder that is not an nnrl run: choose another --out")
   return plan, False
-
-
-def _results_path(run_dir: str, method: str) -> str:
-  return os.path.join(run_dir, "results", f"{method}.json")
 
 
 def _use_cpu_devices(count: int) -> None:

@@ -168,20 +168,10 @@ def test_nonfinite_run_is_reported_and_others_complete(tmp_path, capsys):
     (["--minibatch-size", "48"], "minibatch-size 48 does not divide"),
     (["--env-model", "foo"], "foo"),
     (["--mjcf", "/nonexistent/model.xml"], "/nonexistent/model.xml"),
-])
-def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, message):
-  out = str(tmp_path / "out")
-  assert main(TINY + ["--out", out] + extra) == 2
-  err = capsys.readouterr().err.strip()
-  assert message in err and len(err.splitlines()) == 1, err
-  assert not os.path.exists(out)
-
-
-@pytest.mark.parametrize("extra, message", [
-    (["--seeds", "x"], "Error parsing --seeds"),
+    (["--seeds", "x"], "Error parsing --seeds"),  # malformed for the parser itself
     (["--bogus", "3"], "Unrecognized options: --bogus"),
 ])
-def test_malformed_command_line_is_one_line_exit_2(tmp_path, capsys, extra, message):
+def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, message):
   out = str(tmp_path / "out")
   assert main(TINY + ["--out", out] + extra) == 2
   err = capsys.readouterr().err.strip()
