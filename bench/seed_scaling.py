@@ -44,7 +44,7 @@ def worker(args) -> None:
   import jax  # pylint: disable=g-import-not-at-top
   # As nnrl.train does: one CPU device per core (or --cpu-devices), the seeds sharded over them.
   jax.config.update("jax_num_cpu_devices", args.cpu_devices or len(os.sched_getaffinity(0)))
-  from nnrl.runner import pad_runs, run_layout  # pylint: disable=g-import-not-at-top
+  from nnrl import devices  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
   from nnrl.envs import WheeledCartPole, wrap_for_training  # pylint: disable=g-import-not-at-top
   from nnrl.methods import METHODS  # pylint: disable=g-import-not-at-top
@@ -61,14 +61,10 @@ def worker(args) -> None:
   keys = jax.numpy.stack([jax.random.PRNGKey(seed) for seed in range(seeds)])
   hparams = jax.tree.map(lambda x: jax.numpy.broadcast_to(x, (seeds,)), preset.hparams())
   state = jax.jit(jax.vmap(trainer.init))(keys, hparams)
-  padded, sharding = run_layout(seeds)
-  state = pad_runs(state, padded)
-  shard = {}
-  if sharding is not None:
-    state = jax.device_put(state, sharding)
-    shard = {"in_shardings": sharding, "out_shardings": sharding}
-  state = jax.block_until_ready(state)
-  chunk = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0, **shard).lower(state).compile()
+  layout = devices.run_layout(seeds)
+  state = jax.block_until_ready(layout.place(state))
+  chunk = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0, compiler_options=devices.compiler_options(),
+                  **layout.jit_shardings).lower(state).compile()
   compile_s = time.perf_counter() - start
   rss_compiled = peak_rss_mib()
 
@@ -82,7 +78,7 @@ def worker(args) -> None:
     chunk_s.append(time.perf_counter() - tick)
   applied = np.asarray(metrics.applied)
   print(json.dumps({
-      "seeds": seeds, "devices": 1 if sharding is None else len(sharding.mesh.devices), "padded": padded,
+      "seeds": seeds, "devices": layout.num_devices, "padded": layout.padded_runs,
       "compile_s": compile_s, "warmup_s": warmup_s, "chunk_s": chunk_s,
       "env_steps": seeds * args.chunks * config.updates_per_chunk * config.batch_size,
       "rss_start_mib": rss_start, "rss_compiled_mib": rss_compiled, "rss_peak_mib": peak_rss_mib(),

@@ -41,7 +41,7 @@ from _common import load_average, machine, publish  # noqa: E402  (bench/ is on 
 
 from nnrl.envs import WheeledCartPole, wrap_for_training  # noqa: E402
 from nnrl.presets import PRESETS  # noqa: E402
-from nnrl.runner import pad_runs, run_layout  # noqa: E402
+from nnrl import devices  # noqa: E402
 
 ALL_METHODS = ("asga", "csga-kaiming", "csga-xavier", "unconstrained")
 
@@ -75,11 +75,9 @@ def env_only_steps_per_second(num_runs: int, num_envs: int, steps: int = 256) ->
     return checksum.sum()
 
   # The same layout as the trainer's: runs padded to the devices and sharded.
-  padded, sharding = run_layout(num_runs)
-  keys = pad_runs(jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)]), padded)
-  if sharding is not None:
-    keys = jax.device_put(keys, sharding)
-  compiled = jax.jit(jax.vmap(rollout)).lower(keys).compile()
+  layout = devices.run_layout(num_runs)
+  keys = layout.place(jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)]))
+  compiled = jax.jit(jax.vmap(rollout), compiler_options=devices.compiler_options()).lower(keys).compile()
   compiled(keys).block_until_ready()
   start = time.perf_counter()
   compiled(keys + 1).block_until_ready()

@@ -76,6 +76,7 @@ import jax.numpy as jnp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 import numpy as np
 
+from nnrl import devices
 from nnrl.envs import WheeledCartPole, wrap_for_training
 from nnrl.evaluate import evaluate
 from nnrl.methods import METHODS
@@ -234,7 +235,9 @@ class NnrlRun:
     keys = jax.random.PRNGKey(seed)[None]
     hparams = jax.tree.map(lambda x: x[None], HParams.create(lr, lr))
     self.state = jax.block_until_ready(jax.jit(jax.vmap(self.trainer.init))(keys, hparams))
-    self._chunk = jax.jit(jax.vmap(self.trainer.run_chunk), donate_argnums=0).lower(self.state).compile()
+    # As nnrl.train compiles it (one seed: one device, no sharding).
+    self._chunk = jax.jit(jax.vmap(self.trainer.run_chunk), donate_argnums=0,
+                          compiler_options=devices.compiler_options()).lower(self.state).compile()
     self.record.setup_s = time.perf_counter() - start
     clock.active = None
     self.applied: list[np.ndarray] = []

@@ -203,11 +203,31 @@ class ChunkMetrics(NamedTuple):
   applied: jax.Array  # [U] whether the update changed the parameters
 
 
+def clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
+  """``optax.clip_by_global_norm`` with one multiplication per element.
+
+  Deliberately not optax's own, which computes ``(t / norm) * max_norm``: XLA's
+  algebraic simplifier rewrites that pair of roundings differently in a
+  sharded and in a single-device program, so a run trained on two devices
+  would drift from the same run on one (nnrl.devices). Here each element is
+  ``t * scale`` with one scale per run, which leaves nothing to reorder. Clips
+  when the norm is at least ``max_norm``, as optax does.
+  """
+  def update_fn(updates, state, params=None):
+    del params
+    norm = optax.global_norm(updates)
+    clip = norm >= max_norm
+    scale = jnp.where(clip, max_norm / jnp.where(clip, norm, 1.0), 1.0)  # inner where: no 0/0
+    return jax.tree.map(lambda t: t * scale.astype(t.dtype), updates), state
+
+  return optax.GradientTransformation(optax.init_empty_state, update_fn)
+
+
 def _optimizer(name: str, max_grad_norm: float, projection=None) -> optax.GradientTransformation:
   inner = {"sgd": optax.sgd, "adam": optax.adam}[name]
   # inject_hyperparams keeps the learning rate in the optimiser state as an
   # array, so it can be traced and vmapped by a sweep.
-  chain = [optax.clip_by_global_norm(max_grad_norm), optax.inject_hyperparams(inner)(learning_rate=0.0)]
+  chain = [clip_by_global_norm(max_grad_norm), optax.inject_hyperparams(inner)(learning_rate=0.0)]
   if projection is not None:
     chain.append(projection())
   return optax.chain(*chain)
@@ -368,7 +388,7 @@ class Trainer:
     data = (flat(tr.obs), flat(tr.action), flat(tr.log_prob), flat(advantages), flat(returns))
 
     def minibatch_step(carry, batch):
-      actor_params, critic_params, actor_opt, critic_opt = carry
+      actor_params, critic_params, actor_opt, critic_opt, sums = carry
       obs, action, log_prob, advantage, ret = batch
       (actor_loss, (entropy, kl)), actor_grads = jax.value_and_grad(self._actor_loss, has_aux=True)(
           actor_params, (obs, action, log_prob, advantage))
@@ -376,9 +396,13 @@ class Trainer:
       # The trainer always passes params: the projections need them.
       actor_updates, actor_opt = self.actor_tx.update(actor_grads, actor_opt, actor_params)
       critic_updates, critic_opt = self.critic_tx.update(critic_grads, critic_opt, critic_params)
-      carry = (optax.apply_updates(actor_params, actor_updates), optax.apply_updates(critic_params, critic_updates),
-               actor_opt, critic_opt)
-      return carry, (actor_loss, critic_loss, entropy, kl)
+      # The metrics are summed here, one addition per step, rather than averaged
+      # afterwards by a reduce: XLA:CPU orders a reduce's additions by the shape
+      # of the whole vmapped batch, so a run's metrics would depend on the runs
+      # beside it (see nnrl.devices).
+      sums = jax.tree.map(jnp.add, sums, (actor_loss, critic_loss, entropy, kl))
+      return (optax.apply_updates(actor_params, actor_updates), optax.apply_updates(critic_params, critic_updates),
+              actor_opt, critic_opt, sums), None
 
     def epoch(carry, key):
       order = shuffle_indices(key, cfg.batch_size)
@@ -392,16 +416,16 @@ class Trainer:
       remaining = jnp.clip(1.0 - episodes_before / cfg.episodes, 0.0, 1.0)
       actor_opt = _set_learning_rate(actor_opt, state.hparams.actor_lr * remaining)
       critic_opt = _set_learning_rate(critic_opt, state.hparams.critic_lr * remaining)
-    carry = (state.actor_params, state.critic_params, actor_opt, critic_opt)
-    new, losses = jax.lax.scan(epoch, carry, jax.random.split(epoch_key, cfg.update_epochs))
-    actor_loss, critic_loss, entropy, kl = jax.tree.map(jnp.mean, losses)
+    carry = (state.actor_params, state.critic_params, actor_opt, critic_opt, (jnp.float32(0),) * 4)
+    *new, sums = jax.lax.scan(epoch, carry, jax.random.split(epoch_key, cfg.update_epochs))[0]
+    actor_loss, critic_loss, entropy, kl = (x / (cfg.update_epochs * cfg.num_minibatches) for x in sums)
 
     finite = jnp.isfinite(actor_loss) & jnp.isfinite(critic_loss) & jnp.all(
         jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(new[:2])]))
     # Masked rather than branched: under vmap a cond would run both sides anyway.
     applied = state.active & (episodes_before < cfg.episodes) & finite
     keep = lambda new_leaf, old_leaf: jnp.where(applied, new_leaf, old_leaf)
-    old = (state.actor_params, state.critic_params, state.actor_opt_state, state.critic_opt_state)
+    old = [state.actor_params, state.critic_params, state.actor_opt_state, state.critic_opt_state]
     actor_params, critic_params, actor_opt, critic_opt = jax.tree.map(keep, new, old)
     went_bad = state.active & ~finite
     state = state.replace(

@@ -18,9 +18,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from nnrl import artifacts, report
+from nnrl import artifacts, devices, report
 from nnrl.checkpoint import CheckpointError, Checkpointer
 from nnrl.envs import WheeledCartPole, wrap_for_training
 from nnrl.evaluate import evaluate
@@ -30,35 +29,6 @@ from nnrl.train import Plan, UsageError, config_to_json
 
 EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: the shell's 128 + signal
 RECENT = 100  # episodes in the progress bar's recent mean
-
-
-def run_layout(num_runs: int) -> tuple[int, NamedSharding | None]:
-  """How the run axis (seeds x sweep points) spreads over the visible devices.
-
-  Every device gets the same number of runs: the axis is padded up to a
-  multiple of the devices used (with copies of the last run, whose results are
-  dropped), so that 5 seeds still use both cores of a 2-core CPU.
-
-  Returns:
-    (padded number of runs, the sharding of the run axis or None on one device).
-  """
-  devices = jax.devices()[:num_runs]
-  if len(devices) == 1:
-    return num_runs, None
-  padded = -(-num_runs // len(devices)) * len(devices)
-  return padded, NamedSharding(Mesh(np.array(devices), ("runs",)), PartitionSpec("runs"))
-
-
-def pad_runs(tree, size: int):
-  """Pads the leading (run) axis of every leaf to ``size`` with copies of the last run."""
-  def pad(x):
-    missing = size - x.shape[0]
-    return x if missing == 0 else jnp.concatenate([x, jnp.repeat(x[-1:], missing, axis=0)])
-  return jax.tree.map(pad, tree)
-
-
-def _unpad(tree, size: int):
-  return jax.tree.map(lambda x: x[:size], tree)
 
 
 class Runner:
@@ -80,12 +50,13 @@ class Runner:
         actor_lr=jnp.asarray([lr for lr, _ in plan.run_labels()], jnp.float32),
         critic_lr=jnp.full((plan.num_runs,), plan.critic_lr, jnp.float32),
         exponential_rate=jnp.full((plan.num_runs,), plan.exponential_rate, jnp.float32))
-    self.padded_runs, self.sharding = run_layout(plan.num_runs)
+    self.layout = devices.run_layout(plan.num_runs)
     # On several hosts every process runs the same program; only the first writes files.
     self.primary = jax.process_index() == 0
     # One evaluation program for every method (their actors share a structure).
     self._evaluate = jax.jit(jax.vmap(
-        lambda params, key: evaluate(self.env, params, key, cfg.eval_episodes, plan.ppo.episode_length)))
+        lambda params, key: evaluate(self.env, params, key, cfg.eval_episodes, plan.ppo.episode_length)),
+        compiler_options=devices.compiler_options())
     self.restored: dict[str, tuple[int, Any]] = {}
     if resuming:  # read every checkpoint now: a corrupt one must fail before any work
       for method, trainer in self.trainers.items():
@@ -104,15 +75,6 @@ class Runner:
     """The structure of a checkpoint: the state of the real (unpadded) runs."""
     return jax.eval_shape(jax.vmap(trainer.init), self.keys, self.hparams)
 
-  def _place(self, state):
-    """Pads the run axis for the devices and puts it on them."""
-    state = pad_runs(state, self.padded_runs)
-    return state if self.sharding is None else jax.device_put(state, self.sharding)
-
-  def _host_runs(self, tree):
-    """Numpy copies of the real runs of a padded, sharded tree."""
-    return _unpad(_host(tree), self.plan.num_runs)
-
   def _label(self, index: int) -> str:
     lr, seed = self.plan.run_labels()[index]
     return f"seed {seed}" + (f" (actor lr {lr:g})" if self.plan.config.sweep else "")
@@ -127,9 +89,9 @@ class Runner:
       artifacts.write_json_atomic(os.path.join(plan.out, artifacts.CONFIG_FILE),
                          dict(config_to_json(plan.config), plan=self._plan_summary()))
     os.makedirs(os.path.join(plan.out, "results"), exist_ok=True)
-    if self.sharding is not None:
-      padding = self.padded_runs - plan.num_runs
-      print(f"sharding {plan.num_runs} runs over {len(self.sharding.mesh.devices)} devices"
+    if self.layout.sharding is not None:
+      padding = self.layout.padded_runs - plan.num_runs
+      print(f"sharding {plan.num_runs} runs over {self.layout.num_devices} devices"
             + (f" (+{padding} padding run{'s' * (padding > 1)})" if padding else ""), file=sys.stderr)
     results = {}
     for method in plan.config.methods:
@@ -165,13 +127,11 @@ class Runner:
     else:
       chunks_done, state = 0, jax.jit(jax.vmap(trainer.init))(self.keys, self.hparams)
       saved = None
-    state = self._place(state)
+    state = self.layout.place(state)
 
     start = time.perf_counter()
-    # Explicit shardings keep every leaf of the output on the run axis (XLA would
-    # replicate zero-size leaves), so the next chunk takes it as it is.
-    shard = {} if self.sharding is None else {"in_shardings": self.sharding, "out_shardings": self.sharding}
-    chunk = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0, **shard).lower(state).compile()
+    chunk = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0, compiler_options=devices.compiler_options(),
+                    **self.layout.jit_shardings).lower(state).compile()
     compile_s = time.perf_counter() - start
 
     from tensorboardX import SummaryWriter  # imported late: it is slow to import
@@ -180,18 +140,18 @@ class Runner:
     bar = _progress(method, plan.num_runs * ppo.episodes, plan.config.progress)
     reported_bad: set[int] = set()
     run_s, steps_done = 0.0, 0
-    view = self._host_runs(_HostView.of(state))
+    view = self.layout.to_host(_HostView.of(state))
     while not view.finished(ppo.episodes) and chunks_done < ppo.max_chunks:
       if stop.signal is not None:
         if saved != chunks_done:
-          checkpointer.save(chunks_done, self._host_runs(state))
+          checkpointer.save(chunks_done, self.layout.to_host(state))
         bar.close()
         print(f"interrupted: checkpoint {chunks_done} of {method} saved. Resume with:\n"
               f"  python -m nnrl.train --resume {plan.out}", file=sys.stderr)
         return EXIT_INTERRUPTED.get(stop.signal, 1)
       tick = time.perf_counter()
       state, metrics = chunk(state)
-      view, metrics = self._host_runs((_HostView.of(state), metrics))  # waits for the chunk
+      view, metrics = self.layout.to_host((_HostView.of(state), metrics))  # waits for the chunk
       run_s += time.perf_counter() - tick
       chunks_done += 1
       steps_done += plan.num_runs * ppo.batch_size * ppo.updates_per_chunk
@@ -200,11 +160,11 @@ class Runner:
       bar.n = int(np.minimum(view.episodes, ppo.episodes).sum())
       bar.set_postfix(ret=f"{view.recent_return(ppo.episodes):.1f}", steps_s=f"{steps_done / run_s:,.0f}")
       if chunks_done % plan.config.checkpoint_every == 0:
-        checkpointer.save(chunks_done, self._host_runs(state))
+        checkpointer.save(chunks_done, self.layout.to_host(state))
         saved = chunks_done
     bar.close()
     if saved != chunks_done:
-      checkpointer.save(chunks_done, self._host_runs(state))
+      checkpointer.save(chunks_done, self.layout.to_host(state))
     return self._finish_method(method, state, writers, compile_s, run_s, steps_done)
 
   def _report_nonfinite(self, method, nonfinite_update: np.ndarray, already: set[int]) -> set[int]:
@@ -217,9 +177,9 @@ class Runner:
   def _finish_method(self, method, state, writers, compile_s, run_s, steps_done) -> dict:
     plan = self.plan
     n = plan.ppo.episodes
-    eval_keys = pad_runs(jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(self.keys), self.padded_runs)
-    eval_returns = self._host_runs(self._evaluate(state.actor_params, eval_keys))
-    state = self._host_runs(state)
+    eval_keys = self.layout.place(jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(self.keys))
+    eval_returns = self.layout.to_host(self._evaluate(state.actor_params, eval_keys))
+    state = self.layout.to_host(state)
     logs = state.episode_log  # [R, n, 4]
     counts = np.minimum(state.episodes, n)
     min_param = np.stack([x.reshape(x.shape[0], -1).min(axis=1) for x in jax.tree.leaves(state.actor_params)]).min(0)
@@ -286,19 +246,6 @@ class Runner:
         return 1
     print(f"outputs in {plan.out}/", file=sys.stderr)
     return 0
-
-
-def _host(tree):
-  """Numpy copies of a (possibly sharded) pytree, on every process.
-
-  On several hosts the run axis spans devices this process cannot address, so
-  the pieces are gathered (``process_allgather``); on one host it is a
-  ``device_get``.
-  """
-  if jax.process_count() == 1:
-    return jax.device_get(tree)
-  from jax.experimental import multihost_utils
-  return multihost_utils.process_allgather(tree, tiled=True)
 
 
 class _HostView(NamedTuple):

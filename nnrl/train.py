@@ -80,8 +80,16 @@ class TrainConfig:
   """The actor learning rates of --sweep."""
   cpu_devices: int = 0
   """JAX CPU devices to shard the runs over (0: one per CPU core). Each runs its share of the
-  seeds on its own thread; results then agree with a 1-device run to float rounding. Only the
-  CPU backend is affected."""
+  seeds on its own thread; the results are bit for bit those of a 1-device run. Only the CPU
+  backend is affected."""
+  coordinator: str | None = None
+  """host:port of process 0, to share one run's devices across several processes or hosts
+  (jax.distributed.initialize): start the same command in every process, each with its own
+  --process-id. Process 0 writes the run folder."""
+  num_processes: int = 1
+  """Processes taking part in a --coordinator run."""
+  process_id: int = 0
+  """This process's index, 0 .. num-processes - 1, in a --coordinator run."""
   explain: bool = True
   """Run nnrl.explain on the trained actors at the end."""
   progress: bool = True
@@ -138,6 +146,11 @@ def make_plan(config: TrainConfig) -> Plan:
     raise UsageError(f"--cpu-devices must be >= 0 (0: one per core), got {config.cpu_devices}")
   if config.reset_noise < 0:
     raise UsageError(f"--reset-noise must be >= 0, got {config.reset_noise}")
+  if config.coordinator is None and (config.num_processes, config.process_id) != (1, 0):
+    raise UsageError("--num-processes and --process-id need --coordinator (the address of process 0)")
+  if config.num_processes < 1 or not 0 <= config.process_id < config.num_processes:
+    raise UsageError(f"--process-id must be in 0..{config.num_processes - 1} and --num-processes >= 1, "
+                     f"got {config.process_id} and {config.num_processes}")
   if config.sweep:
     if not config.sweep_actor_lrs:
       raise UsageError("--sweep-actor-lrs is empty")
@@ -205,7 +218,10 @@ def prepare(argv_config: TrainConfig) -> tuple[Plan, bool]:
       saved = artifacts.load_config(run_dir)
     except (FileNotFoundError, json.JSONDecodeError) as error:
       raise UsageError(f"--resume {run_dir!r}: {error}") from None
-    config = dataclasses.replace(config_from_json(saved), out=run_dir, resume=run_dir, progress=argv_config.progress)
+    # What belongs to this invocation rather than to the run comes from the command line.
+    config = dataclasses.replace(config_from_json(saved), out=run_dir, resume=run_dir, progress=argv_config.progress,
+                                 coordinator=argv_config.coordinator, num_processes=argv_config.num_processes,
+                                 process_id=argv_config.process_id)
     plan = make_plan(config)
     done = [m for m in config.methods if os.path.isfile(artifacts.results_path(run_dir, m))]
     started = [m for m in config.methods if os.path.isdir(os.path.join(run_dir, "checkpoints", m))]
@@ -213,6 +229,8 @@ def prepare(argv_config: TrainConfig) -> tuple[Plan, bool]:
       raise UsageError(f"--resume {run_dir!r}: the folder holds no checkpoint to resume from")
     return plan, True
   plan = make_plan(argv_config)
+  if argv_config.process_id > 0:
+    return plan, False  # the folder is process 0's to check and write
   config_file = os.path.join(plan.out, "config.json")
   if os.path.exists(plan.out) and not os.path.isdir(plan.out):
     raise UsageError(f"--out {plan.out!r} exists and is not a folder")
@@ -223,6 +241,18 @@ def prepare(argv_config: TrainConfig) -> tuple[Plan, bool]:
     # Never --overwrite this: it would delete files that nnrl did not write.
     raise UsageError(f"--out {plan.out!r} is a non-empty folder that is not an nnrl run: choose another --out")
   return plan, False
+
+
+def _join_processes(config: TrainConfig) -> None:
+  """Connects this process to the others of a --coordinator run (before JAX's backend starts).
+
+  Afterwards ``jax.devices()`` lists every process's devices and nnrl.devices
+  shards the runs over all of them.
+  """
+  if config.coordinator is None:
+    return
+  import jax
+  jax.distributed.initialize(config.coordinator, num_processes=config.num_processes, process_id=config.process_id)
 
 
 def _use_cpu_devices(count: int) -> None:
@@ -263,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
   try:
     config = parse_args(argv)
     plan, resuming = prepare(config)
+    _join_processes(plan.config)
     _use_cpu_devices(plan.config.cpu_devices)
     from nnrl.runner import Runner  # jax and the physics load only for valid input
     runner = Runner(plan, resuming)  # builds the env, checks checkpoints: may raise UsageError

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from nnrl.envs import WheeledCartPole, wrap_for_training
@@ -147,3 +148,18 @@ def test_shuffle_indices_is_a_permutation(n):
   if n >= 8:  # different keys give different orders, and every position moves sometimes
     assert len({tuple(o) for o in np.asarray(orders)}) == 64
     assert (np.asarray(orders) != np.arange(n)).any(axis=0).all()
+
+
+@pytest.mark.parametrize("grads, expected", [
+    ({"a": jnp.array([3.0, 4.0])}, [0.3, 0.4]),  # norm 5 > 0.5: scaled by 0.1
+    ({"a": jnp.array([0.3]), "b": jnp.array([0.4])}, [0.3, 0.4]),  # norm 0.5: clipped to itself
+    ({"a": jnp.array([0.1, 0.2])}, [0.1, 0.2]),  # below: unchanged
+    ({"a": jnp.zeros(2)}, [0.0, 0.0]),  # zero norm: no 0/0
+])
+def test_clip_by_global_norm_by_hand(grads, expected):
+  from nnrl.ppo import clip_by_global_norm
+  clipped, _ = clip_by_global_norm(0.5).update(grads, optax.EmptyState())
+  np.testing.assert_allclose(np.concatenate([np.ravel(x) for x in jax.tree.leaves(clipped)]), expected, rtol=1e-6)
+  reference, _ = optax.clip_by_global_norm(0.5).update(grads, optax.EmptyState())
+  for a, b in zip(jax.tree.leaves(clipped), jax.tree.leaves(reference)):
+    np.testing.assert_allclose(a, b, rtol=1e-6)

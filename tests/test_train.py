@@ -5,6 +5,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -170,6 +171,8 @@ def test_nonfinite_run_is_reported_and_others_complete(tmp_path, capsys):
     (["--mjcf", "/nonexistent/model.xml"], "/nonexistent/model.xml"),
     (["--seeds", "x"], "Error parsing --seeds"),  # malformed for the parser itself
     (["--bogus", "3"], "Unrecognized options: --bogus"),
+    (["--process-id", "1"], "--num-processes and --process-id need --coordinator"),
+    (["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"], "--process-id must be in 0..1"),
 ])
 def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, message):
   out = str(tmp_path / "out")
@@ -256,24 +259,49 @@ def test_exit_code_from_the_command_line(tmp_path):
       "nnrl.train: error: unknown method 'nope': choose from asga, csga-kaiming, csga-xavier, unconstrained"]
 
 
-def test_two_devices_agree_with_one_device(reference_run, tmp_path):
-  # Three runs on two (CPU) devices: the run axis is padded to four and sharded.
-  # XLA's CPU kernels add up in an order that depends on the per-device batch
-  # shape, so the numbers agree to rounding, not bit for bit.
+def test_two_devices_give_the_one_device_results(reference_run, tmp_path):
+  # Five seeds on two (CPU) devices: three runs per device (one of them padding)
+  # against the reference's two runs on one device. Seeds 0 and 1 must come out
+  # bit for bit the same: every file the run writes about them.
   out = str(tmp_path / "sharded")
   argv = TINY[:-1] + ["2"]  # --cpu-devices 2
-  result = subprocess.run([sys.executable, "-m", "nnrl.train", *argv, "--seeds", "3", "--out", out],
+  result = subprocess.run([sys.executable, "-m", "nnrl.train", *argv, "--seeds", "5", "--out", out],
                           capture_output=True, text=True, timeout=600)
   assert result.returncode == 0, result.stderr
-  assert "sharding 3 runs over 2 devices (+1 padding run)" in result.stderr
-  results = json.load(open(os.path.join(out, "results", "asga.json")))
-  assert results["episodes"] == [60, 60, 60] and len(results["evaluation"]) == 3
+  assert "sharding 5 runs over 2 devices (+1 padding run)" in result.stderr
   one, two = artifacts.load_params(reference_run, "asga"), artifacts.load_params(out, "asga")
   for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
-    assert b.shape[0] == 3
-    np.testing.assert_allclose(np.asarray(a), np.asarray(b)[:2], atol=1e-4)
-  reference = json.load(open(os.path.join(reference_run, "results", "asga.json")))
-  np.testing.assert_allclose(reference["training"], results["training"][:2], rtol=0.1)
+    assert b.shape[0] == 5
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
+  rows = lambda d: [r for r in csv.reader(open(os.path.join(d, "metrics", "asga.csv"))) if r[0] in ("run", "0", "1")]
+  assert rows(reference_run) == rows(out)
+  reference, sharded = (json.load(open(os.path.join(d, "results", "asga.json"))) for d in (reference_run, out))
+  # (Not env_steps: the envs of a finished seed keep stepping, masked, until
+  # every seed of the run has its episodes.)
+  for key in ("training", "evaluation_returns", "episodes", "min_actor_param_per_run"):
+    assert reference[key] == sharded[key][:2], key
+
+
+def test_two_processes_give_the_one_process_results(reference_run, tmp_path):
+  # The several-host path on one machine: two processes of one CPU device each,
+  # joined through jax.distributed (--coordinator), five seeds over both.
+  with socket.socket() as probe:  # a free port for the coordinator
+    probe.bind(("localhost", 0))
+    port = probe.getsockname()[1]
+  out = str(tmp_path / "two_processes")
+  command = [sys.executable, "-m", "nnrl.train", *TINY, "--seeds", "5", "--out", out,
+             "--coordinator", f"localhost:{port}", "--num-processes", "2"]
+  processes = [subprocess.Popen(command + ["--process-id", str(i)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True) for i in range(2)]
+  outputs = [p.communicate(timeout=600) for p in processes]
+  assert [p.returncode for p in processes] == [0, 0], outputs[0][1] + outputs[1][1]
+  assert all("sharding 5 runs over 2 devices" in err for _, err in outputs)
+  one, two = artifacts.load_params(reference_run, "asga"), artifacts.load_params(out, "asga")
+  for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
+  reference, joined = (json.load(open(os.path.join(d, "results", "asga.json"))) for d in (reference_run, out))
+  assert reference["training"] == joined["training"][:2]
+  assert reference["evaluation_returns"] == joined["evaluation_returns"][:2]
 
 
 @pytest.mark.slow

@@ -141,10 +141,13 @@ class WheeledCartPole(Env):
     mj_data = mujoco.MjData(self.mj_model)
     mj_data.qpos[:] = self.rest_qpos
     mujoco.mj_forward(self.mj_model, mj_data)
-    self.mjx_model = mjx.put_model(self.mj_model)
+    # This process's own first device: MJX's default, jax.devices()[0], belongs to
+    # process 0 when a run spans several hosts, and the others could not read it.
+    device = jax.local_devices()[0]
+    self.mjx_model = mjx.put_model(self.mj_model, device=device)
     # reset() only swaps qpos/qvel into this template: mjx.step recomputes every derived
     # quantity from them first, so an mjx.forward in reset would be wasted work.
-    self._template_data = mjx.put_data(self.mj_model, mj_data)
+    self._template_data = mjx.put_data(self.mj_model, mj_data, device=device)
     self._observation_scale = 0.5 / np.asarray(OBSERVATION_RANGES, dtype=np.float32)
 
   def _settled_rest_qpos(self) -> np.ndarray:

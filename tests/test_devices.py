@@ -1,0 +1,70 @@
+"""The run axis on the devices: how runs are spread, padded and brought back."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nnrl import devices
+
+
+@pytest.mark.parametrize("num_runs, num_devices, num_processes, expected", [
+    (1, 2, 1, (1, 1)),  # one run: one device, no padding
+    (2, 2, 1, (1, 2)),  # never one run per device: both stay together
+    (3, 2, 1, (2, 2)),  # 2 + 2 (one padding run)
+    (5, 2, 1, (2, 3)),  # 3 + 3 (one padding run)
+    (20, 2, 1, (2, 10)),
+    (5, 8, 1, (4, 2)),  # 4 devices x 2 (three padding runs)
+    (7, 1, 1, (1, 7)),
+    (2, 4, 2, (4, 2)),  # several processes: every device holds a share
+    (1, 4, 2, (1, 1)),
+])
+def test_spread(num_runs, num_devices, num_processes, expected):
+  used, per_device = devices.spread(num_runs, num_devices, num_processes)
+  assert (used, per_device) == expected
+  assert used * per_device >= num_runs
+
+
+def test_one_device_layout_is_unsharded():
+  layout = devices.run_layout(3, jax.devices()[:1])
+  assert (layout.padded_runs, layout.sharding, layout.num_devices, layout.jit_shardings) == (3, None, 1, {})
+  tree = {"x": jnp.arange(6.0).reshape(3, 2)}
+  np.testing.assert_array_equal(layout.to_host(layout.place(tree))["x"], tree["x"])
+
+
+def test_pad_runs_repeats_the_last_run():
+  padded = devices.pad_runs({"x": jnp.array([[1, 2], [3, 4]])}, 4)
+  np.testing.assert_array_equal(padded["x"], [[1, 2], [3, 4], [3, 4], [3, 4]])
+
+
+def test_compiler_options_turn_off_library_fusions_on_cpu():
+  options = devices.compiler_options()
+  assert options == ({"xla_cpu_experimental_ynn_fusion_type": ""} if jax.default_backend() == "cpu" else {})
+  # XLA accepts them (an unknown option fails the compile).
+  assert jax.jit(lambda x: x.sum(), compiler_options=options)(jnp.ones(3)) == 3.0
+
+
+def _chunk_results(options, num_runs):
+  from nnrl.envs import WheeledCartPole, wrap_for_training
+  from nnrl.methods import METHODS
+  from nnrl.ppo import HParams, PPOConfig, make_train
+  # Adam and larger minibatches: the setting where a reordered sum shows most.
+  config = PPOConfig(num_envs=8, rollout_length=32, minibatch_size=128, update_epochs=2, episodes=1000,
+                     updates_per_chunk=2, actor_optimizer="adam", critic_optimizer="adam",
+                     normalize_advantages=False)
+  trainer = make_train(config, wrap_for_training(WheeledCartPole(), 195), METHODS["asga"])
+  keys = jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)])
+  hparams = HParams(0.01 * (1 + jnp.arange(num_runs, dtype=jnp.float32)), jnp.full((num_runs,), 0.005),
+                    jnp.full((num_runs,), 10.0))
+  state = jax.jit(jax.vmap(trainer.init))(keys, hparams)
+  state, metrics = jax.jit(jax.vmap(trainer.run_chunk), compiler_options=options)(state)
+  return jax.device_get((state.actor_params, state.critic_params, metrics))
+
+
+def test_a_run_does_not_depend_on_the_runs_beside_it():
+  # What makes a sharded run equal a 1-device run: each run's numbers are the
+  # same whether 3 or 5 runs share the device (5 seeds on one device or on two);
+  # XLA's default options fail this (module docstring of nnrl.devices).
+  three, five = (_chunk_results(devices.compiler_options(), n) for n in (3, 5))
+  for a, b in zip(jax.tree.leaves(three), jax.tree.leaves(five), strict=True):
+    np.testing.assert_array_equal(a, b[:3])
