@@ -32,8 +32,9 @@ instead, through ``train(wrap_env_fn=...)``.
 Timing. Brax's ``train`` runs ``num_evals - 1`` jitted training epochs and calls
 ``progress_fn`` after each (evaluation off: ``run_evals=False``). nnrl runs as many chunks
 of the same number of updates. To compare under the same background load, the nnrl
-chunks run *inside* Brax's ``progress_fn``: Brax epoch, nnrl unconstrained chunk, nnrl
-asga chunk, Brax epoch, ... Each trainer's time excludes the others'. Reported per trainer:
+chunks run *inside* Brax's ``progress_fn``: Brax epoch, then one chunk of each other row in
+an order that rotates every chunk (no row always runs right after Brax), Brax epoch, ...
+Each trainer's time excludes the others'. Reported per trainer:
 
 * env steps/s: median over chunks after the first (steady state) of chunk steps / chunk time;
 * startup s: everything before steady training = setup + trace + compile (time from the
@@ -323,7 +324,10 @@ def run(args) -> tuple[list[Record], dict[str, float], dict[str, Any]]:
     now = time.perf_counter()
     brax_record.chunk_s.append(now - marks[-1])
     clock.active = None
-    for nnrl_run in nnrl_runs:
+    # The order rotates every chunk, so that no trainer always runs first after
+    # Brax's epoch (whose memory traffic slows whatever comes next).
+    turn = len(brax_record.chunk_s) % len(nnrl_runs)
+    for nnrl_run in nnrl_runs[turn:] + nnrl_runs[:turn]:
       nnrl_run.chunk()
     print(f"chunk {len(brax_record.chunk_s)}/{chunks} ({step:,} steps): "
           + ", ".join(f"{r.name} {r.chunk_s[-1]:.2f} s" for r in [brax_record] + [n.record for n in nnrl_runs]),
@@ -397,8 +401,8 @@ def main():
       f"{args.num_envs * args.rollout} env steps per update, minibatches of {args.minibatch}, "
       f"{args.epochs} epochs, {layout['chunks']} chunks x {layout['updates']} updates = "
       f"{layout['total_steps']:,} env steps; Adam lr {args.lr:g}; 1 seed. Brax: {layout['brax']}; "
-      "categorical 2-logit policy. Chunks interleaved (Brax epoch, then one chunk of each other row, "
-      "repeat).", "",
+      "categorical 2-logit policy. Chunks interleaved (Brax epoch, then one chunk of each other row in "
+      "an order rotating every chunk, repeat).", "",
       "| trainer | env steps/s (steady) | vs Brax | startup s (trace + compile + set-up) "
       "| XLA compile s | wall s | env steps/s over wall | greedy eval return (of 195) | notes |",
       "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
