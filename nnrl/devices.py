@@ -19,6 +19,10 @@ break that, and both are avoided here:
   dimensions), which fuses and reduces differently. :func:`run_layout` therefore
   gives every device at least two runs, padding with copies of the last run.
 
+Two more causes live in the trainer and are avoided there (nnrl.ppo): loss
+metrics are summed in the minibatch scan instead of reduced afterwards, and
+gradient clipping is one multiplication by a per-run scale.
+
 On one machine this holds bit for bit (tested on virtual CPU devices and with two
 processes). Other backends (GPU) get no compiler options and are not checked
 here.
