@@ -17,12 +17,15 @@ from nnrl.optim import asga, csga
 _LAZY = {
     "WheeledCartPole": "nnrl.envs",
     "wrap_for_training": "nnrl.envs",
-    "make_train": "nnrl.ppo",
-    "PPOConfig": "nnrl.ppo",
-    "HParams": "nnrl.ppo",
+    "AGENTS": "nnrl.agents",
+    "make_agent": "nnrl.agents",
+    "EpisodicPPOConfig": "nnrl.agents",
+    "VectorisedPPOConfig": "nnrl.agents",
+    "HParams": "nnrl.agents",
     "METHODS": "nnrl.methods",
     "PRESETS": "nnrl.presets",
-    "evaluate": "nnrl.evaluate",
+    "evaluate": "nnrl.policy",
+    "rollout": "nnrl.policy",
 }
 
 __all__ = ["asga", "csga", "exponential", *_LAZY]

@@ -1,9 +1,9 @@
 """How a training's runs (seeds x sweep points) spread over the visible devices.
 
 ``nnrl.train`` vmaps every run of a method into one program and shards the run
-axis over the devices with a ``Mesh`` and ``NamedSharding`` (no home-made
-distribution): each device computes its share of the runs, and nothing crosses
-between runs, so the program needs no collectives.
+axis over the devices with a ``Mesh``, ``NamedSharding`` and ``shard_map`` (no
+home-made distribution): each device computes its share of the runs, and nothing
+crosses between runs, so the program needs no collectives.
 
 A run's numbers must not depend on how many runs share its device, or a 2-device
 run would differ from a 1-device run of the same seeds. Two things in XLA:CPU
@@ -19,9 +19,10 @@ break that, and both are avoided here:
   dimensions), which fuses and reduces differently. :func:`run_layout` therefore
   gives every device at least two runs, padding with copies of the last run.
 
-Two more causes live in the trainer and are avoided there (nnrl.ppo): loss
-metrics are summed in the minibatch scan instead of reduced afterwards, and
-gradient clipping is one multiplication by a per-run scale.
+Two more causes live in the agents and are avoided there (nnrl.agents): loss
+metrics are summed in the minibatch loop instead of reduced afterwards, and
+gradient clipping is one multiplication by a per-run scale
+(nnrl.agents.optimizers.clip_by_global_norm).
 
 On one machine this holds bit for bit (tested on virtual CPU devices and with two
 processes). Other backends (GPU) get no compiler options and are not checked
@@ -56,6 +57,21 @@ class RunLayout(NamedTuple):
   @property
   def num_devices(self) -> int:
     return 1 if self.sharding is None else self.sharding.mesh.devices.size
+
+  def vmap(self, fn):
+    """``jax.vmap(fn)`` over the run axis, each device looping over its own share.
+
+    With several devices the vmapped function runs under ``jax.shard_map``: every device
+    executes it on its local runs as a program of its own. A ``lax.while_loop`` whose trip
+    count depends on the runs (an episode's length) then stops when the device's own runs
+    are done, with no collective between the devices at every iteration.
+    """
+    batched = jax.vmap(fn)
+    if self.sharding is None:
+      return batched
+    spec = PartitionSpec(RUN_AXIS)
+    # check_vma off: MJX mixes the (replicated) model into the data, which the check rejects.
+    return jax.shard_map(batched, mesh=self.sharding.mesh, in_specs=spec, out_specs=spec, check_vma=False)
 
   @property
   def jit_shardings(self) -> dict[str, Any]:

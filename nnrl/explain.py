@@ -48,8 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from nnrl import artifacts
-from nnrl.networks import ACTOR_LAYERS, relu2
+from nnrl import policy, run_folder
+from nnrl.networks import ACTOR_LAYERS, Actor, relu2
 from nnrl.optim import asga
 from nnrl.plots import markdown_report, plot_input_optimisation, plot_part_based
 
@@ -211,41 +211,34 @@ def input_starts(key: jax.Array, num_inputs: int = 4) -> jax.Array:
 def rollout_settings(config: dict) -> tuple[dict, int]:
   """(WheeledCartPole kwargs, episode length) of a run's config.json.
 
-  The env comes from ``config["env"]`` if present, else from the trainer's top-level
-  ``env_model`` / ``mjcf`` / ``reset_noise``; keys the env does not take (such as a
-  recorded ``control_dt``) are dropped. The episode length is ``episode_length`` or
-  ``plan.ppo.episode_length``, else the cart-pole's 195.
+  The env comes from ``config["plan"]["env"]`` (what nnrl.train records), else
+  ``config["env"]``, else the trainer's top-level ``env_model`` / ``mjcf`` / ``reset_noise``;
+  keys the env does not take (such as a recorded ``control_dt``) are dropped. The episode
+  length is the recorded env's ``episode_length``, else the top-level one, else the
+  cart-pole's 195.
   """
   import inspect
   from nnrl.envs.wheeled_cartpole import WheeledCartPole
-  source = config.get("env")
+  plan = config.get("plan") if isinstance(config.get("plan"), dict) else {}
+  source = plan.get("env") if isinstance(plan.get("env"), dict) else config.get("env")
   if not isinstance(source, dict):
     source = {"model": config.get("env_model"), "xml_path": config.get("mjcf"),
               "reset_noise": config.get("reset_noise")}
   accepted = inspect.signature(WheeledCartPole.__init__).parameters
   kwargs = {k: v for k, v in source.items() if k in accepted and k != "self" and v is not None}
-  ppo = config.get("plan", {}).get("ppo", {}) if isinstance(config.get("plan"), dict) else {}
-  return kwargs, int(config.get("episode_length") or ppo.get("episode_length") or 195)
+  return kwargs, int(source.get("episode_length") or config.get("episode_length") or 195)
 
 
 def greedy_rollout_states(env, actor_params: dict, key: jax.Array, episodes: int = 16,
                           max_steps: int = 195) -> tuple[jax.Array, jax.Array]:
-  """States the greedy (argmax) actor visits in the unbatched Brax env ``env``.
+  """States the greedy (argmax) actor visits in the unbatched env ``env`` (nnrl.policy.rollout).
 
   Returns:
     (observations [episodes, max_steps, 4], alive [episodes, max_steps]: 1 where the
     observation is one the actor acted on before its episode terminated).
   """
-  state = jax.vmap(env.reset)(jax.random.split(key, episodes))
-
-  def step(carry, _):
-    state, alive = carry
-    action = jnp.argmax(layer_responses(actor_params, state.obs)["output"], -1).astype(jnp.int32)
-    next_state = jax.vmap(env.step)(state, action)
-    return (next_state, alive * (1.0 - next_state.done)), (state.obs, alive)
-
-  _, (observations, alive) = jax.lax.scan(step, (state, jnp.ones(episodes)), length=max_steps)
-  return jnp.swapaxes(observations, 0, 1), jnp.swapaxes(alive, 0, 1)
+  trajectory = policy.rollout(env, Actor(num_actions=env.action_size), actor_params, key, episodes, max_steps)
+  return trajectory.obs, trajectory.alive
 
 
 @functools.partial(jax.jit, static_argnames=("num_actions", "steps"))
@@ -353,12 +346,12 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
   Raises:
     FileNotFoundError: ``run_dir`` is not an nnrl run folder.
   """
-  config = artifacts.load_config(run_dir)
+  config = run_folder.load_config(run_dir)
   methods = list(config.get("methods", [])) if methods is None else list(methods)
   actors = {}
   for method in methods:
     try:
-      actors[method] = jax.tree.map(jnp.asarray, artifacts.load_params(run_dir, method)["actor"])
+      actors[method] = jax.tree.map(jnp.asarray, run_folder.load_params(run_dir, method)["actor"])
     except FileNotFoundError as error:
       print(f"nnrl.explain: warning: skipping {method}: {error}", file=sys.stderr)
   if not actors:
@@ -417,15 +410,29 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
       for path in paths:
         shutil.copyfile(path, path.replace(f"_{method}.png", ".png"))
 
-  with open(os.path.join(out_dir, "explain.json"), "w") as f:
-    json.dump(results, f, indent=2)
-  with open(os.path.join(out_dir, "explain.md"), "w") as f:
-    f.write(markdown_report(results, action_names))
+  run_folder.write_json_atomic(os.path.join(out_dir, "explain.json"), results)
+  run_folder.write_atomic(os.path.join(out_dir, "explain.md"), markdown_report(results, action_names))
   return results
 
 
+class _Parser(argparse.ArgumentParser):
+  """argparse, with a malformed command line reported as one line (exit code 2)."""
+
+  def error(self, message):
+    self.exit(2, f"nnrl.explain: error: {message} (see python -m nnrl.explain --help)\n")
+
+
+def _positive(kind):
+  def parse(text):
+    value = kind(text)
+    if not (np.isfinite(value) and value > 0):
+      raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+  return parse
+
+
 def main(argv=None) -> int:
-  parser = argparse.ArgumentParser(
+  parser = _Parser(
       prog="python -m nnrl.explain",
       description="Part-based representation (Figure 2), input optimisation (Figure 3) and "
                   "cancellation numbers of the trained actors of an nnrl run.")
@@ -433,32 +440,59 @@ def main(argv=None) -> int:
   parser.add_argument("--out", default=None, help="output folder (default: RUN_DIR/explain)")
   parser.add_argument("--methods", nargs="+", default=None, help="methods to analyse (default: all)")
   parser.add_argument("--seed", type=int, default=0, help="seed whose actor the figures show")
-  parser.add_argument("--episodes", type=int, default=16, help="greedy rollout episodes per actor")
-  parser.add_argument("--steps", type=int, default=INPUT_STEPS, help="input optimisation SGD steps")
-  parser.add_argument("--lr", type=float, default=INPUT_LR, help="input optimisation learning rate")
+  parser.add_argument("--episodes", type=_positive(int), default=16, help="greedy rollout episodes per actor")
+  parser.add_argument("--steps", type=_positive(int), default=INPUT_STEPS, help="input optimisation SGD steps")
+  parser.add_argument("--lr", type=_positive(float), default=INPUT_LR, help="input optimisation learning rate")
   args = parser.parse_args(argv)
+
+  def refuse(message: str, code: int = 2) -> int:
+    print(f"nnrl.explain: error: {message}", file=sys.stderr)
+    return code
+
   try:
-    config = artifacts.load_config(args.run_dir)
-  except (FileNotFoundError, json.JSONDecodeError, UnicodeDecodeError) as error:
-    print(f"nnrl.explain: error: {error}", file=sys.stderr)
-    return 2
-  if not isinstance(config, dict) or "methods" not in config:
-    print(f"nnrl.explain: error: {args.run_dir!r} is not an nnrl run: config.json has no 'methods'",
-          file=sys.stderr)
-    return 2
+    config = run_folder.load_config(args.run_dir)
+  except (OSError, ValueError) as error:
+    return refuse(str(error))
+  try:
+    run_folder.RunLock(args.run_dir).check_free()  # a run still training there: refuse at once
+  except run_folder.FolderInUse as error:
+    return refuse(str(error), 75)
+  if "methods" not in config:
+    return refuse(f"{args.run_dir!r} is not an nnrl run: config.json has no 'methods'")
   unknown = sorted(set(args.methods or []) - set(config["methods"]))
   if unknown:
-    print(f"nnrl.explain: error: {args.run_dir!r} has no method {', '.join(unknown)} "
-          f"(it has {', '.join(config['methods'])})", file=sys.stderr)
-    return 2
+    return refuse(f"{args.run_dir!r} has no method {', '.join(unknown)} (it has {', '.join(config['methods'])})")
+  seeds = int(config.get("seeds", 1)) * len(config.get("sweep_actor_lrs", [None]) if config.get("sweep") else [None])
+  if not 0 <= args.seed < seeds:
+    return refuse(f"--seed {args.seed}: the run has seeds 0..{seeds - 1}")
   methods = args.methods or config["methods"]
-  if not any(os.path.isdir(artifacts.params_dir(args.run_dir, m)) for m in methods):
-    print(f"nnrl.explain: error: {args.run_dir!r} has no trained parameters (params/<method>/)",
-          file=sys.stderr)
-    return 2
-  results = explain_run(args.run_dir, args.out, methods, seed=args.seed, episodes=args.episodes,
-                        steps=args.steps, lr=args.lr)
+  if not any(os.path.isfile(run_folder.params_path(args.run_dir, m)) for m in methods):
+    return refuse(f"{args.run_dir!r} has no trained parameters (params/<method>.msgpack)")
   out = args.out or os.path.join(args.run_dir, "explain")
+  if os.path.lexists(out) and not os.path.isdir(out):
+    return refuse(f"--out {out!r} exists and is not a folder")
+  lock = run_folder.RunLock(args.run_dir)
+  try:
+    lock.acquire("nnrl.explain")
+  except run_folder.FolderInUse as error:
+    return refuse(str(error), 75)
+  except OSError as error:
+    return refuse(f"{args.run_dir!r}: cannot write there ({error.strerror})", 74)
+  try:
+    created = run_folder.make_folders(out)
+  except OSError as error:
+    lock.release()
+    return refuse(f"--out {out!r} cannot be created: {error.strerror}")
+  try:
+    results = explain_run(args.run_dir, args.out, methods, seed=args.seed, episodes=args.episodes,
+                          steps=args.steps, lr=args.lr)
+  except KeyboardInterrupt:
+    run_folder.remove_folders(created)
+    return refuse("interrupted; run it again to write the explanations", 130)
+  except OSError as error:
+    return refuse(f"cannot write {error.filename or out}: {error.strerror or error}", 74)
+  finally:
+    lock.release()
   print(f"nnrl.explain: wrote {len(results['methods'])} method(s) to {out}")
   return 0
 

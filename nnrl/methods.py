@@ -1,19 +1,24 @@
-"""The methods the paper compares, as named configurations of the actor.
+"""The methods the paper compares, as named configurations of the acting network.
 
-A method fixes how the actor's parameters start and which projection, if any,
-keeps them non-negative after every update:
+A method fixes how the acting network's parameters start (a PPO actor; a DQN's
+Q-network) and which projection, if any, keeps them non-negative after every
+update. Its family says which agents it trains:
 
-=================  ==========================  ==========================
-method             actor initialisation        projection (last in chain)
-=================  ==========================  ==========================
-``asga``           Exp(rate), weights & biases ``nnrl.asga()``: |p + u|
-``csga-kaiming``   Kaiming normal, then clipped ``nnrl.csga()``: max(0, p + u)
-``csga-xavier``    Xavier normal, then clipped  ``nnrl.csga()``
-``unconstrained``  LeCun normal (flax default)  none (standard PPO)
-=================  ==========================  ==========================
+=====================  ======  ===========================  ==========================
+method                 family  initialisation               projection (last in chain)
+=====================  ======  ===========================  ==========================
+``asga``               ppo     Exp(rate), weights & biases  ``nnrl.asga()``: |p + u|
+``csga-kaiming``       ppo     Kaiming normal, then clipped ``nnrl.csga()``: max(0, p + u)
+``csga-xavier``        ppo     Xavier normal, then clipped  ``nnrl.csga()``
+``unconstrained``      ppo     LeCun normal (flax default)  none (standard PPO)
+``dqn-asga``           dqn     Exp(rate), weights & biases  ``nnrl.asga()``
+``dqn-csga-kaiming``   dqn     Kaiming normal, then clipped ``nnrl.csga()``
+``dqn-csga-xavier``    dqn     Xavier normal, then clipped  ``nnrl.csga()``
+``dqn``                dqn     LeCun normal                 none (standard DQN)
+=====================  ======  ===========================  ==========================
 
-CSGA's initial parameters are clipped to ``max(0, theta)`` so that the actor it
-trains is non-negative from the start, as the clipping rule implies (REFERENCE).
+CSGA's initial parameters are clipped to ``max(0, theta)`` so that the network it
+trains is non-negative from the start, as the clipping rule implies.
 """
 
 import dataclasses
@@ -37,12 +42,14 @@ class Method:
     init: "exponential", "kaiming", "xavier" or "lecun".
     projection: factory of the projection chained last, or None.
     clip_init: whether the initial parameters are clipped at 0.
+    family: the agents it trains: "ppo" (an actor) or "dqn" (a Q-network).
   """
 
   name: str
   init: str
   projection: Callable[[], optax.GradientTransformation] | None
   clip_init: bool = False
+  family: str = "ppo"
 
   @property
   def non_negative(self) -> bool:
@@ -56,6 +63,10 @@ METHODS: dict[str, Method] = {
         Method("csga-kaiming", "kaiming", csga, clip_init=True),
         Method("csga-xavier", "xavier", csga, clip_init=True),
         Method("unconstrained", "lecun", None),
+        Method("dqn-asga", "exponential", asga, family="dqn"),
+        Method("dqn-csga-kaiming", "kaiming", csga, clip_init=True, family="dqn"),
+        Method("dqn-csga-xavier", "xavier", csga, clip_init=True, family="dqn"),
+        Method("dqn", "lecun", None, family="dqn"),
     )
 }
 

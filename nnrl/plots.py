@@ -17,6 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from nnrl.networks import ACTOR_LAYERS, RELU_CAP
+from nnrl.run_folder import save_figure
 
 _SEQUENTIAL, _DIVERGING = "viridis", "RdBu_r"
 _START_COLOUR, _RESULT_COLOURS = "0.7", ("tab:blue", "tab:orange")
@@ -130,7 +131,7 @@ def plot_part_based(actor_params: dict, responses: dict, state_labels: Sequence[
     fig.colorbar(image, ax=ax, location="bottom", shrink=0.8, aspect=30, pad=0.08)
   fig.suptitle(f"Part-based representation of the actor ({title})" if title else
                "Part-based representation of the actor", fontsize=12)
-  fig.savefig(path, dpi=110)
+  save_figure(fig, path, dpi=110)
 
 
 def plot_input_optimisation(optimised: dict, path: str, observation_names: Sequence[str],
@@ -182,7 +183,7 @@ def plot_input_optimisation(optimised: dict, path: str, observation_names: Seque
   ax.legend(fontsize=7, ncol=num_starts, loc="lower left")
   fig.suptitle(f"Input optimisation with the actor frozen ({title})" if title else
                "Input optimisation with the actor frozen", fontsize=12)
-  fig.savefig(path, dpi=110)
+  save_figure(fig, path, dpi=110)
 
 
 def _table(header: Sequence[str], rows: list[Sequence]) -> list[str]:

@@ -1,11 +1,21 @@
-"""Named training presets: the paper's protocol, and settings tuned on it.
+"""Named training presets: the paper's protocol, a vectorised stand-in, and settings tuned on it.
 
 Every choice the paper leaves open is written down here with its reason.
+
+=============  ==================  ============================================================
+preset         agent               use it for
+=============  ==================  ============================================================
+``paper``      ``episodic-ppo``    the paper's experiment (Algorithm 1): what Table 1 compares
+``vectorised`` ``vectorised-ppo``  the paper's hyperparameters on 64 envs x 32 steps per update:
+                                   a fast approximation, not the paper's protocol
+``tuned``      ``vectorised-ppo``  agents that balance the pole (Adam inside ASGA, annealing)
+=============  ==================  ============================================================
 """
 
 import dataclasses
+from typing import Any
 
-from nnrl.ppo import HParams, PPOConfig
+from nnrl.agents import EpisodicPPOConfig, HParams, VectorisedPPOConfig, agent_name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -15,17 +25,26 @@ class Preset:
   Attributes:
     name: the name used by ``--preset``.
     description: one line.
-    ppo: the static PPO settings.
+    config: the agent's static settings (its type names the agent, ``nnrl.agents.AGENTS``).
     actor_lr, critic_lr: learning rates (traced: a sweep varies them).
     exponential_rate: rate of the actor's exponential initialiser (asga).
   """
 
   name: str
   description: str
-  ppo: PPOConfig
+  config: Any
   actor_lr: float
   critic_lr: float
   exponential_rate: float = 100.0
+
+  @property
+  def agent(self) -> str:
+    return agent_name(self.config)
+
+  @property
+  def family(self) -> str:
+    """The methods it trains (``nnrl.methods.Method.family``): "ppo" or "dqn"."""
+    return "dqn" if self.agent == "dqn" else "ppo"
 
   def hparams(self) -> HParams:
     return HParams.create(self.actor_lr, self.critic_lr, self.exponential_rate)
@@ -33,8 +52,36 @@ class Preset:
 
 PAPER = Preset(
     name="paper",
-    description="the paper's protocol: 10^4 episodes, actor SGD 0.1, critic SGD 0.003, 5 epochs, minibatches of 8",
-    ppo=PPOConfig(
+    description="the paper's Algorithm 1: one env, after each episode 5 epochs of minibatches of 8, "
+                "actor SGD 0.1, critic SGD 0.003, 10^4 episodes",
+    config=EpisodicPPOConfig(
+        # Algorithm 1 and Section 4 of the paper.
+        minibatch_size=8,
+        update_epochs=5,
+        actor_optimizer="sgd",
+        critic_optimizer="sgd",
+        gamma=0.99,
+        gae_lambda=0.95,
+        clip_eps=0.2,
+        episodes=10_000,
+        # Left open by the paper, taken from the Deepbots agent it ran on:
+        max_grad_norm=0.5,  # clip_grad_norm_(..., 0.5) on each network
+        entropy_coef=0.0,  # no entropy term
+        normalize_advantages=False,  # the Deepbots agent uses G_t - V(s_t) as it is
+        episode_length=195,  # the supervisor ends an episode at 195 steps
+        # Not a training choice: episodes per jitted chunk (progress, checkpoints).
+        updates_per_chunk=200,
+    ),
+    actor_lr=0.1,
+    critic_lr=0.003,
+    exponential_rate=100.0,
+)
+
+VECTORISED = Preset(
+    name="vectorised",
+    description="the paper's hyperparameters on 64 envs x 32 steps per update (a fast stand-in, "
+                "not Algorithm 1)",
+    config=VectorisedPPOConfig(
         # The paper (and the Deepbots agent) update after each episode; a
         # vectorised trainer collects 64 envs x 32 steps per update instead.
         # What the paper fixes per sample is kept: 5 epochs over the data in
@@ -63,7 +110,7 @@ PAPER = Preset(
 TUNED = Preset(
     name="tuned",
     description="tuned on the paper's task: Adam inside ASGA, larger minibatches, annealed learning rates",
-    ppo=PPOConfig(
+    config=VectorisedPPOConfig(
         num_envs=64,
         rollout_length=32,
         # Plain SGD cannot move an actor started at Exp(.) (weights ~ 1/rate):
@@ -96,4 +143,4 @@ TUNED = Preset(
     exponential_rate=10.0,
 )
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER, TUNED)}
+PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER, VECTORISED, TUNED)}

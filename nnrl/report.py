@@ -1,9 +1,12 @@
-"""The paper's Table 1 and Figure 1 from a run's per-episode metrics.
+"""The paper's Table 1 (beside the paper's own numbers, with statistics) and Figure 1.
 
-Training = mean return of the last 100 training episodes of a seed; evaluation
-= mean return of the greedy evaluation episodes of a seed. The table gives the
-mean and the variance over seeds (population variance, ddof=0, as "mean +-
-variance" in the paper), the standard deviation, and every seed's value.
+Training = mean return of the last 100 training episodes of a run; evaluation = mean return
+of the greedy evaluation episodes of a run. Per method the table gives the mean and the
+variance over seeds (population variance, ddof=0: the paper's "mean +- variance"), the
+standard deviation, and the paper's reported values beside them, marked as the paper's.
+Below it, for every baseline, the difference ASGA - baseline with a 95% bootstrap interval,
+the probability of improvement P(ASGA > baseline) and a one-sided Mann-Whitney p-value
+(``nnrl.stats``). A run that went non-finite has no score: it is named, and left out.
 """
 
 import csv
@@ -11,16 +14,25 @@ import io
 import os
 from collections.abc import Mapping, Sequence
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")  # files only, no display
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from nnrl.ppo import EPISODE_FIELDS  # noqa: E402
+from nnrl import stats
+from nnrl.agents.base import EPISODE_FIELDS
+from nnrl.run_folder import save_figure, write_atomic
 
 MOVING_AVERAGE = 100  # the paper's smoothing window
 TRAINING_WINDOW = 100  # episodes averaged for the "training" column
+MAX_RETURN = 195
+PROPOSED = "asga"
+
+# Kirtas et al. 2023, Table 1: mean +- variance over 5 runs (their Webots cart-pole, Algorithm 1).
+PAPER_TABLE = {
+    "asga": {"training": (89.45, 1.04), "evaluation": (140.4, 43.9)},
+    "csga-kaiming": {"training": (62.83, 39.64), "evaluation": (89.0, 98.59)},
+    "csga-xavier": {"training": (53.67, 35.47), "evaluation": (58.2, 78.4)},
+}
+PAPER_NOTE = ("paper: Kirtas et al. 2023, Table 1, 5 runs in Webots with Algorithm 1; only the `paper` "
+              "preset runs that protocol")
 
 
 def moving_average(x: np.ndarray, window: int = MOVING_AVERAGE) -> np.ndarray:
@@ -36,52 +48,148 @@ def training_score(episode_returns: np.ndarray) -> float:
   return float(np.mean(episode_returns[-TRAINING_WINDOW:]))
 
 
+def scored(values: Sequence) -> np.ndarray:
+  """The scores of the runs that have one (a failed run's is None), float64 [k]."""
+  return np.asarray([v for v in values if v is not None], np.float64)
+
+
+def select_runs(results: Mapping, idx: list[int]) -> dict:
+  """``results`` of a method restricted to the runs ``idx`` (one point of a sweep)."""
+  out = dict(results)
+  for key in ("runs", "training", "evaluation", "min_actor_param_per_run"):
+    out[key] = [results[key][i] for i in idx]
+  out["min_actor_param"] = min(out["min_actor_param_per_run"])
+  keep = {(results["runs"][i]["seed"], results["runs"][i]["actor_lr"]) for i in idx}
+  out["failed_runs"] = [r for r in results.get("failed_runs", []) if (r["seed"], r["actor_lr"]) in keep]
+  return out
+
+
+def _failed_label(run: Mapping, sweep: bool) -> str:
+  return f"seed {run['seed']}" + (f" (actor lr {run['actor_lr']:g})" if sweep else "") + f" at update {run['update']}"
+
+
 def table_rows(results: Mapping[str, Mapping]) -> list[dict]:
-  """One row per method from ``{method: {"training": [S], "evaluation": [S]}}``."""
+  """One row per method from ``{method: results}`` (``results/<method>.json``)."""
   rows = []
-  for method, r in results.items():
-    train, evaluation = np.asarray(r["training"], float), np.asarray(r["evaluation"], float)
+  sweep = any(" (actor lr " in name for name in results)
+  for name, r in results.items():
+    train, evaluation = scored(r["training"]), scored(r["evaluation"])
+    method = name.split(" (actor lr ")[0]
+    paper = PAPER_TABLE.get(method, {})
+    describe = lambda x, stat: float(stat(x)) if len(x) else float("nan")
     rows.append({
-        "method": method,
-        "training_mean": train.mean(), "training_var": train.var(), "training_std": train.std(),
-        "evaluation_mean": evaluation.mean(), "evaluation_var": evaluation.var(),
-        "evaluation_std": evaluation.std(),
-        "training_per_seed": " ".join(f"{x:.2f}" for x in train),
-        "evaluation_per_seed": " ".join(f"{x:.2f}" for x in evaluation),
+        "method": name,
+        "seeds": len(r["training"]),
+        "scored_seeds": len(train),
+        "training_mean": describe(train, np.mean), "training_var": describe(train, np.var),
+        "training_std": describe(train, np.std),
+        "evaluation_mean": describe(evaluation, np.mean), "evaluation_var": describe(evaluation, np.var),
+        "evaluation_std": describe(evaluation, np.std),
+        "paper_training_mean": paper.get("training", (float("nan"),) * 2)[0],
+        "paper_training_var": paper.get("training", (float("nan"),) * 2)[1],
+        "paper_evaluation_mean": paper.get("evaluation", (float("nan"),) * 2)[0],
+        "paper_evaluation_var": paper.get("evaluation", (float("nan"),) * 2)[1],
+        "training_per_seed": " ".join("failed" if x is None else f"{x:.2f}" for x in r["training"]),
+        "evaluation_per_seed": " ".join("failed" if x is None else f"{x:.2f}" for x in r["evaluation"]),
         "min_actor_param": r.get("min_actor_param", float("nan")),
-        "failed_seeds": " ".join(str(s) for s in r.get("failed_seeds", [])),
+        "failed_runs": "; ".join(_failed_label(f, sweep) for f in r.get("failed_runs", [])),
     })
   return rows
 
 
-def table_markdown(rows: Sequence[dict], max_return: int = 195) -> str:
-  """The rows as the paper's Table 1 (mean +- variance), with std and seeds."""
+def comparison_rows(results: Mapping[str, Mapping], proposed: str = PROPOSED) -> list[dict]:
+  """Per baseline: ASGA - baseline (training and evaluation), with intervals and P(ASGA > baseline).
+
+  Empty unless ``proposed`` is among the methods and has at least one scored run.
+  """
+  if proposed not in results:
+    return []
+  mine = {column: scored(results[proposed][column]) for column in ("training", "evaluation")}
+  rows = []
+  for name, r in results.items():
+    if name == proposed:
+      continue
+    row = {"baseline": name}
+    for column in ("training", "evaluation"):
+      theirs = scored(r[column])
+      if not len(mine[column]) or not len(theirs):
+        continue
+      difference = stats.mean_difference(mine[column], theirs)
+      improvement = stats.probability_of_improvement(mine[column], theirs)
+      row.update({f"{column}_difference": difference.value, f"{column}_difference_low": difference.low,
+                  f"{column}_difference_high": difference.high,
+                  f"{column}_p_improvement": improvement.value, f"{column}_p_improvement_low": improvement.low,
+                  f"{column}_p_improvement_high": improvement.high,
+                  f"{column}_mann_whitney_p": stats.mann_whitney_p(mine[column], theirs)})
+    rows.append(row)
+  return rows
+
+
+def _mean_var(mean: float, var: float) -> str:
+  return "-" if np.isnan(mean) else f"{mean:.2f} +- {var:.2f}"
+
+
+def _estimate(row: Mapping, key: str) -> str:
+  if key not in row:
+    return "-"
+  low, high = row[f"{key}_low"], row[f"{key}_high"]
+  interval = "" if np.isnan(low) else f" [{low:.2f}, {high:.2f}]"
+  return f"{row[key]:+.2f}{interval}" if key.endswith("difference") else f"{row[key]:.2f}{interval}"
+
+
+def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), preset: str | None = None) -> str:
+  """The rows as the paper's Table 1 (mean +- variance), with std, seeds and the comparisons."""
   out = io.StringIO()
-  out.write("| method | training | evaluation | training std | evaluation std | min actor param |\n")
-  out.write("| --- | --- | --- | --- | --- | --- |\n")
+  out.write("| method | training | evaluation | training (paper) | evaluation (paper) | training std | "
+            "evaluation std | min actor param |\n")
+  out.write("| --- | --- | --- | --- | --- | --- | --- | --- |\n")
   for r in rows:
-    out.write(f"| {r['method']} | {r['training_mean']:.2f} +- {r['training_var']:.2f} | "
-              f"{r['evaluation_mean']:.2f} +- {r['evaluation_var']:.2f} | {r['training_std']:.2f} | "
-              f"{r['evaluation_std']:.2f} | {r['min_actor_param']:.3g} |\n")
-  out.write(f"\nmean +- variance over seeds (ddof=0); maximum return {max_return}. "
-            "Training: last 100 training episodes; evaluation: greedy episodes from random starts.\n\n")
-  out.write("| method | training per seed | evaluation per seed | failed seeds |\n| --- | --- | --- | --- |\n")
+    out.write(f"| {r['method']} | {_mean_var(r['training_mean'], r['training_var'])} | "
+              f"{_mean_var(r['evaluation_mean'], r['evaluation_var'])} | "
+              f"{_mean_var(r['paper_training_mean'], r['paper_training_var'])} | "
+              f"{_mean_var(r['paper_evaluation_mean'], r['paper_evaluation_var'])} | "
+              f"{r['training_std']:.2f} | {r['evaluation_std']:.2f} | {r['min_actor_param']:.3g} |\n")
+  seeds = sorted({r["seeds"] for r in rows})
+  out.write(f"\nThis run{f' (preset `{preset}`)' if preset else ''}: mean +- variance over "
+            f"{'/'.join(map(str, seeds))} seeds (ddof=0); maximum return {MAX_RETURN}. Training: last "
+            f"{TRAINING_WINDOW} training episodes; evaluation: greedy episodes from random starts. "
+            f"Columns marked (paper): {PAPER_NOTE}.\n")
+  if comparisons:
+    out.write(f"\n| {PROPOSED} vs | training difference [95% CI] | P({PROPOSED} > baseline), training | "
+              "Mann-Whitney p, training | evaluation difference [95% CI] | "
+              f"P({PROPOSED} > baseline), evaluation | Mann-Whitney p, evaluation |\n")
+    out.write("| --- | --- | --- | --- | --- | --- | --- |\n")
+    for c in comparisons:
+      p = lambda column: f"{c[column]:.3g}" if column in c else "-"
+      out.write(f"| {c['baseline']} | {_estimate(c, 'training_difference')} | "
+                f"{_estimate(c, 'training_p_improvement')} | {p('training_mann_whitney_p')} | "
+                f"{_estimate(c, 'evaluation_difference')} | {_estimate(c, 'evaluation_p_improvement')} | "
+                f"{p('evaluation_mann_whitney_p')} |\n")
+    out.write(f"\nDifference: mean of {PROPOSED} minus mean of the baseline over seeds; P: the chance that a "
+              f"{PROPOSED} run scores more than a baseline run (ties half); intervals: 95% percentile bootstrap "
+              f"over seeds ({stats.RESAMPLES} resamples, scipy.stats); p: one-sided Mann-Whitney U.\n")
+  out.write("\n| method | training per seed | evaluation per seed | failed runs |\n| --- | --- | --- | --- |\n")
   for r in rows:
     out.write(f"| {r['method']} | {r['training_per_seed']} | {r['evaluation_per_seed']} | "
-              f"{r['failed_seeds'] or '-'} |\n")
+              f"{r['failed_runs'] or '-'} |\n")
   return out.getvalue()
 
 
-def write_table(run_dir: str, results: Mapping[str, Mapping]) -> str:
-  """Writes ``table.md`` and ``table.csv``; returns the markdown."""
+def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None = None) -> str:
+  """Writes ``table.md`` and ``table.csv`` (one row per method, the comparisons as columns)."""
   rows = table_rows(results)
-  markdown = table_markdown(rows)
-  with open(os.path.join(run_dir, "table.md"), "w") as f:
-    f.write(markdown)
-  with open(os.path.join(run_dir, "table.csv"), "w", newline="") as f:
-    writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["method"])
-    writer.writeheader()
-    writer.writerows(rows)
+  comparisons = comparison_rows(results)
+  markdown = table_markdown(rows, comparisons, preset)
+  write_atomic(os.path.join(run_dir, "table.md"), markdown)
+  by_baseline = {c["baseline"]: c for c in comparisons}
+  csv_rows = [dict(r, **{f"{PROPOSED}_minus_this_{k}": v for k, v in by_baseline.get(r["method"], {}).items()
+                         if k != "baseline"}) for r in rows]
+  fields = list(dict.fromkeys(k for r in csv_rows for k in r))
+  out = io.StringIO()
+  writer = csv.DictWriter(out, fieldnames=fields, restval="")
+  writer.writeheader()
+  writer.writerows(csv_rows)
+  write_atomic(os.path.join(run_dir, "table.csv"), out.getvalue())
   return markdown
 
 
@@ -94,12 +202,13 @@ def write_episode_csv(path: str, episode_logs: Sequence[np.ndarray],
     episode_logs: per run, [E, 4] rows of (return, length, chosen_prob, update).
     labels: per run, its (actor learning rate, seed).
   """
-  with open(path, "w", newline="") as f:
-    writer = csv.writer(f)
-    writer.writerow(["run", "seed", "actor_lr", "episode", *EPISODE_FIELDS])
-    for run, (log, (lr, seed)) in enumerate(zip(episode_logs, labels, strict=True)):
-      for episode, (ret, length, prob, update) in enumerate(log):
-        writer.writerow([run, seed, f"{lr:g}", episode, f"{ret:g}", int(length), f"{prob:.6f}", int(update)])
+  out = io.StringIO()
+  writer = csv.writer(out)
+  writer.writerow(["run", "seed", "actor_lr", "episode", *EPISODE_FIELDS])
+  for run, (log, (lr, seed)) in enumerate(zip(episode_logs, labels, strict=True)):
+    for episode, (ret, length, prob, update) in enumerate(log):
+      writer.writerow([run, seed, f"{lr:g}", episode, f"{ret:g}", int(length), f"{prob:.6f}", int(update)])
+  write_atomic(path, out.getvalue())
 
 
 def plot_training(path: str, logs: Mapping[str, np.ndarray]) -> None:
@@ -110,8 +219,12 @@ def plot_training(path: str, logs: Mapping[str, np.ndarray]) -> None:
     logs: ``{method: episode_logs [S, E, 4]}``; curves are moving averages of
       100 episodes, the line the mean over seeds, the band its min..max.
   """
-  fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+  from matplotlib.figure import Figure  # no pyplot: no display, no global state
+  fig = Figure(figsize=(12, 4.2))
+  axes = fig.subplots(1, 2)
   for method, log in logs.items():
+    if log.shape[1] == 0:
+      continue
     for ax, field, label in ((axes[0], 0, "return"), (axes[1], 2, "probability of the chosen action")):
       curves = np.stack([moving_average(seed_log[:, field]) for seed_log in log])
       episodes = np.arange(1, curves.shape[1] + 1)
@@ -119,10 +232,9 @@ def plot_training(path: str, logs: Mapping[str, np.ndarray]) -> None:
       ax.fill_between(episodes, curves.min(0), curves.max(0), color=line.get_color(), alpha=0.2)
       ax.set_xlabel("training episode")
       ax.set_ylabel(label)
-  axes[0].axhline(195, color="gray", ls=":", lw=1)
+  axes[0].axhline(MAX_RETURN, color="gray", ls=":", lw=1)
   axes[0].set_title(f"training return (moving average {MOVING_AVERAGE}; band: min-max over seeds)")
   axes[1].set_title("action probability")
   axes[0].legend(loc="upper left")
   fig.tight_layout()
-  fig.savefig(path, dpi=120)
-  plt.close(fig)
+  save_figure(fig, path, dpi=120)

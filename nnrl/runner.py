@@ -1,16 +1,29 @@
-"""Runs a validated training plan: methods one after another, chunk by chunk.
+"""Runs a validated training plan: methods one after another, chunk by chunk, any agent.
 
-The host loop here runs each method's jitted, vmapped chunk program, and
-between chunks only reports progress, writes TensorBoard scalars and
-checkpoints, and honours Ctrl-C / SIGTERM. A finished method leaves its
-results (``results/<method>.json``), per-episode metrics and parameters, so a
-resumed run skips it.
+The host loop here runs each method's jitted, vmapped chunk program (``agent.run_chunk``,
+``nnrl.agents``), and between chunks only reports progress, collects TensorBoard points,
+writes checkpoints, and honours Ctrl-C / SIGTERM. It knows an agent only through
+``nnrl.agents.base.Agent``. A finished method leaves its results (``results/<method>.json``),
+per-episode metrics and parameters, so a resumed run skips it.
+
+Failure modes and what they leave:
+
+* bad input found here (the MJCF, a run too large for the machine, a corrupt checkpoint, a
+  folder that is not nnrl's): ``UsageError`` before anything is written;
+* another process in the folder: ``FolderInUse`` (nnrl.run_folder.RunLock);
+* a write that fails (disk full, file too large, read-only, permission): the ``OSError``
+  propagates at once; every checkpoint already committed is intact, and ``--resume``
+  continues from the last one;
+* a signal: a checkpoint at the next chunk boundary, then an exit code (``EXIT_INTERRUPTED``);
+  in the finishing phase (report, explanations) it stops at once, keeping what is written.
 """
 
+from __future__ import annotations
+
+import contextlib
 import dataclasses
 import json
 import os
-import shutil
 import sys
 import time
 from typing import Any, NamedTuple
@@ -19,132 +32,219 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nnrl import artifacts, devices, report
+from nnrl import devices, policy, report, run_folder, scalar_log
+from nnrl.agents import HParams, make_agent
 from nnrl.checkpoint import CheckpointError, Checkpointer
-from nnrl.envs import WheeledCartPole, wrap_for_training
-from nnrl.evaluate import evaluate
+from nnrl.config import Plan, UsageError, config_to_json
+from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
-from nnrl.ppo import HParams, make_train
-from nnrl.train import Plan, UsageError, config_to_json
 
 EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: the shell's 128 + signal
 RECENT = 100  # episodes in the progress bar's recent mean
+MEMORY_HEADROOM = 0.8  # share of the available memory a run may plan to use
 
 
 class Runner:
-  """Executes a :class:`nnrl.train.Plan`. Construction checks the input that
-  needs the physics (MJCF) and the checkpoints; it raises UsageError."""
+  """Executes a :class:`nnrl.config.Plan`.
 
-  def __init__(self, plan: Plan, resuming: bool):
+  Construction checks the input that needs the physics (the MJCF) and the machine (memory)
+  and raises UsageError; it writes nothing. :meth:`run` takes the folder's lock and trains.
+  """
+
+  def __init__(self, plan: Plan, resuming: bool, command: str = "nnrl.train"):
     self.plan = plan
     self.resuming = resuming
+    self.command = command
     cfg = plan.config
     try:
       self.env = WheeledCartPole(model=cfg.env_model, xml_path=cfg.mjcf, reset_noise=cfg.reset_noise)
     except (ValueError, FileNotFoundError) as error:
       raise UsageError(str(error).splitlines()[0]) from None
-    self.train_env = wrap_for_training(self.env, plan.ppo.episode_length)
-    self.trainers = {m: make_train(plan.ppo, self.train_env, METHODS[m]) for m in cfg.methods}
-    self.keys = jnp.stack([jax.random.PRNGKey(seed) for _, seed in plan.run_labels()])
+    self.agents = {m: make_agent(plan.agent_config, self.env, METHODS[m]) for m in cfg.methods}
+    self.keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray([seed for _, seed in plan.run_labels()]))
     self.hparams = HParams(
         actor_lr=jnp.asarray([lr for lr, _ in plan.run_labels()], jnp.float32),
         critic_lr=jnp.full((plan.num_runs,), plan.critic_lr, jnp.float32),
         exponential_rate=jnp.full((plan.num_runs,), plan.exponential_rate, jnp.float32))
     self.layout = devices.run_layout(plan.num_runs)
+    self._check_memory()
     # On several hosts every process runs the same program; only the first writes files.
     self.primary = jax.process_index() == 0
-    # One evaluation program for every method (their actors share a structure).
+    # One evaluation program for every method (their acting networks share a structure).
+    network = next(iter(self.agents.values())).network
+    episode_length = plan.agent_config.episode_length
     self._evaluate = jax.jit(jax.vmap(
-        lambda params, key: evaluate(self.env, params, key, cfg.eval_episodes, plan.ppo.episode_length)),
+        lambda params, key: policy.evaluate(self.env, network, params, key, cfg.eval_episodes, episode_length)),
         compiler_options=devices.compiler_options())
-    self.restored: dict[str, tuple[int, Any]] = {}
-    if resuming:  # read every checkpoint now: a corrupt one must fail before any work
-      for method, trainer in self.trainers.items():
-        ckpt = self._checkpointer(method)
-        if not os.path.isfile(artifacts.results_path(plan.out, method)) and ckpt.latest_step() is not None:
-          try:
-            self.restored[method] = ckpt.restore(self._abstract_state(trainer))
-          except CheckpointError as error:
-            raise UsageError(str(error)) from None
+
+  # -- checks ------------------------------------------------------------------------
+  def _check_memory(self) -> None:
+    """Refuses a run whose arrays would not fit in the memory this machine has free."""
+    agent = next(iter(self.agents.values()))
+    runs = self.layout.padded_runs
+    size = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))
+    state_bytes = runs * size(jax.eval_shape(agent.init, self.keys[0], jax.tree.map(lambda x: x[0], self.hparams)))
+    cfg = self.plan.agent_config
+    env_bytes = size(jax.eval_shape(self.env.reset, self.keys[0]))
+    # The chunk's outputs, the rollout buffers of a vectorised agent, and the evaluation's
+    # parallel episodes; the state itself lives about four times (device, donated copy,
+    # host copy, checkpoint buffer).
+    chunk_bytes = runs * cfg.updates_per_chunk * 8 * 4
+    rollout_bytes = runs * getattr(cfg, "batch_size", cfg.episode_length) * 32 * 4 * 3
+    eval_bytes = runs * self.plan.config.eval_episodes * (env_bytes * 3 + cfg.episode_length * 40)
+    needed = 4 * state_bytes + chunk_bytes + rollout_bytes + eval_bytes
+    available = _available_memory()
+    if available is not None and needed > MEMORY_HEADROOM * available:
+      gib = lambda b: f"{b / 2**30:.1f} GiB"
+      raise UsageError(
+          f"this run needs about {gib(needed)} of memory ({self.plan.num_runs} runs x {cfg.episodes:,} episodes, "
+          f"{self.plan.config.eval_episodes:,} evaluation episodes), more than the {gib(available)} available: "
+          "lower --seeds, --episodes, --eval-episodes or the batch sizes")
 
   # -- helpers ------------------------------------------------------------------------
   def _checkpointer(self, method: str) -> Checkpointer:
     return Checkpointer(os.path.join(self.plan.out, "checkpoints", method))
 
-  def _abstract_state(self, trainer):
+  def _abstract_state(self, agent):
     """The structure of a checkpoint: the state of the real (unpadded) runs."""
-    return jax.eval_shape(jax.vmap(trainer.init), self.keys, self.hparams)
+    return jax.eval_shape(jax.vmap(agent.init), self.keys, self.hparams)
 
-  def _label(self, index: int) -> str:
-    lr, seed = self.plan.run_labels()[index]
-    return f"seed {seed}" + (f" (actor lr {lr:g})" if self.plan.config.sweep else "")
+  def _tensorboard_dir(self, method: str, run: int) -> str:
+    return os.path.join(self.plan.out, "tensorboard", method, f"run_{run}")
+
+  def _restore(self, method: str):
+    """(chunks done, state) of the method's last checkpoint, or None; UsageError if unreadable."""
+    checkpointer = self._checkpointer(method)
+    if checkpointer.latest_step() is None:
+      return None
+    try:
+      return checkpointer.restore(self._abstract_state(self.agents[method]))
+    except CheckpointError as error:
+      raise UsageError(str(error)) from None
+
+  # -- the folder ------------------------------------------------------------------------
+  def _open_folder(self) -> run_folder.RunLock | None:
+    """Creates (or checks) the run folder and takes its lock; writes config.json for a new run."""
+    plan = self.plan
+    if not self.primary:
+      return None
+    created = [] if self.resuming else _make_folders(plan.out)
+    lock = run_folder.RunLock(plan.out)
+    try:
+      lock.acquire(self.command)
+    except run_folder.FolderInUse:
+      run_folder.remove_folders(created)
+      raise
+    except OSError as error:
+      run_folder.remove_folders(created)
+      raise UsageError(f"--out {plan.out!r}: cannot write there ({error.strerror})") from None
+    try:
+      if not self.resuming:
+        # Checked again under the lock: another process may have written it meanwhile.
+        config_file = os.path.join(plan.out, run_folder.CONFIG_FILE)
+        if os.path.exists(config_file):
+          problem = run_folder.nnrl_run_problem(plan.out)
+          if problem is not None:
+            raise UsageError(f"--out {plan.out!r} is not an nnrl run ({problem}): nnrl will not replace it; "
+                             "choose another --out")
+          if not plan.config.overwrite:
+            raise UsageError(f"--out {plan.out!r} already holds a run: pass --resume {plan.out} to continue it, "
+                             "--overwrite to replace it, or another --out")
+          run_folder.clear_run(plan.out)
+        elif set(os.listdir(plan.out)) - {run_folder.LOCK_FILE}:
+          raise UsageError(f"--out {plan.out!r} is a non-empty folder that is not an nnrl run: choose another --out")
+        run_folder.write_json_atomic(config_file, dict(config_to_json(plan.config), format=run_folder.FORMAT,
+                                                       plan=self._plan_summary()))
+    except BaseException:
+      lock.release()
+      if not os.path.exists(os.path.join(plan.out, run_folder.CONFIG_FILE)):
+        with contextlib.suppress(OSError):
+          os.remove(lock.path)
+        run_folder.remove_folders(created)
+      raise
+    return lock
+
+  def _plan_summary(self) -> dict:
+    plan = self.plan
+    return {"agent": plan.agent, "agent_config": dataclasses.asdict(plan.agent_config),
+            "actor_lrs": list(plan.actor_lrs), "critic_lr": plan.critic_lr,
+            "exponential_rate": plan.exponential_rate,
+            "env": {"model": plan.config.env_model, "xml_path": self.env.xml_path,
+                    "reset_noise": plan.config.reset_noise, "control_dt": self.env.dt,
+                    "episode_length": plan.agent_config.episode_length},
+            "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
 
   # -- the run --------------------------------------------------------------------------
   def run(self, stop) -> int:
+    """Trains every method and writes the report; returns the exit code.
+
+    Args:
+      stop: an object whose ``signal`` attribute becomes a signal number when the user asks
+        to stop, and whose ``finishing`` attribute the runner sets before the report (the
+        command line's signal handler, or a stand-in in tests).
+    """
+    lock = self._open_folder()
+    try:
+      return self._run(stop)
+    finally:
+      if lock is not None:
+        lock.release()
+
+  def _run(self, stop) -> int:
     plan = self.plan
-    if not self.resuming and self.primary:
-      if plan.config.overwrite and os.path.isdir(plan.out):
-        shutil.rmtree(plan.out)
-      os.makedirs(plan.out, exist_ok=True)
-      artifacts.write_json_atomic(os.path.join(plan.out, artifacts.CONFIG_FILE),
-                         dict(config_to_json(plan.config), plan=self._plan_summary()))
-    os.makedirs(os.path.join(plan.out, "results"), exist_ok=True)
+    restored = {}
+    if self.resuming:  # every checkpoint is read first: a corrupt one fails before any work
+      for method in plan.config.methods:
+        if not os.path.isfile(run_folder.results_path(plan.out, method)):
+          restored[method] = self._restore(method)
+      if not any(restored.values()) and len(restored) == len(plan.config.methods):
+        print(f"{plan.out}: no checkpoint yet, starting from the beginning", file=sys.stderr)
+    if self.primary:
+      os.makedirs(os.path.join(plan.out, "results"), exist_ok=True)
     if self.layout.sharding is not None:
       padding = self.layout.padded_runs - plan.num_runs
       print(f"sharding {plan.num_runs} runs over {self.layout.num_devices} devices"
             + (f" (+{padding} padding run{'s' * (padding > 1)})" if padding else ""), file=sys.stderr)
-    results = {}
+    outcomes = {}
     for method in plan.config.methods:
-      path = artifacts.results_path(plan.out, method)
-      if os.path.isfile(path):
-        with open(path) as f:
-          results[method] = json.load(f)
+      if os.path.isfile(run_folder.results_path(plan.out, method)):
+        outcomes[method] = self._finished(method)
         print(f"{method}: already trained, kept", file=sys.stderr)
         continue
-      outcome = self.train_method(method, stop)
+      outcome = self.train_method(method, stop, restored.get(method))
       if isinstance(outcome, int):
         return outcome
-      results[method] = outcome
-    return self.finish(results)
+      outcomes[method] = outcome
+    return self.finish(outcomes, stop)
 
-  def _plan_summary(self) -> dict:
-    ppo = self.plan.ppo
-    return {"ppo": dataclasses.asdict(ppo), "actor_lrs": list(self.plan.actor_lrs),
-            "critic_lr": self.plan.critic_lr, "exponential_rate": self.plan.exponential_rate,
-            "env": {"model": self.plan.config.env_model, "xml_path": self.env.xml_path,
-                    "reset_noise": self.plan.config.reset_noise, "control_dt": self.env.dt},
-            "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
-
-  def train_method(self, method: str, stop) -> dict | int:
-    """Trains one method on every run; returns its results, or an exit code."""
-    plan, ppo = self.plan, self.plan.ppo
-    trainer = self.trainers[method]
+  def train_method(self, method: str, stop, restored=None) -> MethodOutcome | int:
+    """Trains one method on every run; returns its outcome, or an exit code."""
+    plan, cfg = self.plan, self.plan.agent_config
+    agent = self.agents[method]
     checkpointer = self._checkpointer(method)
-    if method in self.restored:
-      chunks_done, state = self.restored.pop(method)
+    if restored is not None:
+      chunks_done, state = restored
       saved = chunks_done
       print(f"{method}: resuming from checkpoint {chunks_done}", file=sys.stderr)
     else:
-      chunks_done, state = 0, jax.jit(jax.vmap(trainer.init))(self.keys, self.hparams)
+      chunks_done, state = 0, jax.jit(jax.vmap(agent.init))(self.keys, self.hparams)
       saved = None
     state = self.layout.place(state)
 
     start = time.perf_counter()
-    chunk = jax.jit(jax.vmap(trainer.run_chunk), donate_argnums=0, compiler_options=devices.compiler_options(),
+    chunk = jax.jit(self.layout.vmap(agent.run_chunk), donate_argnums=0, compiler_options=devices.compiler_options(),
                     **self.layout.jit_shardings).lower(state).compile()
     compile_s = time.perf_counter() - start
 
-    from tensorboardX import SummaryWriter  # imported late: it is slow to import
-    writers = [SummaryWriter(os.path.join(plan.out, "tensorboard", method, f"run_{i}"), write_to_disk=self.primary)
-               for i in range(plan.num_runs)]
-    bar = _progress(method, plan.num_runs * ppo.episodes, plan.config.progress)
-    reported_bad: set[int] = set()
-    run_s, steps_done = 0.0, 0
     view = self.layout.to_host(_HostView.of(state))
-    while not view.finished(ppo.episodes) and chunks_done < ppo.max_chunks:
+    log = _ScalarLog(self, method, view)
+    bar = _progress(method, plan.num_runs * cfg.episodes, plan.config.progress)
+    reported_bad: set[int] = set()
+    run_s, steps_before = 0.0, view.env_steps.sum()
+    while not view.finished(cfg.episodes) and chunks_done < agent.max_chunks:
       if stop.signal is not None:
         if saved != chunks_done:
-          checkpointer.save(chunks_done, self.layout.to_host(state))
+          self._checkpoint(checkpointer, chunks_done, state, log, view)
         bar.close()
         print(f"interrupted: checkpoint {chunks_done} of {method} saved. Resume with:\n"
               f"  python -m nnrl.train --resume {plan.out}", file=sys.stderr)
@@ -154,98 +254,149 @@ class Runner:
       view, metrics = self.layout.to_host((_HostView.of(state), metrics))  # waits for the chunk
       run_s += time.perf_counter() - tick
       chunks_done += 1
-      steps_done += plan.num_runs * ppo.batch_size * ppo.updates_per_chunk
-      _log_losses(writers, view.update, metrics)
+      log.add_updates(view.update, metrics)
       reported_bad |= self._report_nonfinite(method, view.nonfinite_update, reported_bad)
-      bar.n = int(np.minimum(view.episodes, ppo.episodes).sum())
-      bar.set_postfix(ret=f"{view.recent_return(ppo.episodes):.1f}", steps_s=f"{steps_done / run_s:,.0f}")
+      bar.n = int(np.minimum(view.episodes, cfg.episodes).sum())
+      bar.set_postfix(ret=f"{view.recent_return(cfg.episodes):.1f}",
+                      steps_s=f"{(view.env_steps.sum() - steps_before) / run_s:,.0f}")
       if chunks_done % plan.config.checkpoint_every == 0:
-        checkpointer.save(chunks_done, self.layout.to_host(state))
+        self._checkpoint(checkpointer, chunks_done, state, log, view)
         saved = chunks_done
     bar.close()
     if saved != chunks_done:
-      checkpointer.save(chunks_done, self.layout.to_host(state))
-    return self._finish_method(method, state, writers, compile_s, run_s, steps_done)
+      self._checkpoint(checkpointer, chunks_done, state, log, view)
+    steps = int(view.env_steps.sum() - steps_before)
+    return self._finish_method(method, state, compile_s, run_s, steps)
+
+  def _checkpoint(self, checkpointer: Checkpointer, step: int, state, log: "_ScalarLog", view) -> None:
+    """The TensorBoard points of the interval, then the checkpoint that ends it (nnrl.scalar_log)."""
+    host_state = self.layout.to_host(state)  # every process takes part in the gather
+    if self.primary:
+      log.flush(view)
+      checkpointer.save(step, host_state)
 
   def _report_nonfinite(self, method, nonfinite_update: np.ndarray, already: set[int]) -> set[int]:
     bad = {i for i, u in enumerate(nonfinite_update) if u >= 0} - already
     for i in sorted(bad):
-      print(f"\n{method} {self._label(i)}: non-finite loss or parameters at update {nonfinite_update[i]}; this run "
-            f"stopped at its last good parameters, the others go on", file=sys.stderr)
+      print(f"\n{method} {self.plan.run_label(i)}: non-finite loss or parameters at update {nonfinite_update[i]}; "
+            f"this run stopped at its last good parameters, the others go on", file=sys.stderr)
     return bad
 
-  def _finish_method(self, method, state, writers, compile_s, run_s, steps_done) -> dict:
+  def _finish_method(self, method, state, compile_s, run_s, steps) -> MethodOutcome:
     plan = self.plan
-    n = plan.ppo.episodes
+    agent = self.agents[method]
     eval_keys = self.layout.place(jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(self.keys))
-    eval_returns = self.layout.to_host(self._evaluate(state.actor_params, eval_keys))
+    eval_returns = self.layout.to_host(self._evaluate(agent.acting_params(state), eval_keys))
     state = self.layout.to_host(state)
-    logs = state.episode_log  # [R, n, 4]
-    counts = np.minimum(state.episodes, n)
-    min_param = np.stack([x.reshape(x.shape[0], -1).min(axis=1) for x in jax.tree.leaves(state.actor_params)]).min(0)
-    os.makedirs(os.path.join(plan.out, "metrics"), exist_ok=True)
-    if self.primary:
-      report.write_episode_csv(os.path.join(plan.out, "metrics", f"{method}.csv"),
-                               [log[:c] for log, c in zip(logs, counts)], plan.run_labels())
-    for i, writer in enumerate(writers):
-      for episode in range(counts[i]):
-        writer.add_scalar("episode/return", float(logs[i, episode, 0]), episode)
-        writer.add_scalar("episode/chosen_action_probability", float(logs[i, episode, 2]), episode)
-      writer.close()
-    artifacts.save_params(plan.out, method, {"actor": state.actor_params, "critic": state.critic_params})
+    outcome = MethodOutcome.of(state, plan.agent_config.episodes)
+    acting = agent.acting_params(state)
+    min_param = np.stack([x.reshape(x.shape[0], -1).min(axis=1) for x in jax.tree.leaves(acting)]).min(0)
     failed = [i for i, u in enumerate(state.nonfinite_update) if u >= 0]
+    score = lambda i, value: None if i in failed else value
     results = {
         "method": method,
+        "agent": plan.agent,
         "runs": [{"actor_lr": lr, "seed": seed} for lr, seed in plan.run_labels()],
-        "training": [report.training_score(log[:c, 0]) if c else float("nan") for log, c in zip(logs, counts)],
-        "evaluation": eval_returns.mean(1).tolist(),
+        # A run that went non-finite has no score: its last episodes are not training.
+        "training": [score(i, report.training_score(log[:c, 0]) if c else None)
+                     for i, (log, c) in enumerate(zip(outcome.logs, outcome.counts))],
+        "evaluation": [score(i, float(r.mean())) for i, r in enumerate(eval_returns)],
         "evaluation_returns": eval_returns.tolist(),
-        "episodes": counts.tolist(),
+        "episodes": outcome.counts.tolist(),
         "env_steps": state.env_steps.tolist(),
         "min_actor_param_per_run": min_param.tolist(),
         "min_actor_param": float(min_param.min()),
-        "failed_seeds": failed,
+        "failed_runs": [{"seed": plan.run_labels()[i][1], "actor_lr": plan.run_labels()[i][0],
+                         "update": int(state.nonfinite_update[i])} for i in failed],
         "nonfinite_update": state.nonfinite_update.tolist(),
         "compile_s": compile_s,
         "train_s": run_s,
-        "steps_per_s": steps_done / run_s if run_s else float("nan"),
+        "steps_per_s": steps / run_s if run_s else None,
     }
     if self.primary:
-      artifacts.write_json_atomic(artifacts.results_path(plan.out, method), results)
-    print(f"{method}: compile {compile_s:.1f} s, train {run_s:.1f} s, {results['steps_per_s']:,.0f} env steps/s, "
+      run_folder.save_params(plan.out, method, agent.saved_params(state))
+      os.makedirs(os.path.join(plan.out, "metrics"), exist_ok=True)
+      report.write_episode_csv(os.path.join(plan.out, "metrics", f"{method}.csv"),
+                               [log[:c] for log, c in zip(outcome.logs, outcome.counts)], plan.run_labels())
+      run_folder.write_json_atomic(run_folder.results_path(plan.out, method), results)
+    rate = f"{results['steps_per_s']:,.0f} env steps/s" if run_s else "no training left"
+    print(f"{method}: compile {compile_s:.1f} s, train {run_s:.1f} s, {rate}, "
           f"min actor param {results['min_actor_param']:.3g}", file=sys.stderr)
-    return results
+    return dataclasses.replace(outcome, results=results)
 
-  def finish(self, results: dict) -> int:
+  def _finished(self, method: str) -> MethodOutcome:
+    """The outcome of a method an earlier process finished: its results and final checkpoint."""
+    with open(run_folder.results_path(self.plan.out, method)) as f:
+      results = json.load(f)
+    _, state = self._restore(method) or (None, None)
+    if state is None:
+      raise UsageError(f"{self.plan.out!r}: {method} is finished but its checkpoint is missing")
+    return dataclasses.replace(MethodOutcome.of(state, self.plan.agent_config.episodes), results=results)
+
+  def finish(self, outcomes: dict[str, MethodOutcome], stop) -> int:
     """Writes the table and figure for every method, then the explanations."""
     plan = self.plan
     if not self.primary:
       return 0
-    if plan.config.sweep:
-      table_results, curves = {}, {}
-      for method, r in results.items():
-        logs = _load_logs(plan.out, method, plan.num_runs)
-        for lr in plan.actor_lrs:
-          idx = [i for i, (l, _) in enumerate(plan.run_labels()) if l == lr]
-          key = f"{method} (actor lr {lr:g})"
-          table_results[key] = _select(r, idx)
-          curves[key] = logs[idx]
-    else:
-      table_results = results
-      curves = {m: _load_logs(plan.out, m, plan.num_runs) for m in results}
-    markdown = report.write_table(plan.out, table_results)
-    report.plot_training(os.path.join(plan.out, "training.png"), curves)
-    print("\n" + markdown)
-    if plan.config.explain and not plan.config.sweep:
-      from nnrl.explain import explain_run
-      try:
-        explain_run(plan.out, methods=list(results))
-      except Exception as error:  # training outputs are written: keep them, say what failed
-        print(f"nnrl.train: explain failed ({type(error).__name__}: {error}); the training outputs are "
-              f"complete, rerun it with: python -m nnrl.explain {plan.out}", file=sys.stderr)
-        return 1
+    stop.finishing = True
+    redo = f"python -m nnrl.train --resume {plan.out}"
+    try:
+      if plan.config.sweep:
+        table_results, curves = {}, {}
+        for method, outcome in outcomes.items():
+          for lr in plan.actor_lrs:
+            idx = [i for i, (l, _) in enumerate(plan.run_labels()) if l == lr]
+            key = f"{method} (actor lr {lr:g})"
+            table_results[key] = report.select_runs(outcome.results, idx)
+            curves[key] = outcome.curves(idx)
+      else:
+        table_results = {m: o.results for m, o in outcomes.items()}
+        curves = {m: o.curves() for m, o in outcomes.items()}
+      markdown = report.write_table(plan.out, table_results, preset=plan.config.preset)
+      report.plot_training(os.path.join(plan.out, "training.png"), curves)
+      print("\n" + markdown)
+      redo = f"python -m nnrl.explain {plan.out}"
+      if plan.config.explain and not plan.config.sweep:
+        from nnrl.explain import explain_run
+        try:
+          explain_run(plan.out, methods=list(outcomes))
+        except (KeyboardInterrupt, OSError):
+          raise
+        except Exception as error:  # training outputs are written: keep them, say what failed
+          print(f"nnrl.train: explain failed ({type(error).__name__}: {error}); the training outputs are "
+                f"complete, rerun it with: {redo}", file=sys.stderr)
+          return 1
+    except KeyboardInterrupt:
+      print(f"\ninterrupted while writing the report; the training outputs are kept. Finish with:\n  {redo}",
+            file=sys.stderr)
+      return EXIT_INTERRUPTED.get(stop.signal or 2, 130)
     print(f"outputs in {plan.out}/", file=sys.stderr)
     return 0
+
+
+@dataclasses.dataclass(frozen=True)
+class MethodOutcome:
+  """A trained method, in memory: its per-episode logs and its results.
+
+  Attributes:
+    logs: [R, E, 4] episode logs (rows past a run's count are 0).
+    counts: [R] logged episodes per run.
+    results: what ``results/<method>.json`` holds.
+  """
+
+  logs: np.ndarray
+  counts: np.ndarray
+  results: dict | None = None
+
+  @classmethod
+  def of(cls, state, episodes: int) -> "MethodOutcome":
+    return cls(np.asarray(state.episode_log), np.minimum(np.asarray(state.episodes), episodes))
+
+  def curves(self, runs: list[int] | None = None) -> np.ndarray:
+    """[R, E, 4] the logs of ``runs`` (default all), cut to the fewest episodes among them."""
+    runs = list(range(len(self.counts))) if runs is None else runs
+    shortest = int(min(self.counts[i] for i in runs))
+    return self.logs[runs, :shortest]
 
 
 class _HostView(NamedTuple):
@@ -254,46 +405,77 @@ class _HostView(NamedTuple):
   episodes: Any
   nonfinite_update: Any
   update: Any
-  returns: Any  # [R, episodes] the episode log's returns
+  env_steps: Any
+  episode_log: Any  # [R, episodes, 4]
 
   @classmethod
   def of(cls, state) -> "_HostView":
-    return cls(state.episodes, state.nonfinite_update, state.update, state.episode_log[..., 0])
+    return cls(state.episodes, state.nonfinite_update, state.update, state.env_steps, state.episode_log)
 
   def finished(self, target: int) -> bool:
     return bool(((self.episodes >= target) | (self.nonfinite_update >= 0)).all())
 
   def recent_return(self, target: int) -> float:
     counts = np.minimum(self.episodes, target)
-    recent = [self.returns[i, max(0, n - RECENT):n].mean() for i, n in enumerate(counts) if n]
+    recent = [self.episode_log[i, max(0, n - RECENT):n, 0].mean() for i, n in enumerate(counts) if n]
     return float(np.mean(recent)) if recent else float("nan")
 
 
-def _log_losses(writers, last_update: np.ndarray, metrics) -> None:
-  """TensorBoard scalars of a chunk's applied updates (metrics leaves [R, U])."""
-  for i, writer in enumerate(writers):
-    count = len(metrics.actor_loss[i])
-    for j, update in enumerate(last_update[i] - count + np.arange(count)):
-      if metrics.applied[i, j]:
-        for name in ("actor_loss", "critic_loss", "entropy", "approx_kl"):
-          writer.add_scalar(f"update/{name}", float(getattr(metrics, name)[i, j]), int(update))
+class _ScalarLog:
+  """TensorBoard points of one method, written at each checkpoint (nnrl.scalar_log)."""
+
+  def __init__(self, runner: Runner, method: str, view: _HostView):
+    self.folders = [runner._tensorboard_dir(method, i) for i in range(runner.plan.num_runs)]
+    self.enabled = runner.primary
+    self.first_update = view.update.copy()
+    self.logged_episodes = np.minimum(view.episodes, runner.plan.agent_config.episodes)
+    self.points: list[list] = [[] for _ in self.folders]
+    if self.enabled:  # points past the checkpoint being resumed belong to no checkpoint
+      for folder, update in zip(self.folders, self.first_update):
+        scalar_log.drop_from(folder, int(update))
+
+  def add_updates(self, last_update: np.ndarray, metrics) -> None:
+    """A chunk's applied updates (metrics leaves [R, U])."""
+    names = [n for n in metrics._fields if n != "applied"]
+    for i, points in enumerate(self.points):
+      count = len(metrics.applied[i])
+      for j, update in enumerate(last_update[i] - count + np.arange(count)):
+        if metrics.applied[i, j]:
+          points.extend((f"update/{n}", int(update), float(getattr(metrics, n)[i, j])) for n in names)
+
+  def flush(self, view: _HostView) -> None:
+    """Writes the points since the last flush, the episodes' too; call before a checkpoint."""
+    if not self.enabled:
+      return
+    episodes = np.minimum(view.episodes, view.episode_log.shape[1])
+    for i, folder in enumerate(self.folders):
+      log = view.episode_log[i]
+      for episode in range(self.logged_episodes[i], episodes[i]):
+        self.points[i].append(("episode/return", episode, log[episode, 0]))
+        self.points[i].append(("episode/chosen_action_probability", episode, log[episode, 2]))
+      scalar_log.write_points(folder, int(self.first_update[i]), self.points[i])
+    self.first_update, self.logged_episodes = view.update.copy(), episodes
+    self.points = [[] for _ in self.folders]
 
 
-def _select(results: dict, idx: list[int]) -> dict:
-  out = dict(results)
-  for key in ("training", "evaluation", "min_actor_param_per_run"):
-    out[key] = [results[key][i] for i in idx]
-  out["min_actor_param"] = min(out["min_actor_param_per_run"])
-  out["failed_seeds"] = [i for i in results["failed_seeds"] if i in idx]
-  return out
+def _available_memory() -> int | None:
+  """Bytes of memory available to a new allocation (Linux MemAvailable), or None if unknown."""
+  try:
+    with open("/proc/meminfo") as f:
+      for line in f:
+        if line.startswith("MemAvailable:"):
+          return int(line.split()[1]) * 1024
+  except OSError:
+    pass
+  return None
 
 
-def _load_logs(run_dir: str, method: str, num_runs: int) -> np.ndarray:
-  """Per-episode metrics of a finished method from its CSV: [R, E, 4] (E = fewest episodes)."""
-  data = np.loadtxt(os.path.join(run_dir, "metrics", f"{method}.csv"), delimiter=",", skiprows=1, ndmin=2)
-  runs = [data[data[:, 0] == i][:, 4:] for i in range(num_runs)]
-  shortest = min(len(r) for r in runs)
-  return np.stack([r[:shortest] for r in runs])
+def _make_folders(path: str) -> list[str]:
+  try:
+    return run_folder.make_folders(path)
+  except OSError as error:
+    raise UsageError(f"--out {path!r} cannot be created: {error.strerror}"
+                     + (f" ({error.filename})" if error.filename and error.filename != path else "")) from None
 
 
 class _NoBar:
@@ -309,5 +491,6 @@ class _NoBar:
 def _progress(method: str, total: int, enabled: bool):
   if not enabled:
     return _NoBar()
-  from tqdm import tqdm
-  return tqdm(total=total, desc=method, unit="ep", dynamic_ncols=True, mininterval=0.5)
+  import tqdm
+  tqdm.tqdm.monitor_interval = 0  # no monitor thread: the host loop is the only thread
+  return tqdm.tqdm(total=total, desc=method, unit="ep", dynamic_ncols=True, mininterval=0.5)

@@ -45,14 +45,14 @@ def test_compiler_options_turn_off_library_fusions_on_cpu():
 
 
 def _chunk_results(options, num_runs):
-  from nnrl.envs import WheeledCartPole, wrap_for_training
+  from nnrl.agents import HParams, VectorisedPPOConfig, make_vectorised_ppo
+  from nnrl.envs import WheeledCartPole
   from nnrl.methods import METHODS
-  from nnrl.ppo import HParams, PPOConfig, make_train
   # Adam and larger minibatches: the setting where a reordered sum shows most.
-  config = PPOConfig(num_envs=8, rollout_length=32, minibatch_size=128, update_epochs=2, episodes=1000,
-                     updates_per_chunk=2, actor_optimizer="adam", critic_optimizer="adam",
-                     normalize_advantages=False)
-  trainer = make_train(config, wrap_for_training(WheeledCartPole(), 195), METHODS["asga"])
+  config = VectorisedPPOConfig(num_envs=8, rollout_length=32, minibatch_size=128, update_epochs=2, episodes=1000,
+                               updates_per_chunk=2, actor_optimizer="adam", critic_optimizer="adam",
+                               normalize_advantages=False)
+  trainer = make_vectorised_ppo(config, WheeledCartPole(), METHODS["asga"])
   keys = jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)])
   hparams = HParams(0.01 * (1 + jnp.arange(num_runs, dtype=jnp.float32)), jnp.full((num_runs,), 0.005),
                     jnp.full((num_runs,), 10.0))

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import nnrl
-from nnrl import artifacts, explain
+from nnrl import explain, run_folder
 from nnrl.networks import Actor
 
 OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angular velocity")
@@ -147,10 +147,10 @@ def fake_run(tmp_path_factory):
   actor; its config also lists "csga-kaiming", whose params folder is missing."""
   run_dir = str(tmp_path_factory.mktemp("fake") / "run")
   os.makedirs(run_dir)
-  # The layout nnrl.train writes: env settings at the top level, the time limit in plan.ppo.
-  config = {"methods": ["asga", "unconstrained", "csga-kaiming"], "seeds": 2,
+  # The layout nnrl.train writes: the format marker, and the env with its time limit in plan.env.
+  config = {"format": run_folder.FORMAT, "methods": ["asga", "unconstrained", "csga-kaiming"], "seeds": 2,
             "env_model": "rolling", "mjcf": None, "reset_noise": 0.05,
-            "plan": {"ppo": {"episode_length": 30}, "env": {"model": "rolling", "control_dt": 0.032}}}
+            "plan": {"env": {"model": "rolling", "control_dt": 0.032, "episode_length": 30}}}
   with open(os.path.join(run_dir, "config.json"), "w") as f:
     json.dump(config, f)
   inits = {"asga": nnrl.exponential(3.0), "unconstrained": jax.nn.initializers.lecun_normal()}
@@ -158,7 +158,7 @@ def fake_run(tmp_path_factory):
     actors = [_actor(init, seed=s) for s in range(2)]
     critics = [{"Dense_0": {"kernel": jnp.zeros((4, 1)), "bias": jnp.zeros(1)}}] * 2  # unused
     stack = lambda trees: jax.tree.map(lambda *x: jnp.stack(x), *trees)
-    artifacts.save_params(run_dir, method, {"actor": stack(actors), "critic": stack(critics)})
+    run_folder.save_params(run_dir, method, {"actor": stack(actors), "critic": stack(critics)})
   return run_dir
 
 
@@ -197,13 +197,15 @@ def test_explain_run_rolls_out_the_env(fake_run, tmp_path):
   assert all(0 < s["greedy_return"] <= 30 for s in per_seed)
 
 
-def test_rollout_settings_read_both_config_layouts():
+def test_rollout_settings_read_every_config_layout():
   assert explain.rollout_settings({"env": {}}) == ({}, 195)
   assert explain.rollout_settings({"env": {"reset_noise": 0.1, "control_dt": 0.032},
                                    "episode_length": 50}) == ({"reset_noise": 0.1}, 50)
-  trainer_config = {"env_model": "contact", "mjcf": None, "reset_noise": 0.02,
-                    "plan": {"ppo": {"episode_length": 100}}}
-  assert explain.rollout_settings(trainer_config) == ({"model": "contact", "reset_noise": 0.02}, 100)
+  top_level = {"env_model": "contact", "mjcf": None, "reset_noise": 0.02, "episode_length": 100}
+  assert explain.rollout_settings(top_level) == ({"model": "contact", "reset_noise": 0.02}, 100)
+  trainer_config = {"env_model": "rolling", "plan": {"env": {"model": "contact", "xml_path": None,
+                                                             "reset_noise": 0.03, "episode_length": 60}}}
+  assert explain.rollout_settings(trainer_config) == ({"model": "contact", "reset_noise": 0.03}, 60)
 
 
 def test_cli_rejects_bad_input_and_writes_nothing(tmp_path, capsys):
@@ -214,6 +216,8 @@ def test_cli_rejects_bad_input_and_writes_nothing(tmp_path, capsys):
   assert err.startswith("nnrl.explain: error:") and "\n" not in err
   assert explain.main([str(tmp_path / "missing")]) == 2
   (empty / "config.json").write_text(json.dumps({"methods": ["asga"], "seeds": 1}))
+  assert explain.main([str(empty)]) == 2  # no nnrl format marker
+  (empty / "config.json").write_text(json.dumps({"format": run_folder.FORMAT, "methods": ["asga"], "seeds": 1}))
   assert explain.main([str(empty)]) == 2  # no params folder
   assert explain.main([str(empty), "--methods", "nope"]) == 2
   assert sorted(os.listdir(empty)) == ["config.json"]

@@ -1,6 +1,13 @@
-"""End-to-end tests of ``python -m nnrl.train``: outputs, bad input, interruption, resume."""
+"""End-to-end tests of training runs: outputs, interruption, resume, devices, processes.
 
+Most run the runner in this process (fast); the ones about signals, devices and processes
+run ``python -m nnrl.train`` in subprocesses, as a user does. The bad-input table and the
+hostile conditions (disk failures, concurrency, the foreign folder) are in test_cli.py.
+"""
+
+import collections
 import csv
+import dataclasses
 import json
 import os
 import shutil
@@ -13,32 +20,69 @@ import time
 import jax
 import numpy as np
 import pytest
+import tyro
 
-from nnrl import artifacts
-from nnrl.train import TrainConfig, main, prepare
+from nnrl import run_folder, scalar_log
+from nnrl.config import TrainConfig, resolve
+from nnrl.train import main
 
 # A run small enough for the test suite: 1 method, 2 seeds, a few seconds of training.
-TINY = ["--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8", "--rollout-length", "16",
-        "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2", "--eval-episodes", "8",
-        "--no-progress", "--no-explain", "--cpu-devices", "1"]
+TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
+        "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",
+        "--eval-episodes", "8", "--no-progress", "--no-explain", "--cpu-devices", "1"]
+# The paper's Algorithm 1 (the default preset), shortened.
+TINY_PAPER = ["--methods", "asga", "csga-kaiming", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",
+              "--eval-episodes", "8", "--no-progress", "--no-explain", "--cpu-devices", "1"]
 
 
 def _tree(path):
-  """Every file under path (relative) -> size, to tell that nothing was written."""
+  """Every file under path (relative) -> size, to tell that nothing was written (the lock aside)."""
   if not os.path.exists(path):
     return None
   return {os.path.relpath(os.path.join(d, f), path): os.path.getsize(os.path.join(d, f))
-          for d, _, files in os.walk(path) for f in files}
+          for d, _, files in os.walk(path) for f in files if f != run_folder.LOCK_FILE}
 
 
 def _same_results(dir_a, dir_b, method="asga"):
-  pa, pb = artifacts.load_params(dir_a, method), artifacts.load_params(dir_b, method)
+  pa, pb = run_folder.load_params(dir_a, method), run_folder.load_params(dir_b, method)
   for a, b in zip(jax.tree.leaves(pa), jax.tree.leaves(pb), strict=True):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-  with open(os.path.join(dir_a, "metrics", f"{method}.csv")) as fa, open(os.path.join(dir_b, "metrics", f"{method}.csv")) as fb:
+  with open(os.path.join(dir_a, "metrics", f"{method}.csv")) as fa, \
+       open(os.path.join(dir_b, "metrics", f"{method}.csv")) as fb:
     assert fa.read() == fb.read()
   ra, rb = (json.load(open(os.path.join(d, "results", f"{method}.json"))) for d in (dir_a, dir_b))
   assert ra["training"] == rb["training"] and ra["evaluation_returns"] == rb["evaluation_returns"]
+
+
+def _scalars(run_dir, method="asga", run=0):
+  """{(tag, step): [values]} of a run's TensorBoard files: one value each when nothing is doubled."""
+  points = collections.defaultdict(list)
+  for tag, step, value in scalar_log.read_points(os.path.join(run_dir, "tensorboard", method, f"run_{run}")):
+    points[(tag, step)].append(value)
+  return points
+
+
+def _config(argv) -> TrainConfig:
+  return tyro.cli(TrainConfig, args=argv)
+
+
+class _StopAfter:
+  """Stands in for the signal handler: asks to stop after some chunk boundaries."""
+
+  def __init__(self, chunks, signum=signal.SIGINT):
+    self.checks, self.chunks, self.signum = 0, chunks, signum
+    self.finishing = False
+
+  @property
+  def signal(self):
+    self.checks += 1
+    return self.signum if self.checks > self.chunks else None
+
+
+def _latest_checkpoint(out, method="asga"):
+  from nnrl.checkpoint import Checkpointer
+  step = Checkpointer(os.path.join(out, "checkpoints", method)).latest_step()
+  return -1 if step is None else step
 
 
 @pytest.fixture(scope="module")
@@ -56,24 +100,31 @@ def test_writes_every_output(reference_run):
                "explain/part_based.png", "explain/input_optimisation.png", "explain/explain.json",
                "explain/explain.md"):
     assert os.path.getsize(os.path.join(out, name)) > 0, name
-  assert os.listdir(os.path.join(out, "tensorboard", "asga", "run_0"))
-  config = artifacts.load_config(out)
-  assert config["methods"] == ["asga"] and config["seeds"] == 2
+  assert run_folder.nnrl_run_problem(out) is None  # provably nnrl's, nothing else in it
+  points = _scalars(out)
+  assert [step for tag, step in points if tag == "episode/return"] == list(range(60))  # every episode once
+  assert {tag for tag, _ in points} >= {"update/actor_loss", "update/critic_loss", "update/approx_kl",
+                                        "episode/chosen_action_probability"}
+  assert all(len(values) == 1 for values in points.values())
+  config = run_folder.load_config(out)
+  assert config["methods"] == ["asga"] and config["seeds"] == 2 and config["plan"]["agent"] == "vectorised-ppo"
   with open(os.path.join(out, "metrics", "asga.csv")) as f:
     rows = list(csv.DictReader(f))
   assert {r["seed"] for r in rows} == {"0", "1"}
   assert sum(r["seed"] == "0" for r in rows) == 60  # exactly the requested episodes
-  params = artifacts.load_params(out, "asga")
+  returns = [float(r["return"]) for r in rows if r["seed"] == "0"]
+  assert [points[("episode/return", e)][0] for e in range(60)] == pytest.approx(returns)
+  params = run_folder.load_params(out, "asga")
   assert all(leaf.shape[0] == 2 for leaf in jax.tree.leaves(params))
   assert min(float(np.min(x)) for x in jax.tree.leaves(params["actor"])) >= 0
   table = open(os.path.join(out, "table.md")).read()
-  assert "| asga |" in table and "+-" in table
+  assert "| asga |" in table and "+-" in table and "89.45 +- 1.04" in table  # the paper's value beside
   results = json.load(open(os.path.join(out, "results", "asga.json")))
   assert len(results["evaluation_returns"][0]) == 8
   assert all(1 <= r <= 195 for r in results["evaluation"])
   for seed in (0, 1):  # training = mean return of the last 100 training episodes
-    returns = [float(r["return"]) for r in rows if r["seed"] == str(seed)]
-    assert results["training"][seed] == pytest.approx(np.mean(returns[-100:]))
+    seed_returns = [float(r["return"]) for r in rows if r["seed"] == str(seed)]
+    assert results["training"][seed] == pytest.approx(np.mean(seed_returns[-100:]))
 
 
 def test_same_config_twice_is_bitwise_identical(reference_run, tmp_path):
@@ -82,39 +133,17 @@ def test_same_config_twice_is_bitwise_identical(reference_run, tmp_path):
   _same_results(reference_run, out)
 
 
-class _StopAfter:
-  """Stands in for the signal handler: asks to stop after some chunk boundaries."""
-
-  def __init__(self, chunks, signum=signal.SIGINT):
-    self.checks, self.chunks, self.signum = 0, chunks, signum
-
-  @property
-  def signal(self):
-    self.checks += 1
-    return self.signum if self.checks > self.chunks else None
-
-
 def test_interrupt_then_resume_equals_uninterrupted(reference_run, tmp_path, capsys):
   from nnrl.runner import Runner
 
   out = str(tmp_path / "interrupted")
-  plan, resuming = prepare(_config(TINY + ["--out", out]))
+  plan, resuming = resolve(_config(TINY + ["--out", out]))
   assert Runner(plan, resuming).run(_StopAfter(chunks=2)) == 130
   assert "python -m nnrl.train --resume" in capsys.readouterr().err
   assert not os.path.exists(os.path.join(out, "results", "asga.json"))
   assert main(["--resume", out, "--no-progress"]) == 0
   _same_results(reference_run, out)
-
-
-def _config(argv) -> TrainConfig:
-  import tyro
-  return tyro.cli(TrainConfig, args=argv)
-
-
-def _latest_checkpoint(out):
-  directory = os.path.join(out, "checkpoints", "asga")
-  steps = [int(d) for d in os.listdir(directory) if d.isdigit()] if os.path.isdir(directory) else []
-  return max(steps, default=-1)
+  assert all(len(values) == 1 for values in _scalars(out).values())
 
 
 LONGER = [a if a != "60" else "600" for a in TINY]  # long enough to be killed mid-run
@@ -143,53 +172,28 @@ def test_killed_process_resumes_to_the_same_result(longer_reference, tmp_path, s
   assert not os.path.exists(os.path.join(out, "results", "asga.json")), "the run ended before it was killed"
   assert main(["--resume", out, "--no-progress"]) == 0
   _same_results(longer_reference, out)
+  # TensorBoard: every point of the uninterrupted run, once, with its value.
+  for run in (0, 1):
+    assert _scalars(out, run=run) == _scalars(longer_reference, run=run)
 
 
 def test_nonfinite_run_is_reported_and_others_complete(tmp_path, capsys):
+  # The command line refuses a non-finite rate; the runner's guard is tested with a plan
+  # that has one anyway (an overflow deep in training looks the same to it).
+  from nnrl.runner import Runner
   out = str(tmp_path / "nan")
-  argv = TINY + ["--out", out, "--sweep", "--sweep-actor-lrs", "0.1", "inf", "--seeds", "1"]
-  assert main(argv) == 0
+  plan, _ = resolve(_config(TINY + ["--out", out, "--sweep", "--sweep-actor-lrs", "0.1", "0.2", "--seeds", "1"]))
+  plan = dataclasses.replace(plan, actor_lrs=(0.1, float("inf")))
+  assert Runner(plan, False).run(_StopAfter(chunks=10**6)) == 0
   err = capsys.readouterr().err
   assert "asga seed 0 (actor lr inf): non-finite loss or parameters at update 0" in err
   results = json.load(open(os.path.join(out, "results", "asga.json")))
-  assert results["failed_seeds"] == [1] and results["nonfinite_update"] == [-1, 0]
-  assert results["episodes"][0] == 60
+  assert results["failed_runs"] == [{"seed": 0, "actor_lr": float("inf"), "update": 0}]
+  assert results["nonfinite_update"] == [-1, 0] and results["episodes"][0] == 60
+  assert results["training"][1] is None and results["evaluation"][1] is None  # no score for it
   table = open(os.path.join(out, "table.md")).read()  # one row per sweep point
   assert "| asga (actor lr 0.1) |" in table and "| asga (actor lr inf) |" in table
-
-
-@pytest.mark.parametrize("extra, message", [
-    (["--methods", "foo"], "unknown method 'foo'"),
-    (["--preset", "foo"], "unknown preset 'foo'"),
-    (["--seeds", "0"], "--seeds must be > 0"),
-    (["--episodes=-3"], "--episodes must be > 0"),
-    (["--actor-lr", "0"], "--actor-lr must be > 0"),
-    (["--critic-lr=-1"], "--critic-lr must be > 0"),
-    (["--exponential-rate", "0"], "--exponential-rate must be > 0"),
-    (["--minibatch-size", "48"], "minibatch-size 48 does not divide"),
-    (["--env-model", "foo"], "foo"),
-    (["--mjcf", "/nonexistent/model.xml"], "/nonexistent/model.xml"),
-    (["--seeds", "x"], "Error parsing --seeds"),  # malformed for the parser itself
-    (["--bogus", "3"], "Unrecognized options: --bogus"),
-    (["--process-id", "1"], "--num-processes and --process-id need --coordinator"),
-    (["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"], "--process-id must be in 0..1"),
-])
-def test_bad_input_is_one_line_exit_2_nothing_written(tmp_path, capsys, extra, message):
-  out = str(tmp_path / "out")
-  assert main(TINY + ["--out", out] + extra) == 2
-  err = capsys.readouterr().err.strip()
-  assert message in err and len(err.splitlines()) == 1, err
-  assert not os.path.exists(out)
-
-
-def test_malformed_mjcf(tmp_path, capsys):
-  bad = tmp_path / "bad.xml"
-  bad.write_text("<mujoco><worldbody><body></mujoco>")
-  out = str(tmp_path / "out")
-  assert main(TINY + ["--out", out, "--mjcf", str(bad)]) == 2
-  err = capsys.readouterr().err.strip()
-  assert str(bad) in err and len(err.splitlines()) == 1
-  assert not os.path.exists(out)
+  assert "seed 0 (actor lr inf) at update 0" in table and "| asga (actor lr inf) | failed | failed |" in table
 
 
 def test_refuses_a_folder_holding_another_run(reference_run, tmp_path, capsys):
@@ -211,52 +215,20 @@ def test_overwrite_replaces_a_run(reference_run, tmp_path):
   _same_results(reference_run, out)
 
 
-def test_never_overwrites_a_folder_that_is_not_a_run(tmp_path, capsys):
-  out = tmp_path / "mine"
-  out.mkdir()
-  (out / "notes.txt").write_text("precious")
-  assert main(TINY + ["--out", str(out), "--overwrite"]) == 2
-  assert "not an nnrl run" in capsys.readouterr().err
-  assert (out / "notes.txt").read_text() == "precious"
-
-
-def test_resume_needs_a_checkpoint(tmp_path, capsys):
-  missing = str(tmp_path / "missing")
-  assert main(["--resume", missing]) == 2
-  assert "config.json is missing" in capsys.readouterr().err
-  empty = tmp_path / "empty"
-  empty.mkdir()
-  (empty / "config.json").write_text(json.dumps({"methods": ["asga"]}))
-  assert main(["--resume", str(empty)]) == 2
-  assert "no checkpoint" in capsys.readouterr().err
-
-
 def test_corrupt_checkpoint_is_refused(tmp_path, capsys):
   from nnrl.runner import Runner
 
   out = str(tmp_path / "corrupt")
-  plan, resuming = prepare(_config(TINY + ["--out", out]))
+  plan, resuming = resolve(_config(TINY + ["--out", out]))
   assert Runner(plan, resuming).run(_StopAfter(chunks=1)) == 130
-  step_dir = os.path.join(out, "checkpoints", "asga", str(_latest_checkpoint(out)))
-  for directory, _, files in os.walk(step_dir):
-    for name in files:
-      if name != "commit_success.txt" and not name.startswith("_CHECKPOINT"):
-        with open(os.path.join(directory, name), "wb") as f:
-          f.write(b"garbage")
+  with open(os.path.join(out, "checkpoints", "asga", f"{_latest_checkpoint(out):08d}.msgpack"), "r+b") as f:
+    f.truncate(100)  # cut short, as by a crash in the middle of a copy
   capsys.readouterr()
   before = _tree(out)
   assert main(["--resume", out]) == 2
   err = capsys.readouterr().err.strip()
   assert "corrupt" in err and len(err.splitlines()) == 1, err
   assert _tree(out) == before
-
-
-def test_exit_code_from_the_command_line(tmp_path):
-  result = subprocess.run([sys.executable, "-m", "nnrl.train", "--methods", "nope", "--out", str(tmp_path / "x")],
-                          capture_output=True, text=True, timeout=120)
-  assert result.returncode == 2
-  assert result.stderr.strip().splitlines() == [
-      "nnrl.train: error: unknown method 'nope': choose from asga, csga-kaiming, csga-xavier, unconstrained"]
 
 
 def test_two_devices_give_the_one_device_results(reference_run, tmp_path):
@@ -269,7 +241,7 @@ def test_two_devices_give_the_one_device_results(reference_run, tmp_path):
                           capture_output=True, text=True, timeout=600)
   assert result.returncode == 0, result.stderr
   assert "sharding 5 runs over 2 devices (+1 padding run)" in result.stderr
-  one, two = artifacts.load_params(reference_run, "asga"), artifacts.load_params(out, "asga")
+  one, two = run_folder.load_params(reference_run, "asga"), run_folder.load_params(out, "asga")
   for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
     assert b.shape[0] == 5
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
@@ -296,7 +268,7 @@ def test_two_processes_give_the_one_process_results(reference_run, tmp_path):
   outputs = [p.communicate(timeout=600) for p in processes]
   assert [p.returncode for p in processes] == [0, 0], outputs[0][1] + outputs[1][1]
   assert all("sharding 5 runs over 2 devices" in err for _, err in outputs)
-  one, two = artifacts.load_params(reference_run, "asga"), artifacts.load_params(out, "asga")
+  one, two = run_folder.load_params(reference_run, "asga"), run_folder.load_params(out, "asga")
   for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
   reference, joined = (json.load(open(os.path.join(d, "results", "asga.json"))) for d in (reference_run, out))
@@ -304,12 +276,65 @@ def test_two_processes_give_the_one_process_results(reference_run, tmp_path):
   assert reference["evaluation_returns"] == joined["evaluation_returns"][:2]
 
 
+# -- the paper preset (Algorithm 1) -----------------------------------------------------------
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("paper") / "run")
+  assert main(TINY_PAPER + ["--out", out]) == 0
+  return out
+
+
+def test_paper_preset_trains_every_episode_and_compares_with_the_paper(paper_run):
+  config = run_folder.load_config(paper_run)
+  assert config["plan"]["agent"] == "episodic-ppo" and config["plan"]["agent_config"]["minibatch_size"] == 8
+  for method in ("asga", "csga-kaiming"):
+    results = json.load(open(os.path.join(paper_run, "results", f"{method}.json")))
+    assert results["episodes"] == [40, 40] and results["min_actor_param"] >= 0
+    with open(os.path.join(paper_run, "metrics", f"{method}.csv")) as f:
+      rows = [r for r in csv.DictReader(f) if r["seed"] == "0"]
+    assert [int(r["update"]) for r in rows] == list(range(40))  # an update after every episode
+    assert results["env_steps"][0] == sum(int(r["length"]) for r in rows)
+  table = open(os.path.join(paper_run, "table.md")).read()
+  assert "| asga | " in table and "62.83 +- 39.64" in table and "| csga-kaiming | " in table
+  assert "asga vs" in table and "[95% CI]" in table
+  with open(os.path.join(paper_run, "table.csv")) as f:
+    rows = {r["method"]: r for r in csv.DictReader(f)}
+  assert float(rows["csga-kaiming"]["paper_training_mean"]) == 62.83
+  assert rows["csga-kaiming"]["asga_minus_this_training_difference"] != ""
+
+
+def test_paper_preset_interrupted_and_resumed_equals_uninterrupted(paper_run, tmp_path):
+  from nnrl.runner import Runner
+  out = str(tmp_path / "paper_interrupted")
+  plan, resuming = resolve(_config(TINY_PAPER + ["--out", out, "--checkpoint-every", "1"]))
+  assert Runner(plan, resuming).run(_StopAfter(chunks=6)) == 130  # asga done, csga-kaiming part-way
+  assert os.path.exists(os.path.join(out, "results", "asga.json"))
+  assert not os.path.exists(os.path.join(out, "results", "csga-kaiming.json"))
+  assert main(["--resume", out, "--no-progress"]) == 0
+  for method in ("asga", "csga-kaiming"):
+    _same_results(paper_run, out, method)
+  assert open(os.path.join(out, "table.md")).read() == open(os.path.join(paper_run, "table.md")).read()
+
+
+def test_paper_preset_on_two_devices_gives_the_one_device_results(paper_run, tmp_path):
+  out = str(tmp_path / "paper_sharded")
+  argv = TINY_PAPER[:-1] + ["2"]
+  result = subprocess.run([sys.executable, "-m", "nnrl.train", *argv, "--seeds", "5", "--methods", "asga",
+                           "--out", out], capture_output=True, text=True, timeout=600)
+  assert result.returncode == 0, result.stderr
+  one, two = run_folder.load_params(paper_run, "asga"), run_folder.load_params(out, "asga")
+  for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
+
+
 @pytest.mark.slow
 def test_default_command_end_to_end(tmp_path):
   # The main job as a user runs it (3 methods x 5 seeds, paper preset, explain),
   # shortened to 1000 episodes. `pytest -m slow` runs it.
   out = str(tmp_path / "paper")
-  assert main(["--episodes", "1000", "--out", out, "--no-progress"]) == 0
+  result = subprocess.run([sys.executable, "-m", "nnrl.train", "--episodes", "1000", "--out", out, "--no-progress"],
+                          capture_output=True, text=True, timeout=1800)
+  assert result.returncode == 0, result.stderr
   for method in ("asga", "csga-kaiming", "csga-xavier"):
     results = json.load(open(os.path.join(out, "results", f"{method}.json")))
     assert results["episodes"] == [1000] * 5 and results["min_actor_param"] >= 0

@@ -1,46 +1,26 @@
-"""Tests for the PPO trainer: GAE by hand, and short real training runs."""
+"""Tests for vectorised PPO (nnrl.agents.vectorised_ppo): short real training runs."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 import pytest
 
-from nnrl.envs import WheeledCartPole, wrap_for_training
+from nnrl.agents import HParams, VectorisedPPOConfig, make_vectorised_ppo
+from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
-from nnrl.ppo import HParams, PPOConfig, gae, make_train
 
-SMALL = PPOConfig(num_envs=8, rollout_length=16, minibatch_size=32, update_epochs=2, episodes=40,
-                  updates_per_chunk=4)
-
-
-def test_gae_by_hand():
-  # One env, three steps. Step 0 continues, step 1 is a time-limit end
-  # (bootstrapped from the state it reached), step 2 is a failure.
-  values = jnp.array([[1.0], [2.0], [3.0]])
-  next_values = jnp.array([[2.0], [10.0], [7.0]])
-  rewards = jnp.ones((3, 1))
-  terminated = jnp.array([[0.0], [0.0], [1.0]])
-  episode_end = jnp.array([[0.0], [1.0], [1.0]])
-  gamma, lam = 0.5, 0.5
-  advantages, returns = gae(values, next_values, rewards, terminated, episode_end, gamma, lam)
-  d2 = 1.0 - 3.0  # failure: no bootstrap
-  d1 = 1.0 + 0.5 * 10.0 - 2.0  # truncation: bootstrap, but no flow from step 2
-  d0 = 1.0 + 0.5 * 2.0 - 1.0
-  expected = np.array([[d0 + 0.25 * d1], [d1], [d2]])
-  np.testing.assert_allclose(advantages, expected, rtol=1e-6)
-  np.testing.assert_allclose(returns, expected + np.asarray(values), rtol=1e-6)
+SMALL = VectorisedPPOConfig(num_envs=8, rollout_length=16, minibatch_size=32, update_epochs=2, episodes=40,
+                            updates_per_chunk=4)
 
 
-def test_bad_minibatch_is_rejected():
-  env = wrap_for_training(WheeledCartPole(), 195)
+def test_bad_minibatch_is_rejected(env):
   with pytest.raises(ValueError, match="minibatch-size 48 does not divide"):
-    make_train(PPOConfig(num_envs=8, rollout_length=16, minibatch_size=48), env, METHODS["asga"])
+    make_vectorised_ppo(VectorisedPPOConfig(num_envs=8, rollout_length=16, minibatch_size=48), env, METHODS["asga"])
 
 
 @pytest.fixture(scope="module")
 def env():
-  return wrap_for_training(WheeledCartPole(), 195)
+  return WheeledCartPole()
 
 
 _COMPILED = {}
@@ -49,7 +29,7 @@ _COMPILED = {}
 def _programs(env, method):
   """One trainer and one compile per method for the whole module (two runs each)."""
   if method not in _COMPILED:
-    trainer = make_train(SMALL, env, METHODS[method])
+    trainer = make_vectorised_ppo(SMALL, env, METHODS[method])
     _COMPILED[method] = (jax.jit(jax.vmap(trainer.init)), jax.jit(jax.vmap(trainer.run_chunk)))
   return _COMPILED[method]
 
@@ -124,7 +104,7 @@ def test_same_seed_is_bitwise_identical_and_chunk_compiles_once(env):
 def test_whole_run_program_equals_the_chunked_run(env):
   # trainer.train is the whole run as one program; the CLI runs the same updates
   # chunk by chunk and stops once every seed has its episodes.
-  trainer = make_train(SMALL, env, METHODS["asga"])
+  trainer = make_vectorised_ppo(SMALL, env, METHODS["asga"])
   keys = jnp.stack([jax.random.PRNGKey(i) for i in (0, 1)])
   hparams = HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003), jnp.full((2,), 100.0))
   whole, metrics = jax.jit(jax.vmap(trainer.train))(keys, hparams)
@@ -138,28 +118,46 @@ def test_whole_run_program_equals_the_chunked_run(env):
     np.testing.assert_array_equal(a, b)
 
 
-@pytest.mark.parametrize("n", [1, 2, 8, 100, 2048])
-def test_shuffle_indices_is_a_permutation(n):
-  from nnrl.ppo import shuffle_indices
+# Recorded with the trainer as it was before the agents were restructured (nnrl.ppo at
+# commit 140a61d), on this machine: SMALL, seeds 0 and 1, two chunks, sums of each parameter
+# leaf (flax order), episodes logged and the sum of their lengths. The restructured agent gave
+# bitwise the same values here; the tolerance only allows for another CPU's float rounding.
+RECORDED_BEFORE_THE_MOVE = {
+    "asga": {"actor": [0.16241222922690213, 0.7532178204273805, 0.2052694930898724, 1.9845633909862954,
+                       0.21926738508045673, 0.46628514723852277],
+             "critic": [0.021901350265125075, -0.36810405156575143, 0.03557193720735086, 3.678642342798412,
+                        0.12380305305123329, 1.8926127953454852],
+             "episodes": [34, 35], "lengths": [879.0, 936.0]},
+    "csga-kaiming": {"actor": [0.07852207243558951, 21.107706626673462, 0.11774017637071665, 38.72912624438436,
+                               0.08630570024251938, 8.783321423223242],
+                     "critic": [0.028416198039167284, -0.35522349062375724, 0.0420071845583152, 3.6954472637735307,
+                                0.12771755456924438, 1.8753606965765357],
+                     "episodes": [33, 38], "lengths": [911.0, 893.0]},
+}
 
-  orders = jax.vmap(lambda k: shuffle_indices(k, n))(jax.random.split(jax.random.PRNGKey(0), 64))
-  for order in np.asarray(orders):
-    np.testing.assert_array_equal(np.sort(order), np.arange(n))
-  if n >= 8:  # different keys give different orders, and every position moves sometimes
-    assert len({tuple(o) for o in np.asarray(orders)}) == 64
-    assert (np.asarray(orders) != np.arange(n)).any(axis=0).all()
+
+@pytest.mark.parametrize("method", sorted(RECORDED_BEFORE_THE_MOVE))
+def test_results_are_those_recorded_before_the_restructure(env, method):
+  from nnrl import devices
+  trainer = make_vectorised_ppo(SMALL, env, METHODS[method])
+  keys = jnp.stack([jax.random.PRNGKey(i) for i in (0, 1)])
+  hparams = HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003), jnp.full((2,), 100.0))
+  state = jax.jit(jax.vmap(trainer.init))(keys, hparams)
+  chunk = jax.jit(jax.vmap(trainer.run_chunk), compiler_options=devices.compiler_options())
+  for _ in range(2):
+    state, _ = chunk(state)
+  expected = RECORDED_BEFORE_THE_MOVE[method]
+  sums = lambda tree: [float(np.asarray(x, np.float64).sum()) for x in jax.tree.leaves(tree)]
+  np.testing.assert_allclose(sums(state.actor_params), expected["actor"], rtol=1e-5, atol=1e-6)
+  np.testing.assert_allclose(sums(state.critic_params), expected["critic"], rtol=1e-5, atol=1e-6)
+  assert np.asarray(state.episodes).tolist() == expected["episodes"]
+  assert np.asarray(state.episode_log[:, :, 1]).sum(1).tolist() == expected["lengths"]
 
 
-@pytest.mark.parametrize("grads, expected", [
-    ({"a": jnp.array([3.0, 4.0])}, [0.3, 0.4]),  # norm 5 > 0.5: scaled by 0.1
-    ({"a": jnp.array([0.3]), "b": jnp.array([0.4])}, [0.3, 0.4]),  # norm 0.5: clipped to itself
-    ({"a": jnp.array([0.1, 0.2])}, [0.1, 0.2]),  # below: unchanged
-    ({"a": jnp.zeros(2)}, [0.0, 0.0]),  # zero norm: no 0/0
-])
-def test_clip_by_global_norm_by_hand(grads, expected):
-  from nnrl.ppo import clip_by_global_norm
-  clipped, _ = clip_by_global_norm(0.5).update(grads, optax.EmptyState())
-  np.testing.assert_allclose(np.concatenate([np.ravel(x) for x in jax.tree.leaves(clipped)]), expected, rtol=1e-6)
-  reference, _ = optax.clip_by_global_norm(0.5).update(grads, optax.EmptyState())
-  for a, b in zip(jax.tree.leaves(clipped), jax.tree.leaves(reference)):
-    np.testing.assert_allclose(a, b, rtol=1e-6)
+def test_a_failed_run_logs_no_more_episodes(env):
+  # Its frozen policy's episodes are not training: they must not enter its score.
+  _, state, _, chunk = _run(env, "unconstrained", [0.1, float("inf")], chunks=1)
+  before = np.asarray(state.episodes)
+  state, _ = chunk(state)
+  after = np.asarray(state.episodes)
+  assert after[1] == before[1] and after[0] > before[0]

@@ -1,16 +1,18 @@
-"""Non-negative PPO as one jitted program of ``lax.scan``s.
+"""Vectorised PPO: many envs per run, an update after every fixed-length rollout.
 
-``make_train(config, env, method)`` returns a :class:`Trainer` whose pieces are
-pure functions of a per-seed :class:`TrainState`:
+The ``vectorised`` and ``tuned`` presets. Each update collects ``num_envs`` x
+``rollout_length`` steps from batched, auto-resetting envs (``nnrl.envs.wrap_for_training``),
+computes GAE, and runs epochs of shuffled minibatches, PureJaxRL-style, all in ``lax.scan``s.
+It is a fast stand-in for the paper's protocol, not the protocol itself (that is
+``nnrl.agents.episodic_ppo``: one env, an update after every episode).
 
-- ``init(key, hparams) -> TrainState``
-- ``run_chunk(state, hparams) -> (state, ChunkMetrics)``: ``config.updates_per_chunk``
-  PPO updates (rollout, GAE, epochs of shuffled minibatches) in one ``lax.scan``;
+``VectorisedPPO`` is an agent (``nnrl.agents.base.Agent``) with pure functions of one run's
+:class:`TrainState`:
+
+- ``init(key, hparams) -> TrainState``;
+- ``run_chunk(state) -> (state, ChunkMetrics)``: ``config.updates_per_chunk`` PPO updates
+  (rollout, GAE, epochs of shuffled minibatches) in one ``lax.scan``;
 - ``train(key, hparams) -> (state, ChunkMetrics)``: the whole run (every chunk).
-
-Seeds (and swept hyperparameters) are a leading axis added with ``jax.vmap``;
-``nnrl.train`` jits the vmapped ``run_chunk`` once per method and reports
-progress, writes logs and checkpoints between chunks, never inside them.
 
 Run length follows the paper: ``config.episodes`` training episodes per seed.
 A seed that has completed them (or whose update went non-finite) stops
@@ -32,15 +34,17 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
+from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
+from nnrl.agents.ppo_losses import actor_loss, critic_loss, gae
+from nnrl.agents.shuffle import shuffle_indices
 from nnrl.methods import Method, init_actor
 from nnrl.networks import Actor, Critic
 
-OPTIMIZERS = ("sgd", "adam")
-
 
 @dataclasses.dataclass(frozen=True)
-class PPOConfig:
-  """Static PPO settings (baked into the compiled program).
+class VectorisedPPOConfig:
+  """Static settings of vectorised PPO (baked into the compiled program).
 
   Attributes:
     num_envs: parallel environments per seed.
@@ -115,18 +119,6 @@ class PPOConfig:
       raise ValueError(f"clip-eps and max-grad-norm must be > 0, got {self.clip_eps}, {self.max_grad_norm}")
 
 
-class HParams(NamedTuple):
-  """Traced hyperparameters: a sweep vmaps over them without recompiling."""
-
-  actor_lr: jax.Array
-  critic_lr: jax.Array
-  exponential_rate: jax.Array
-
-  @classmethod
-  def create(cls, actor_lr: float, critic_lr: float, exponential_rate: float = 100.0) -> "HParams":
-    return cls(jnp.float32(actor_lr), jnp.float32(critic_lr), jnp.float32(exponential_rate))
-
-
 @flax.struct.dataclass
 class TrainState:
   """Everything one seed's run carries from update to update.
@@ -181,9 +173,6 @@ class Transition(NamedTuple):
   next_obs: jax.Array  # [B, obs] the state reached, before auto-reset
 
 
-EPISODE_FIELDS = ("return", "length", "chosen_prob", "update")
-
-
 class EpisodeLog(NamedTuple):
   """Per step and env: did an episode end here, and its statistics ([T, B])."""
 
@@ -203,97 +192,35 @@ class ChunkMetrics(NamedTuple):
   applied: jax.Array  # [U] whether the update changed the parameters
 
 
-def clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
-  """``optax.clip_by_global_norm`` with one multiplication per element.
-
-  Deliberately not optax's own, which computes ``(t / norm) * max_norm``: XLA's
-  algebraic simplifier rewrites that pair of roundings differently in a
-  sharded and in a single-device program, so a run trained on two devices
-  would drift from the same run on one (nnrl.devices). Here each element is
-  ``t * scale`` with one scale per run, which leaves nothing to reorder. Clips
-  when the norm is at least ``max_norm``, as optax does.
-  """
-  def update_fn(updates, state, params=None):
-    del params
-    norm = optax.global_norm(updates)
-    clip = norm >= max_norm
-    scale = jnp.where(clip, max_norm / jnp.where(clip, norm, 1.0), 1.0)  # inner where: no 0/0
-    return jax.tree.map(lambda t: t * scale.astype(t.dtype), updates), state
-
-  return optax.GradientTransformation(optax.init_empty_state, update_fn)
-
-
-def _optimizer(name: str, max_grad_norm: float, projection=None) -> optax.GradientTransformation:
-  inner = {"sgd": optax.sgd, "adam": optax.adam}[name]
-  # inject_hyperparams keeps the learning rate in the optimiser state as an
-  # array, so it can be traced and vmapped by a sweep.
-  chain = [clip_by_global_norm(max_grad_norm), optax.inject_hyperparams(inner)(learning_rate=0.0)]
-  if projection is not None:
-    chain.append(projection())
-  return optax.chain(*chain)
-
-
-def _set_learning_rate(opt_state, lr: jax.Array):
-  """Writes ``lr`` into the inject_hyperparams state (element 1 of the chain)."""
-  inner = opt_state[1]
-  hyperparams = dict(inner.hyperparams, learning_rate=lr)
-  return (opt_state[0], inner._replace(hyperparams=hyperparams), *opt_state[2:])
-
-
-def shuffle_indices(key: jax.Array, n: int) -> jax.Array:
-  """A random permutation of ``range(n)`` [n] int32, from one single-operand sort.
-
-  Deliberately not ``jax.random.permutation``: XLA on CPU runs that as two
-  key-value sorts, which cost more than a whole epoch of minibatch steps here
-  (bench/vs_brax.py measured 0.93 ms of a 12.7 ms update). The index goes in
-  the low bits of random uint32 words and the words are sorted; words whose high
-  bits tie (about one pair per 2048 items) keep index order, a negligible bias.
-  """
-  shift = max(1, (n - 1).bit_length())
-  words = jax.random.bits(key, (n,), jnp.uint32) >> shift << shift
-  return (jax.lax.sort(words | jnp.arange(n, dtype=jnp.uint32)) & ((1 << shift) - 1)).astype(jnp.int32)
-
-
-def gae(values: jax.Array, next_values: jax.Array, rewards: jax.Array, terminated: jax.Array,
-        episode_end: jax.Array, gamma: float, lam: float) -> tuple[jax.Array, jax.Array]:
-  """Generalised advantage estimation over a rollout ([T, B] arrays).
-
-  A time-limit end is bootstrapped from the value of the state it reached
-  (``next_values``); a failure is not. Advantages never flow across the end of
-  an episode.
-
-  Returns:
-    (advantages [T, B], returns [T, B]) with returns = advantages + values.
-  """
-  deltas = rewards + gamma * (1.0 - terminated) * next_values - values
-
-  def backward(advantage, step):
-    delta, end = step
-    advantage = delta + gamma * lam * (1.0 - end) * advantage
-    return advantage, advantage
-
-  _, advantages = jax.lax.scan(backward, jnp.zeros_like(deltas[0]), (deltas, episode_end), reverse=True)
-  return advantages, advantages + values
-
-
 @dataclasses.dataclass(frozen=True)
-class Trainer:
-  """The pure functions of one method's training (see the module docstring)."""
+class VectorisedPPO:
+  """The pure functions of one method's vectorised PPO (see the module docstring).
 
-  config: PPOConfig
+  Attributes:
+    config: the static settings.
+    method: how the actor starts and which projection keeps it non-negative.
+    env: the batched, time-limited, auto-resetting training env.
+    network: the actor (logits out); ``critic`` the value network.
+  """
+
+  config: VectorisedPPOConfig
   method: Method
-  env: Any  # the batched training env (nnrl.envs.wrap_for_training)
-  actor: Actor
+  env: Any
+  network: Actor
   critic: Critic
 
   # -- set-up ---------------------------------------------------------------
   @property
+  def max_chunks(self) -> int:
+    return self.config.max_chunks
+
+  @property
   def actor_tx(self) -> optax.GradientTransformation:
-    return _optimizer(self.config.actor_optimizer, self.config.max_grad_norm, self.method.projection)
+    return make_optimizer(self.config.actor_optimizer, self.config.max_grad_norm, self.method.projection)
 
   @property
   def critic_tx(self) -> optax.GradientTransformation:
-    return _optimizer(self.config.critic_optimizer, self.config.max_grad_norm)
+    return make_optimizer(self.config.critic_optimizer, self.config.max_grad_norm)
 
   def init(self, key: jax.Array, hparams: HParams) -> TrainState:
     actor_key, critic_key, env_key, key = jax.random.split(key, 4)
@@ -307,9 +234,9 @@ class Trainer:
         critic_params=critic_params,
         # asarray(float32) drops a weak type, so the chunk's output state has
         # exactly the input's types and a jitted chunk never retraces.
-        actor_opt_state=_set_learning_rate(self.actor_tx.init(actor_params), jnp.asarray(hparams.actor_lr, jnp.float32)),
-        critic_opt_state=_set_learning_rate(self.critic_tx.init(critic_params),
-                                            jnp.asarray(hparams.critic_lr, jnp.float32)),
+        actor_opt_state=set_learning_rate(self.actor_tx.init(actor_params), jnp.asarray(hparams.actor_lr, jnp.float32)),
+        critic_opt_state=set_learning_rate(self.critic_tx.init(critic_params),
+                                           jnp.asarray(hparams.critic_lr, jnp.float32)),
         env_state=env_state,
         episode_prob_sum=jnp.zeros((self.config.num_envs,)),
         key=key,
@@ -321,13 +248,19 @@ class Trainer:
         episode_log=jnp.zeros((self.config.episodes, len(EPISODE_FIELDS)), jnp.float32),
     )
 
+  def acting_params(self, state: TrainState):
+    return state.actor_params
+
+  def saved_params(self, state: TrainState) -> dict[str, Any]:
+    return {"actor": state.actor_params, "critic": state.critic_params}
+
   # -- rollout ----------------------------------------------------------------
   def _rollout(self, state: TrainState) -> tuple[TrainState, Transition]:
     def env_step(carry, _):
       env_state, prob_sum, key = carry
       key, action_key = jax.random.split(key)
       obs = env_state.obs
-      logits = self.actor.apply({"params": state.actor_params}, obs)
+      logits = self.network.apply({"params": state.actor_params}, obs)
       action = jax.random.categorical(action_key, logits)
       log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], axis=-1)[:, 0]
       next_state = self.env.step(env_state, action)
@@ -343,34 +276,16 @@ class Trainer:
 
     (env_state, prob_sum, key), (transitions, log) = jax.lax.scan(
         env_step, (state.env_state, state.episode_prob_sum, state.key), length=self.config.rollout_length)
-    ended = log.ended.reshape(-1) > 0  # in (step, env) order: the order episodes ended
+    # In (step, env) order: the order episodes ended. A run that went non-finite
+    # logs nothing more: its frozen policy's episodes are not training.
+    ended = (log.ended.reshape(-1) > 0) & state.active
     rows = jnp.stack([log.episode_return.reshape(-1), log.episode_length.reshape(-1),
                       log.chosen_prob.reshape(-1), jnp.full(ended.shape, state.update, jnp.float32)], axis=-1)
-    # Row i of the log is the i-th episode; those past the log's end are dropped.
-    index = jnp.where(ended, state.episodes + jnp.cumsum(ended) - 1, self.config.episodes)
+    episode_log, episodes = log_episodes(state.episode_log, state.episodes, ended, rows)
     state = state.replace(
-        env_state=env_state, episode_prob_sum=prob_sum, key=key,
-        episodes=state.episodes + jnp.sum(ended).astype(jnp.int32),
-        env_steps=state.env_steps + self.config.batch_size,
-        episode_log=state.episode_log.at[index].set(rows, mode="drop"))
+        env_state=env_state, episode_prob_sum=prob_sum, key=key, episodes=episodes,
+        env_steps=state.env_steps + self.config.batch_size, episode_log=episode_log)
     return state, transitions
-
-  # -- losses -------------------------------------------------------------------
-  def _actor_loss(self, actor_params, batch):
-    obs, action, old_log_prob, advantage = batch
-    log_probs = jax.nn.log_softmax(self.actor.apply({"params": actor_params}, obs))
-    log_prob = jnp.take_along_axis(log_probs, action[:, None], axis=-1)[:, 0]
-    ratio = jnp.exp(log_prob - old_log_prob)
-    eps = self.config.clip_eps
-    # Standard PPO; the paper's printed min(r_clip A, r_clip A) is a typo.
-    surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1.0 - eps, 1.0 + eps) * advantage)
-    entropy = -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1).mean()
-    approx_kl = jnp.mean((ratio - 1.0) - (log_prob - old_log_prob))
-    return -surrogate.mean() - self.config.entropy_coef * entropy, (entropy, approx_kl)
-
-  def _critic_loss(self, critic_params, batch):
-    obs, returns = batch
-    return jnp.mean((self.critic.apply({"params": critic_params}, obs) - returns) ** 2)
 
   # -- one update ------------------------------------------------------------------
   def update(self, state: TrainState, _=None) -> tuple[TrainState, ChunkMetrics]:
@@ -390,9 +305,9 @@ class Trainer:
     def minibatch_step(carry, batch):
       actor_params, critic_params, actor_opt, critic_opt, sums = carry
       obs, action, log_prob, advantage, ret = batch
-      (actor_loss, (entropy, kl)), actor_grads = jax.value_and_grad(self._actor_loss, has_aux=True)(
-          actor_params, (obs, action, log_prob, advantage))
-      critic_loss, critic_grads = jax.value_and_grad(self._critic_loss)(critic_params, (obs, ret))
+      (a_loss, (entropy, kl)), actor_grads = jax.value_and_grad(actor_loss, argnums=1, has_aux=True)(
+          self.network, actor_params, obs, action, log_prob, advantage, cfg.clip_eps, cfg.entropy_coef)
+      c_loss, critic_grads = jax.value_and_grad(critic_loss, argnums=1)(self.critic, critic_params, obs, ret)
       # The trainer always passes params: the projections need them.
       actor_updates, actor_opt = self.actor_tx.update(actor_grads, actor_opt, actor_params)
       critic_updates, critic_opt = self.critic_tx.update(critic_grads, critic_opt, critic_params)
@@ -400,7 +315,7 @@ class Trainer:
       # afterwards by a reduce: XLA:CPU orders a reduce's additions by the shape
       # of the whole vmapped batch, so a run's metrics would depend on the runs
       # beside it (see nnrl.devices).
-      sums = jax.tree.map(jnp.add, sums, (actor_loss, critic_loss, entropy, kl))
+      sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, entropy, kl))
       return (optax.apply_updates(actor_params, actor_updates), optax.apply_updates(critic_params, critic_updates),
               actor_opt, critic_opt, sums), None
 
@@ -414,25 +329,22 @@ class Trainer:
     actor_opt, critic_opt = state.actor_opt_state, state.critic_opt_state
     if cfg.anneal_lr:
       remaining = jnp.clip(1.0 - episodes_before / cfg.episodes, 0.0, 1.0)
-      actor_opt = _set_learning_rate(actor_opt, state.hparams.actor_lr * remaining)
-      critic_opt = _set_learning_rate(critic_opt, state.hparams.critic_lr * remaining)
+      actor_opt = set_learning_rate(actor_opt, state.hparams.actor_lr * remaining)
+      critic_opt = set_learning_rate(critic_opt, state.hparams.critic_lr * remaining)
     carry = (state.actor_params, state.critic_params, actor_opt, critic_opt, (jnp.float32(0),) * 4)
     *new, sums = jax.lax.scan(epoch, carry, jax.random.split(epoch_key, cfg.update_epochs))[0]
-    actor_loss, critic_loss, entropy, kl = (x / (cfg.update_epochs * cfg.num_minibatches) for x in sums)
+    a_loss, c_loss, entropy, kl = (x / (cfg.update_epochs * cfg.num_minibatches) for x in sums)
 
-    finite = jnp.isfinite(actor_loss) & jnp.isfinite(critic_loss) & jnp.all(
-        jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(new[:2])]))
-    # Masked rather than branched: under vmap a cond would run both sides anyway.
+    finite = jnp.isfinite(a_loss) & jnp.isfinite(c_loss) & all_finite(*new[:2])
     applied = state.active & (episodes_before < cfg.episodes) & finite
-    keep = lambda new_leaf, old_leaf: jnp.where(applied, new_leaf, old_leaf)
     old = [state.actor_params, state.critic_params, state.actor_opt_state, state.critic_opt_state]
-    actor_params, critic_params, actor_opt, critic_opt = jax.tree.map(keep, new, old)
+    actor_params, critic_params, actor_opt, critic_opt = keep_where(applied, new, old)
     went_bad = state.active & ~finite
     state = state.replace(
         actor_params=actor_params, critic_params=critic_params, actor_opt_state=actor_opt,
         critic_opt_state=critic_opt, key=key, update=state.update + 1,
         nonfinite_update=jnp.where(went_bad, state.update, state.nonfinite_update))
-    return state, ChunkMetrics(actor_loss, critic_loss, entropy, kl, applied)
+    return state, ChunkMetrics(a_loss, c_loss, entropy, kl, applied)
 
   # -- chunks and the whole run ----------------------------------------------------
   def run_chunk(self, state: TrainState) -> tuple[TrainState, ChunkMetrics]:
@@ -445,18 +357,20 @@ class Trainer:
     return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)
 
 
-def make_train(config: PPOConfig, env, method: Method) -> Trainer:
-  """Builds the trainer of ``method`` on the batched training ``env``.
+def make_vectorised_ppo(config: VectorisedPPOConfig, env, method: Method) -> VectorisedPPO:
+  """Builds vectorised PPO for ``method`` on ``env``.
 
   Args:
-    config: static PPO settings (validated here).
-    env: a batched, auto-resetting env from ``nnrl.envs.wrap_for_training`` with
-      ``config.episode_length`` as its time limit.
+    config: static settings (validated here).
+    env: an unbatched env (``nnrl.envs.WheeledCartPole``); the agent batches it
+      (``nnrl.envs.wrap_for_training``) with ``config.episode_length`` as the time limit.
     method: one of ``nnrl.methods.METHODS``.
 
   Returns:
-    A :class:`Trainer`; ``jax.jit(jax.vmap(trainer.train))(keys, hparams)`` runs
+    A :class:`VectorisedPPO`; ``jax.jit(jax.vmap(agent.train))(keys, hparams)`` runs
     every seed in one compile.
   """
+  from nnrl.envs import wrap_for_training  # the env package loads MuJoCo: only when building
   config.validate()
-  return Trainer(config, method, env, Actor(num_actions=env.action_size), Critic())
+  return VectorisedPPO(config, method, wrap_for_training(env, config.episode_length),
+                       Actor(num_actions=env.action_size), Critic())

@@ -1,0 +1,39 @@
+"""The training algorithms, side by side behind one small surface (``nnrl.agents.base``).
+
+``AGENTS`` maps an agent's name to ``(config class, factory)``; the factory is
+``make(config, env, method) -> Agent`` with ``env`` an unbatched ``WheeledCartPole``:
+
+=================  ==========================================================  ===============
+agent              what it is                                                   presets
+=================  ==========================================================  ===============
+``episodic-ppo``   the paper's Algorithm 1: one env, an update after each episode  ``paper``
+``vectorised-ppo`` PureJaxRL-style PPO: many envs, an update per fixed rollout     ``vectorised``, ``tuned``
+=================  ==========================================================  ===============
+"""
+
+from nnrl.agents.base import EPISODE_FIELDS, Agent, HParams, RunStatus
+from nnrl.agents.episodic_ppo import EpisodicPPO, EpisodicPPOConfig, make_episodic_ppo
+from nnrl.agents.vectorised_ppo import VectorisedPPO, VectorisedPPOConfig, make_vectorised_ppo
+
+AGENTS = {
+    "episodic-ppo": (EpisodicPPOConfig, make_episodic_ppo),
+    "vectorised-ppo": (VectorisedPPOConfig, make_vectorised_ppo),
+}
+
+
+def agent_name(config) -> str:
+  """The name in ``AGENTS`` of the agent that ``config`` configures."""
+  for name, (config_class, _) in AGENTS.items():
+    if isinstance(config, config_class):
+      return name
+  raise TypeError(f"{type(config).__name__} is not the configuration of an nnrl agent")
+
+
+def make_agent(config, env, method) -> Agent:
+  """The agent that ``config`` configures, for ``method`` on the unbatched ``env``."""
+  return AGENTS[agent_name(config)][1](config, env, method)
+
+
+__all__ = ["AGENTS", "EPISODE_FIELDS", "Agent", "EpisodicPPO", "EpisodicPPOConfig", "HParams", "RunStatus",
+           "VectorisedPPO", "VectorisedPPOConfig", "agent_name", "make_agent", "make_episodic_ppo",
+           "make_vectorised_ppo"]

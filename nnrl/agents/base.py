@@ -1,0 +1,121 @@
+"""What the runner needs of an agent, and the bookkeeping every agent shares.
+
+An agent is a frozen object holding its static configuration, its method (how the acting
+network starts and which projection keeps it non-negative, ``nnrl.methods``) and its env; its
+functions are pure and act on one run's state, and the runner adds the run axis with
+``jax.vmap`` (seeds x sweep points) and shards it over the devices. The surface is rejax's,
+kept to a :class:`Agent` protocol and a plain dict of agents (``nnrl.agents.AGENTS``):
+
+* ``init(key, hparams) -> state`` and ``run_chunk(state) -> (state, metrics)``, where a chunk
+  is ``config.updates_per_chunk`` updates in one ``lax.scan``;
+* ``acting_params(state)``: the parameters of ``network``, the module whose argmax over its
+  outputs is the greedy action (``nnrl.policy``: evaluation, explanation, rendering);
+* ``saved_params(state)``: what ``params/<method>/`` keeps, e.g. ``{"actor", "critic"}``.
+
+Every agent's state carries the fields of :class:`RunStatus`, which is all the host loop reads
+between chunks, and ``metrics`` is a NamedTuple of per-update scalars [U] with an ``applied``
+flag; the runner logs every other field to TensorBoard as ``update/<name>``.
+
+Shared here, not the algorithms (PPO epochs and DQN replay stay apart): the traced
+hyperparameters, the episode log, and the non-finite guard.
+"""
+
+from typing import Any, NamedTuple, Protocol
+
+import jax
+import jax.numpy as jnp
+
+# Columns of an episode log row.
+EPISODE_FIELDS = ("return", "length", "chosen_prob", "update")
+
+
+class HParams(NamedTuple):
+  """Traced hyperparameters: a sweep vmaps over them without recompiling.
+
+  ``actor_lr`` is the learning rate of the acting network (the actor; a DQN's Q-network);
+  ``critic_lr`` that of the critic (unused by agents without one).
+  """
+
+  actor_lr: jax.Array
+  critic_lr: jax.Array
+  exponential_rate: jax.Array
+
+  @classmethod
+  def create(cls, actor_lr: float, critic_lr: float, exponential_rate: float = 100.0) -> "HParams":
+    return cls(jnp.float32(actor_lr), jnp.float32(critic_lr), jnp.float32(exponential_rate))
+
+
+class RunStatus(Protocol):
+  """The fields of every agent's state that the host loop reads (one run; vmapped: [R, ...]).
+
+  Attributes:
+    update: updates done so far (int32 []).
+    episodes: training episodes completed so far (int32 []).
+    env_steps: control steps taken so far (int32 []).
+    nonfinite_update: the update whose loss or parameters went non-finite (the run then
+      stops changing and logs nothing more), or -1 (int32 []).
+    episode_log: the first ``config.episodes`` training episodes in the order they ended,
+      [episodes, len(EPISODE_FIELDS)] float32; rows not yet reached are 0.
+  """
+
+  update: jax.Array
+  episodes: jax.Array
+  env_steps: jax.Array
+  nonfinite_update: jax.Array
+  episode_log: jax.Array
+
+
+class Agent(Protocol):
+  """One training algorithm bound to a config, a method and an env (module docstring)."""
+
+  config: Any
+  method: Any
+  network: Any
+
+  @property
+  def max_chunks(self) -> int:
+    """Chunks that certainly complete ``config.episodes`` episodes."""
+
+  def init(self, key: jax.Array, hparams: HParams) -> RunStatus:
+    ...
+
+  def run_chunk(self, state: RunStatus) -> tuple[RunStatus, NamedTuple]:
+    ...
+
+  def acting_params(self, state: RunStatus) -> Any:
+    ...
+
+  def saved_params(self, state: RunStatus) -> dict[str, Any]:
+    ...
+
+
+def log_episodes(episode_log: jax.Array, episodes: jax.Array, ended: jax.Array, rows: jax.Array
+                 ) -> tuple[jax.Array, jax.Array]:
+  """Appends the rows of the episodes that ended, in order, to the log.
+
+  Args:
+    episode_log: [E, F] the log so far; episodes: int32 [] its filled rows.
+    ended: bool [N], which of the N candidate rows are finished episodes.
+    rows: [N, F] the candidate rows, in the order the episodes ended.
+
+  Returns:
+    (the log with the new rows written after the filled ones, those past its end dropped;
+    the new episode count).
+  """
+  index = jnp.where(ended, episodes + jnp.cumsum(ended) - 1, episode_log.shape[0])
+  return (episode_log.at[index].set(rows, mode="drop"),
+          episodes + jnp.sum(ended).astype(jnp.int32))
+
+
+def all_finite(*trees) -> jax.Array:
+  """bool []: whether every leaf of every tree is finite."""
+  return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in jax.tree.leaves(trees)]))
+
+
+def keep_where(applied: jax.Array, new, old):
+  """``new`` where ``applied`` else ``old``, leaf by leaf.
+
+  Masked rather than branched: under vmap a ``lax.cond`` would run both sides anyway, and a
+  select keeps the runs beside it bitwise untouched.
+  """
+  return jax.tree.map(lambda n, o: jnp.where(applied, n, o), new, old)

@@ -1,0 +1,356 @@
+"""The paper's Algorithm 1: one env, a PPO update after every episode, as the Deepbots agent.
+
+The ``paper`` preset (the default). Per run and for each of ``config.episodes`` episodes:
+
+1. run the current policy in one env for one episode, sampling actions, from a fresh random
+   start, until it fails or reaches ``episode_length`` steps (Algorithm 1, lines 6-7);
+2. GAE over that episode (line 8): a time-limit end is bootstrapped from the critic's value
+   of the state reached, a failure is not;
+3. ``update_epochs`` passes over the episode's transitions (lines 9-12), each in a fresh
+   random order split into minibatches of ``minibatch_size`` whose last one holds the
+   remainder (PyTorch's ``BatchSampler(SubsetRandomSampler(...), drop_last=False)``, as the
+   Deepbots agent samples); per minibatch one actor step (clipped surrogate, then the
+   method's projection: ASGA, CSGA or none) and then one critic step (MSE to the returns),
+   each network's gradient clipped to ``max_grad_norm``.
+
+Fixed shapes, variable work. An episode lives in a buffer of ``episode_length`` steps and
+its true length ``n`` decides the work: the rollout is a ``lax.while_loop`` that stops at
+the episode's end, and the update a ``lax.while_loop`` over ``update_epochs * ceil(n /
+minibatch_size)`` minibatch steps whose samples past ``n`` are masked out of every mean. So a
+10-step episode costs 10 env steps and 10 minibatch steps, not 195 and 125. Under ``vmap``
+(seeds) a loop runs until the longest run of its device is done, the others masked;
+``nnrl.devices`` gives every device its own loops. Padding changes nothing: tested against a
+plain Python loop over the same minibatches (tests/test_episodic_ppo.py).
+
+References:
+  Kirtas et al., "Using Part-based Representations for Explainable Deep Reinforcement
+  Learning", ECML PKDD 2023, Algorithm 1 and Section 4.
+  The Deepbots cart-pole PPO agent (deepbots-tutorials, ``PPO_agent.py``).
+"""
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
+from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
+from nnrl.agents.ppo_losses import actor_loss, critic_loss, gae
+from nnrl.agents.shuffle import shuffle_indices
+from nnrl.methods import Method, init_actor
+from nnrl.networks import Actor, Critic
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodicPPOConfig:
+  """Static settings of Algorithm 1 (baked into the compiled program).
+
+  Attributes:
+    minibatch_size: transitions per gradient step (the last of a pass holds the remainder).
+    update_epochs: passes over each episode (the paper's T_epochs).
+    actor_optimizer, critic_optimizer: "sgd" (the paper) or "adam" (the Deepbots agent).
+    gamma: discount. gae_lambda: GAE lambda.
+    clip_eps: PPO ratio clipping epsilon.
+    max_grad_norm: global-norm gradient clipping of each network.
+    entropy_coef: entropy bonus weight.
+    normalize_advantages: standardise each episode's advantages.
+    episodes: training episodes per run (the paper's T_episodes).
+    episode_length: time limit in control steps (at most this many per episode).
+    updates_per_chunk: episodes (one update each) per jitted chunk: progress granularity.
+  """
+
+  minibatch_size: int = 8
+  update_epochs: int = 5
+  actor_optimizer: str = "sgd"
+  critic_optimizer: str = "sgd"
+  gamma: float = 0.99
+  gae_lambda: float = 0.95
+  clip_eps: float = 0.2
+  max_grad_norm: float = 0.5
+  entropy_coef: float = 0.0
+  normalize_advantages: bool = False
+  episodes: int = 10_000
+  episode_length: int = 195
+  updates_per_chunk: int = 200
+
+  @property
+  def max_minibatches(self) -> int:
+    """Minibatches of the longest episode's pass."""
+    return math.ceil(self.episode_length / self.minibatch_size)
+
+  @property
+  def max_updates(self) -> int:
+    return self.episodes
+
+  @property
+  def max_chunks(self) -> int:
+    return math.ceil(self.episodes / self.updates_per_chunk)
+
+  def validate(self) -> None:
+    """Raises ValueError naming the first bad setting."""
+    for name in ("minibatch_size", "update_epochs", "episodes", "episode_length", "updates_per_chunk"):
+      if getattr(self, name) <= 0:
+        raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {getattr(self, name)}")
+    if self.minibatch_size > self.episode_length:
+      raise ValueError(f"minibatch-size {self.minibatch_size} is larger than an episode can be "
+                       f"(at most {self.episode_length} steps)")
+    for name in ("actor_optimizer", "critic_optimizer"):
+      if getattr(self, name) not in OPTIMIZERS:
+        raise ValueError(f"{name.replace('_', '-')} {getattr(self, name)!r} is not one of {', '.join(OPTIMIZERS)}")
+    if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+      raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
+    if self.clip_eps <= 0 or self.max_grad_norm <= 0:
+      raise ValueError(f"clip-eps and max-grad-norm must be > 0, got {self.clip_eps}, {self.max_grad_norm}")
+
+
+@flax.struct.dataclass
+class EpisodicState:
+  """Everything one run carries from episode to episode (the fields of ``RunStatus`` too).
+
+  Attributes:
+    actor_params, critic_params: network parameters.
+    actor_opt_state, critic_opt_state: optax states.
+    key: PRNG key.
+    update: updates (= episodes, one update each) done so far, applied or masked.
+    episodes: training episodes completed so far.
+    env_steps: control steps taken so far.
+    nonfinite_update: the update whose loss or parameters went non-finite, or -1.
+    hparams: this run's traced hyperparameters.
+    episode_log: [episodes, 4] rows of (return, length, mean probability of the chosen
+      action, update index).
+  """
+
+  actor_params: Any
+  critic_params: Any
+  actor_opt_state: Any
+  critic_opt_state: Any
+  key: jax.Array
+  update: jax.Array
+  episodes: jax.Array
+  env_steps: jax.Array
+  nonfinite_update: jax.Array
+  hparams: HParams
+  episode_log: jax.Array
+
+  @property
+  def active(self) -> jax.Array:
+    return self.nonfinite_update < 0
+
+
+class Episode(NamedTuple):
+  """One episode in a buffer of ``episode_length`` steps; entries from ``length`` on are 0."""
+
+  obs: jax.Array  # [T, obs] the observation acted on
+  action: jax.Array  # [T] int32
+  log_prob: jax.Array  # [T] log-probability of the action when it was taken
+  reward: jax.Array  # [T]
+  next_obs: jax.Array  # [T, obs] the observation reached
+  terminated: jax.Array  # [T] 1 at a failing last step (no bootstrap)
+  length: jax.Array  # int32 [] the number of steps n
+
+
+class UpdateMetrics(NamedTuple):
+  """What one chunk reports: leaves [U] for its U episodes (means over minibatch steps)."""
+
+  actor_loss: jax.Array
+  critic_loss: jax.Array
+  entropy: jax.Array
+  approx_kl: jax.Array
+  applied: jax.Array  # whether the episode's update changed the parameters
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodicPPO:
+  """The pure functions of one method's Algorithm 1 (see the module docstring).
+
+  Attributes:
+    config: the static settings.
+    method: how the actor starts and which projection keeps it non-negative.
+    env: the unbatched env (``nnrl.envs.WheeledCartPole``); the time limit is the agent's.
+    network: the actor (logits out); ``critic`` the value network.
+  """
+
+  config: EpisodicPPOConfig
+  method: Method
+  env: Any
+  network: Actor
+  critic: Critic
+
+  @property
+  def max_chunks(self) -> int:
+    return self.config.max_chunks
+
+  @property
+  def actor_tx(self) -> optax.GradientTransformation:
+    return make_optimizer(self.config.actor_optimizer, self.config.max_grad_norm, self.method.projection)
+
+  @property
+  def critic_tx(self) -> optax.GradientTransformation:
+    return make_optimizer(self.config.critic_optimizer, self.config.max_grad_norm)
+
+  def init(self, key: jax.Array, hparams: HParams) -> EpisodicState:
+    actor_key, critic_key, key = jax.random.split(key, 3)
+    observation_size = self.env.observation_size
+    actor_params = init_actor(self.method, actor_key, observation_size, self.env.action_size,
+                              hparams.exponential_rate)
+    critic_params = self.critic.init(critic_key, jnp.zeros((observation_size,)))["params"]
+    # asarray(float32) drops weak types: the chunk's output types equal its input's.
+    return EpisodicState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        actor_opt_state=set_learning_rate(self.actor_tx.init(actor_params), jnp.asarray(hparams.actor_lr, jnp.float32)),
+        critic_opt_state=set_learning_rate(self.critic_tx.init(critic_params),
+                                           jnp.asarray(hparams.critic_lr, jnp.float32)),
+        key=key,
+        update=jnp.int32(0),
+        episodes=jnp.int32(0),
+        env_steps=jnp.int32(0),
+        nonfinite_update=jnp.int32(-1),
+        hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
+        episode_log=jnp.zeros((self.config.episodes, len(EPISODE_FIELDS)), jnp.float32),
+    )
+
+  def acting_params(self, state: EpisodicState):
+    return state.actor_params
+
+  def saved_params(self, state: EpisodicState) -> dict[str, Any]:
+    return {"actor": state.actor_params, "critic": state.critic_params}
+
+  # -- Algorithm 1, lines 6-7: one episode ------------------------------------------
+  def rollout(self, actor_params, key: jax.Array, live: jax.Array) -> Episode:
+    """One episode of the sampling policy from a fresh random start.
+
+    Args:
+      actor_params: the policy's parameters.
+      key: PRNG key of the start state and the actions.
+      live: bool []; False collects nothing (length 0), e.g. for a run that has stopped.
+    """
+    steps, obs_size = self.config.episode_length, self.env.observation_size
+    reset_key, action_key = jax.random.split(key)
+    zeros = jnp.zeros((steps,))
+    empty = Episode(jnp.zeros((steps, obs_size)), jnp.zeros((steps,), jnp.int32), zeros, zeros,
+                    jnp.zeros((steps, obs_size)), zeros, jnp.int32(0))
+
+    def act(carry):
+      env_state, episode, _ = carry
+      t = episode.length
+      logits = self.network.apply({"params": actor_params}, env_state.obs)
+      action = jax.random.categorical(jax.random.fold_in(action_key, t), logits)
+      log_prob = jax.nn.log_softmax(logits)[action]
+      next_state = self.env.step(env_state, action)
+      values = (env_state.obs, action, log_prob, next_state.reward, next_state.obs, next_state.done)
+      episode = Episode(*(field.at[t].set(value) for field, value in zip(episode[:-1], values)), t + 1)
+      going = (next_state.done == 0) & (t + 1 < steps)
+      return next_state, episode, going
+
+    _, episode, _ = jax.lax.while_loop(lambda carry: carry[2], act, (self.env.reset(reset_key), empty, live))
+    return episode
+
+  # -- lines 8-12: GAE, then epochs of minibatches ------------------------------------
+  def advantages(self, critic_params, episode: Episode) -> tuple[jax.Array, jax.Array]:
+    """GAE over one episode: (advantages [T], returns [T]), 0 past its end."""
+    cfg = self.config
+    valid = jnp.arange(cfg.episode_length) < episode.length
+    critic = lambda obs: self.critic.apply({"params": critic_params}, obs)
+    # Every step from the last one on ends an episode, so nothing flows from the padding.
+    last = jnp.arange(cfg.episode_length) >= episode.length - 1
+    advantages, returns = gae(critic(episode.obs), critic(episode.next_obs), episode.reward, episode.terminated,
+                              last.astype(jnp.float32), cfg.gamma, cfg.gae_lambda)
+    if cfg.normalize_advantages:
+      n = jnp.maximum(episode.length, 1)
+      mean = jnp.sum(jnp.where(valid, advantages, 0.0)) / n
+      std = jnp.sqrt(jnp.sum(jnp.where(valid, (advantages - mean) ** 2, 0.0)) / n)
+      advantages = (advantages - mean) / (std + 1e-8)
+    return jnp.where(valid, advantages, 0.0), jnp.where(valid, returns, 0.0)
+
+  def minibatch_orders(self, key: jax.Array, length: jax.Array) -> jax.Array:
+    """Each pass's order of the episode's steps, [update_epochs, max_minibatches * minibatch_size].
+
+    Row e is a random permutation of the ``length`` real steps, then the padding; it is
+    extended to whole minibatches (the extension is never a real sample).
+    """
+    cfg = self.config
+    orders = jax.vmap(lambda k: shuffle_indices(k, cfg.episode_length, length))(
+        jax.random.split(key, cfg.update_epochs))
+    extra = cfg.max_minibatches * cfg.minibatch_size - cfg.episode_length
+    return jnp.pad(orders, ((0, 0), (0, extra)))
+
+  def learn(self, state: EpisodicState, episode: Episode, key: jax.Array):
+    """The epochs of one episode's update; returns the new (actor, critic, opt states) and mean losses."""
+    cfg = self.config
+    advantages, returns = self.advantages(state.critic_params, episode)
+    orders = self.minibatch_orders(key, episode.length)
+    per_pass = (episode.length + cfg.minibatch_size - 1) // cfg.minibatch_size
+    steps = cfg.update_epochs * per_pass
+
+    def minibatch_step(carry):
+      j, actor_params, critic_params, actor_opt, critic_opt, sums = carry
+      start = (j % jnp.maximum(per_pass, 1)) * cfg.minibatch_size
+      position = start + jnp.arange(cfg.minibatch_size)
+      index = jax.lax.dynamic_slice(orders[j // jnp.maximum(per_pass, 1)], (start,), (cfg.minibatch_size,))
+      mask = (position < episode.length).astype(jnp.float32)
+      obs, action, log_prob = episode.obs[index], episode.action[index], episode.log_prob[index]
+      (a_loss, (entropy, kl)), actor_grads = jax.value_and_grad(actor_loss, argnums=1, has_aux=True)(
+          self.network, actor_params, obs, action, log_prob, advantages[index], cfg.clip_eps, cfg.entropy_coef,
+          mask)
+      actor_updates, actor_opt = self.actor_tx.update(actor_grads, actor_opt, actor_params)
+      actor_params = optax.apply_updates(actor_params, actor_updates)
+      c_loss, critic_grads = jax.value_and_grad(critic_loss, argnums=1)(
+          self.critic, critic_params, obs, returns[index], mask)
+      critic_updates, critic_opt = self.critic_tx.update(critic_grads, critic_opt, critic_params)
+      critic_params = optax.apply_updates(critic_params, critic_updates)
+      # Summed one step at a time, not reduced afterwards (see nnrl.devices).
+      sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, entropy, kl))
+      return j + 1, actor_params, critic_params, actor_opt, critic_opt, sums
+
+    carry = (jnp.int32(0), state.actor_params, state.critic_params, state.actor_opt_state,
+             state.critic_opt_state, (jnp.float32(0),) * 4)
+    _, *new, sums = jax.lax.while_loop(lambda carry: carry[0] < steps, minibatch_step, carry)
+    means = tuple(x / jnp.maximum(steps, 1).astype(jnp.float32) for x in sums)
+    return new, means
+
+  def train_episode(self, state: EpisodicState, _=None) -> tuple[EpisodicState, UpdateMetrics]:
+    """One iteration of Algorithm 1: an episode, then its update."""
+    cfg = self.config
+    live = state.active & (state.episodes < cfg.episodes)
+    key, rollout_key, learn_key = jax.random.split(state.key, 3)
+    episode = self.rollout(state.actor_params, rollout_key, live)
+    new, (a_loss, c_loss, entropy, kl) = self.learn(state, episode, learn_key)
+
+    finite = jnp.isfinite(a_loss) & jnp.isfinite(c_loss) & all_finite(*new[:2])
+    applied = live & finite
+    old = [state.actor_params, state.critic_params, state.actor_opt_state, state.critic_opt_state]
+    actor_params, critic_params, actor_opt, critic_opt = keep_where(applied, new, old)
+
+    valid = jnp.arange(cfg.episode_length) < episode.length
+    length = episode.length.astype(jnp.float32)
+    row = jnp.stack([jnp.sum(episode.reward), length,
+                     jnp.sum(jnp.where(valid, jnp.exp(episode.log_prob), 0.0)) / jnp.maximum(length, 1.0),
+                     state.update.astype(jnp.float32)])
+    episode_log, episodes = log_episodes(state.episode_log, state.episodes, live[None], row[None])
+    state = state.replace(
+        actor_params=actor_params, critic_params=critic_params, actor_opt_state=actor_opt,
+        critic_opt_state=critic_opt, key=key, update=state.update + 1, episodes=episodes,
+        env_steps=state.env_steps + episode.length, episode_log=episode_log,
+        nonfinite_update=jnp.where(live & ~finite, state.update, state.nonfinite_update))
+    return state, UpdateMetrics(a_loss, c_loss, entropy, kl, applied)
+
+  # -- chunks and the whole run ------------------------------------------------------
+  def run_chunk(self, state: EpisodicState) -> tuple[EpisodicState, UpdateMetrics]:
+    """``config.updates_per_chunk`` episodes, each followed by its update."""
+    return jax.lax.scan(self.train_episode, state, length=self.config.updates_per_chunk)
+
+  def train(self, key: jax.Array, hparams: HParams) -> tuple[EpisodicState, UpdateMetrics]:
+    """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
+    state = self.init(key, hparams)
+    return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)
+
+
+def make_episodic_ppo(config: EpisodicPPOConfig, env, method: Method) -> EpisodicPPO:
+  """Builds Algorithm 1 for ``method`` on the unbatched ``env`` (``config`` validated here)."""
+  config.validate()
+  return EpisodicPPO(config, method, env, Actor(num_actions=env.action_size), Critic())

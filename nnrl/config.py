@@ -1,0 +1,284 @@
+"""What a training run is asked to do, checked: the settings, the resolved plan, bad input.
+
+``TrainConfig`` is every setting of ``python -m nnrl.train`` (the command line is generated
+from it); :func:`make_plan` validates one and resolves its preset into a :class:`Plan`,
+raising :class:`UsageError` (one line, naming the bad value and what is allowed) for any
+input the run cannot take. Everything here is checked before anything is written; the
+checks that need the physics or the machine's memory are in ``nnrl.runner``.
+
+This module is the one home of ``UsageError``: the command line, the runner and the run
+folder all raise and catch this class, so ``python -m nnrl.train`` (which loads the
+command-line module twice, as ``__main__`` and as ``nnrl.train``) never misses one.
+"""
+
+import dataclasses
+import math
+import os
+from typing import Any
+
+from nnrl.methods import METHODS
+from nnrl.presets import PRESETS
+
+DEFAULT_METHODS = ("asga", "csga-kaiming", "csga-xavier")
+INT32_MAX = 2**31 - 1
+
+
+class UsageError(ValueError):
+  """Bad user input: reported as one line and exit code 2, before anything is written."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+  """Train non-negative agents on the MJX wheeled cart-pole (Kirtas et al. 2023)."""
+
+  methods: tuple[str, ...] = DEFAULT_METHODS
+  """Methods to train, in order: asga, csga-kaiming, csga-xavier, unconstrained (PPO presets);
+  dqn-asga, dqn-csga-kaiming, dqn-csga-xavier, dqn (the dqn preset)."""
+  preset: str = "paper"
+  """Training recipe: paper (Algorithm 1, the default), vectorised (fast stand-in), tuned."""
+  seeds: int = 5
+  """Independent runs per method (vmapped: one compile for all); seeds are 0..N-1."""
+  episodes: int | None = None
+  """Training episodes per seed (default: the preset's, 10^4)."""
+  out: str | None = None
+  """Run folder (default: runs/<preset>)."""
+  resume: str | None = None
+  """Continue the run in this folder from its last checkpoint (its config.json wins)."""
+  overwrite: bool = False
+  """Replace an earlier nnrl run in the output folder (never a folder nnrl did not write)."""
+  checkpoint_every: int = 10
+  """Save the full training state every this many chunks (and always at the end)."""
+  eval_episodes: int = 100
+  """Greedy evaluation episodes per seed, from random starts."""
+  env_model: str = "rolling"
+  """Cart-pole physics: rolling (contact-free wheels, fast) or contact (wheel-floor friction)."""
+  mjcf: str | None = None
+  """An MJCF file to use instead of the shipped model."""
+  reset_noise: float = 0.05
+  """Half-width of the uniform start-state perturbation (m, m/s, rad, rad/s)."""
+  num_envs: int | None = None
+  """Override the preset (vectorised agents): parallel environments per seed."""
+  rollout_length: int | None = None
+  """Override the preset (vectorised agents): steps per environment between updates."""
+  minibatch_size: int | None = None
+  """Override the preset: transitions per gradient step."""
+  update_epochs: int | None = None
+  """Override the preset: epochs over each rollout (or episode)."""
+  updates_per_chunk: int | None = None
+  """Override the preset: updates per jitted chunk (progress and checkpoint granularity;
+  for the paper preset an update is one episode's)."""
+  actor_lr: float | None = None
+  """Override the preset: actor learning rate."""
+  critic_lr: float | None = None
+  """Override the preset: critic learning rate."""
+  exponential_rate: float | None = None
+  """Override the preset: rate of the actor's exponential initialiser (asga)."""
+  sweep: bool = False
+  """Also vmap over a grid of actor learning rates (--sweep-actor-lrs), one compile per method."""
+  sweep_actor_lrs: tuple[float, ...] = (0.03, 0.1, 0.3)
+  """The actor learning rates of --sweep."""
+  cpu_devices: int = 0
+  """JAX CPU devices to shard the runs over (0: one per CPU core). Each runs its share of the
+  seeds on its own thread; the results are bit for bit those of a 1-device run. Only the CPU
+  backend is affected."""
+  coordinator: str | None = None
+  """host:port of process 0, to share one run's devices across several processes or hosts
+  (jax.distributed.initialize): start the same command in every process, each with its own
+  --process-id. Process 0 writes the run folder."""
+  num_processes: int = 1
+  """Processes taking part in a --coordinator run."""
+  process_id: int = 0
+  """This process's index, 0 .. num-processes - 1, in a --coordinator run."""
+  explain: bool = True
+  """Run nnrl.explain on the trained actors at the end."""
+  progress: bool = True
+  """Show a progress bar per method."""
+
+
+# Settings of the agents' configs that the command line may override, and which agents have them.
+AGENT_OVERRIDES = ("episodes", "num_envs", "rollout_length", "minibatch_size", "update_epochs",
+                   "updates_per_chunk")
+FLOAT_SETTINGS = ("actor_lr", "critic_lr", "exponential_rate", "reset_noise")
+# Upper bounds that keep every count inside the int32 counters of the training state and
+# every loop finite; memory is checked separately, against the machine (nnrl.runner).
+COUNT_LIMITS = {"seeds": 100_000, "episodes": 10_000_000, "eval_episodes": 1_000_000, "num_envs": 1_000_000,
+                "rollout_length": 1_000_000, "minibatch_size": INT32_MAX, "update_epochs": 10_000,
+                "updates_per_chunk": INT32_MAX, "checkpoint_every": INT32_MAX}
+
+
+@dataclasses.dataclass(frozen=True)
+class Plan:
+  """What a run will do, derived from a TrainConfig (never written back into it).
+
+  Attributes:
+    config: the settings as given.
+    out: the run folder.
+    agent: the agent's name (``nnrl.agents.AGENTS``).
+    agent_config: the agent's static settings: the preset's, with the overrides applied.
+    actor_lrs: one actor learning rate per grid point (one point without --sweep).
+    critic_lr, exponential_rate: the resolved hyperparameters.
+  """
+
+  config: TrainConfig
+  out: str
+  agent: str
+  agent_config: Any
+  actor_lrs: tuple[float, ...]
+  critic_lr: float
+  exponential_rate: float
+
+  @property
+  def num_runs(self) -> int:
+    return len(self.actor_lrs) * self.config.seeds
+
+  def run_labels(self) -> list[tuple[float, int]]:
+    """(actor lr, seed) of each run along the vmapped axis."""
+    return [(lr, seed) for lr in self.actor_lrs for seed in range(self.config.seeds)]
+
+  def run_label(self, index: int) -> str:
+    """A person's name for run ``index``: "seed 3", or "seed 3 (actor lr 0.1)" in a sweep."""
+    lr, seed = self.run_labels()[index]
+    return f"seed {seed}" + (f" (actor lr {lr:g})" if self.config.sweep else "")
+
+
+def _flag(name: str) -> str:
+  return "--" + name.replace("_", "-")
+
+
+def _check_number(name: str, value, positive: bool = True) -> None:
+  if value is None:
+    return
+  if isinstance(value, float) and not math.isfinite(value):
+    raise UsageError(f"{_flag(name)} must be a finite number, got {value}")
+  if positive and not value > 0:
+    raise UsageError(f"{_flag(name)} must be > 0, got {value}")
+  if name in COUNT_LIMITS and value > COUNT_LIMITS[name]:
+    raise UsageError(f"{_flag(name)} must be at most {COUNT_LIMITS[name]:,}, got {value:,}")
+
+
+def make_plan(config: TrainConfig) -> Plan:
+  """Validates ``config`` and resolves its preset; raises UsageError naming the bad value."""
+  if config.preset not in PRESETS:
+    raise UsageError(f"unknown preset {config.preset!r}: choose from {', '.join(PRESETS)}")
+  if not config.methods:
+    raise UsageError("--methods is empty: choose from " + ", ".join(METHODS))
+  for method in config.methods:
+    if method not in METHODS:
+      raise UsageError(f"unknown method {method!r}: choose from {', '.join(METHODS)}")
+  if len(set(config.methods)) != len(config.methods):
+    raise UsageError(f"--methods lists a method twice: {' '.join(config.methods)}")
+  for name in ("seeds", "episodes", "checkpoint_every", "eval_episodes", *AGENT_OVERRIDES, "actor_lr",
+               "critic_lr", "exponential_rate"):
+    _check_number(name, getattr(config, name))
+  _check_number("reset_noise", config.reset_noise, positive=False)
+  if config.reset_noise < 0:
+    raise UsageError(f"--reset-noise must be >= 0, got {config.reset_noise}")
+  if config.cpu_devices < 0 or config.cpu_devices > 4096:
+    raise UsageError(f"--cpu-devices must be in 0..4096 (0: one per core), got {config.cpu_devices}")
+  if config.coordinator is None and (config.num_processes, config.process_id) != (1, 0):
+    raise UsageError("--num-processes and --process-id need --coordinator (the address of process 0)")
+  if config.num_processes < 1 or not 0 <= config.process_id < config.num_processes:
+    raise UsageError(f"--process-id must be in 0..{config.num_processes - 1} and --num-processes >= 1, "
+                     f"got {config.process_id} and {config.num_processes}")
+  if config.sweep:
+    if not config.sweep_actor_lrs:
+      raise UsageError("--sweep-actor-lrs is empty")
+    for lr in config.sweep_actor_lrs:
+      _check_number("sweep_actor_lrs", lr)
+  if config.out is not None and not config.out.strip():
+    raise UsageError("--out is empty: give a folder")
+
+  preset = PRESETS[config.preset]
+  for method in config.methods:
+    if METHODS[method].family != preset.family:
+      fitting = [p.name for p in PRESETS.values() if p.family == METHODS[method].family]
+      raise UsageError(f"method {method!r} trains a {METHODS[method].family.upper()} agent, preset "
+                       f"{preset.name!r} a {preset.family.upper()} one: use it with --preset "
+                       f"{' or '.join(fitting) or '(none yet)'}")
+  known = {f.name for f in dataclasses.fields(preset.config)}
+  overrides = {k: getattr(config, k) for k in AGENT_OVERRIDES if getattr(config, k) is not None}
+  for name in overrides:
+    if name not in known:
+      raise UsageError(f"{_flag(name)} does not apply to preset {preset.name!r} (agent {preset.agent}): "
+                       f"its settings are {', '.join(_flag(k) for k in AGENT_OVERRIDES if k in known)}")
+  agent_config = dataclasses.replace(preset.config, **overrides)
+  try:
+    agent_config.validate()
+  except ValueError as error:
+    raise UsageError(str(error)) from None
+  max_updates = agent_config.max_updates
+  if agent_config.updates_per_chunk > max_updates:
+    raise UsageError(f"--updates-per-chunk {agent_config.updates_per_chunk:,} is more than the "
+                     f"{max_updates:,} updates the run can take at most")
+  steps = getattr(agent_config, "batch_size", 1) * max_updates
+  if max(steps, agent_config.episodes * agent_config.episode_length) > INT32_MAX:
+    raise UsageError(f"the run would count more than {INT32_MAX:,} env steps per seed (--episodes "
+                     f"{agent_config.episodes:,}): fewer episodes, please")
+  actor_lr = config.actor_lr or preset.actor_lr
+  return Plan(
+      config=config,
+      out=config.out or os.path.join("runs", config.preset),
+      agent=preset.agent,
+      agent_config=agent_config,
+      actor_lrs=tuple(config.sweep_actor_lrs) if config.sweep else (actor_lr,),
+      critic_lr=config.critic_lr or preset.critic_lr,
+      exponential_rate=config.exponential_rate or preset.exponential_rate,
+  )
+
+
+def config_to_json(config: TrainConfig) -> dict:
+  return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
+
+
+def config_from_json(data: dict) -> TrainConfig:
+  """The TrainConfig a run's config.json records; extra nnrl keys (plan, format) are ignored."""
+  fields = {f.name for f in dataclasses.fields(TrainConfig)}
+  unknown = set(data) - fields - {"plan", "format"}
+  if unknown:
+    raise UsageError(f"config.json has unknown settings {sorted(unknown)}")
+  try:
+    return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in fields})
+  except TypeError as error:
+    raise UsageError(f"config.json is malformed: {error}") from None
+
+
+def resolve(config: TrainConfig) -> tuple[Plan, bool]:
+  """The plan of a command line, and whether it resumes a run; checks the folder first.
+
+  With ``--resume`` the run's own config.json wins, except for what belongs to this
+  invocation (progress bar, processes). A run folder that holds no checkpoint yet (a run
+  that died while compiling) resumes from the beginning. Without ``--resume`` the output
+  folder must be new, empty, or (with ``--overwrite``) provably an nnrl run. The same checks
+  run again under the folder's lock before anything is written (nnrl.runner).
+  """
+  from nnrl import run_folder  # light: no JAX
+  if config.resume is not None:
+    run_dir = config.resume
+    run_folder.RunLock(run_dir).check_free()  # another process's folder: refuse at once
+    try:
+      saved = run_folder.load_config(run_dir)
+    except (OSError, ValueError) as error:
+      raise UsageError(f"--resume {run_dir!r}: {error}") from None
+    resumed = dataclasses.replace(config_from_json(saved), out=run_dir, resume=run_dir, progress=config.progress,
+                                  coordinator=config.coordinator, num_processes=config.num_processes,
+                                  process_id=config.process_id)
+    return make_plan(resumed), True
+  plan = make_plan(config)
+  if config.process_id > 0:
+    return plan, False  # the folder is process 0's to check and write
+  if os.path.lexists(plan.out) and not os.path.isdir(plan.out):
+    raise UsageError(f"--out {plan.out!r} exists and is not a folder")
+  if os.path.isdir(plan.out):
+    run_folder.RunLock(plan.out).check_free()
+    entries = set(os.listdir(plan.out)) - {run_folder.LOCK_FILE}
+    if run_folder.CONFIG_FILE in entries:
+      problem = run_folder.nnrl_run_problem(plan.out)
+      if problem is not None:
+        raise UsageError(f"--out {plan.out!r} is not an nnrl run ({problem}): nnrl will not replace it; "
+                         "choose another --out")
+      if not config.overwrite:
+        raise UsageError(f"--out {plan.out!r} already holds a run: pass --resume {plan.out} to continue it, "
+                         "--overwrite to replace it, or another --out")
+    elif entries:
+      raise UsageError(f"--out {plan.out!r} is a non-empty folder that is not an nnrl run: choose another --out")
+  return plan, False

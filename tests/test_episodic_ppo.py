@@ -1,0 +1,239 @@
+"""Tests for the paper's Algorithm 1 (nnrl.agents.episodic_ppo).
+
+The centre is a plain Python reference of one episode's update: GAE by a backward loop, then
+for each pass the same permutation's minibatches of 8 taken as real, variable-sized arrays
+(the last holds the remainder), each followed by one actor step and one critic step written
+out by hand (clip the gradient's global norm, an SGD step, the method's projection). The
+agent's fixed-shape, masked loops must give the same parameters.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from nnrl.agents import EpisodicPPOConfig, HParams, make_episodic_ppo
+from nnrl.agents.episodic_ppo import Episode
+from nnrl.envs import WheeledCartPole
+from nnrl.methods import METHODS
+
+CONFIG = EpisodicPPOConfig(episode_length=30, episodes=24, updates_per_chunk=6)
+
+
+@pytest.fixture(scope="module")
+def env():
+  return WheeledCartPole()
+
+
+def _agent(env, method, **changes):
+  import dataclasses
+  return make_episodic_ppo(dataclasses.replace(CONFIG, **changes), env, METHODS[method])
+
+
+def _state(agent, seed=0, actor_lr=0.1, critic_lr=0.003):
+  return agent.init(jax.random.PRNGKey(seed), HParams.create(actor_lr, critic_lr, 100.0))
+
+
+def _episode(agent, state, length, terminated, steps=30, seed=0):
+  """A hand-made episode of ``length`` real steps in a buffer of ``steps``, acted by ``state``'s actor."""
+  keys = jax.random.split(jax.random.key(seed), 3)
+  valid = (jnp.arange(steps) < length)[:, None]
+  obs = jnp.where(valid, jax.random.uniform(keys[0], (steps, 4)), 0.0)
+  next_obs = jnp.where(valid, jax.random.uniform(keys[1], (steps, 4)), 0.0)
+  action = jnp.where(valid[:, 0], jax.random.bernoulli(keys[2], 0.5, (steps,)), 0).astype(jnp.int32)
+  log_probs = jax.nn.log_softmax(agent.network.apply({"params": state.actor_params}, obs))
+  log_prob = jnp.where(valid[:, 0], log_probs[jnp.arange(steps), action], 0.0)
+  reward = valid[:, 0].astype(jnp.float32)
+  done = jnp.zeros(steps).at[length - 1].set(1.0 if terminated else 0.0)
+  return Episode(obs, action, log_prob, reward, next_obs, done, jnp.int32(length))
+
+
+# -- the plain reference ------------------------------------------------------------------
+def _reference_update(agent, state, episode, key):
+  """One episode's update as a plain loop (module docstring); returns (actor, critic) params."""
+  cfg = agent.config
+  n = int(episode.length)
+  f64 = lambda x: np.asarray(x, np.float64)
+  obs, next_obs = f64(episode.obs[:n]), f64(episode.next_obs[:n])
+  critic = lambda params, x: agent.critic.apply({"params": params}, x)
+  values, next_values = f64(critic(state.critic_params, obs)), f64(critic(state.critic_params, next_obs))
+  terminated = bool(episode.terminated[n - 1])
+  advantages, running = np.zeros(n), 0.0
+  for t in reversed(range(n)):
+    bootstrap = 0.0 if (t == n - 1 and terminated) else cfg.gamma * next_values[t]
+    delta = 1.0 + bootstrap - values[t]
+    running = delta + (0.0 if t == n - 1 else cfg.gamma * cfg.gae_lambda * running)
+    advantages[t] = running
+  returns = advantages + values
+
+  lr_actor, lr_critic = float(state.hparams.actor_lr), float(state.hparams.critic_lr)
+  projection = {"asga": np.abs, "csga-kaiming": lambda p: np.maximum(p, 0.0), "unconstrained": lambda p: p}[
+      agent.method.name]
+
+  def clipped(grads):
+    norm = math.sqrt(sum(float(np.sum(np.square(g))) for g in jax.tree.leaves(grads)))
+    scale = min(1.0, cfg.max_grad_norm / norm) if norm > 0 else 1.0
+    return jax.tree.map(lambda g: np.asarray(g, np.float64) * scale, grads)
+
+  def surrogate_loss(params, idx):
+    log_probs = jax.nn.log_softmax(agent.network.apply({"params": params}, episode.obs[idx]))
+    new = log_probs[jnp.arange(len(idx)), episode.action[idx]]
+    ratio = jnp.exp(new - episode.log_prob[idx])
+    adv = jnp.asarray(advantages[idx], jnp.float32)
+    return -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 0.8, 1.2) * adv))
+
+  def value_loss(params, idx):
+    return jnp.mean((critic(params, episode.obs[idx]) - jnp.asarray(returns[idx], jnp.float32)) ** 2)
+
+  actor_params = jax.tree.map(f64, state.actor_params)
+  critic_params = jax.tree.map(f64, state.critic_params)
+  as32 = lambda tree: jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), tree)
+  orders = np.asarray(agent.minibatch_orders(key, episode.length))
+  for epoch in range(cfg.update_epochs):
+    order = orders[epoch][:n]
+    for start in range(0, n, cfg.minibatch_size):
+      idx = jnp.asarray(order[start:start + cfg.minibatch_size])  # the last one: the remainder
+      grads = clipped(jax.grad(surrogate_loss)(as32(actor_params), idx))
+      actor_params = jax.tree.map(lambda p, g: projection(p - lr_actor * g), actor_params, grads)
+      grads = clipped(jax.grad(value_loss)(as32(critic_params), idx))
+      critic_params = jax.tree.map(lambda p, g: p - lr_critic * g, critic_params, grads)
+  return actor_params, critic_params
+
+
+@pytest.mark.parametrize("method, length, terminated", [
+    ("asga", 13, True),  # a failure: 2 minibatches a pass, the second of 5
+    ("asga", 30, False),  # the time limit: bootstrapped, 4 minibatches, the last of 6
+    ("csga-kaiming", 17, True),  # 8 + 8 + 1
+    ("unconstrained", 8, True),  # exactly one minibatch
+    ("asga", 1, True),  # a one-step episode
+])
+def test_one_update_equals_the_plain_loop(env, method, length, terminated):
+  agent = _agent(env, method)
+  # A larger actor rate than the paper's so that every step moves the actor visibly.
+  state = _state(agent, seed=3, actor_lr=0.5, critic_lr=0.05)
+  episode = _episode(agent, state, length, terminated)
+  key = jax.random.PRNGKey(7)
+  (actor, critic, *_), _ = jax.jit(agent.learn)(state, episode, key)
+  expected_actor, expected_critic = _reference_update(agent, state, episode, key)
+  for got, want in zip(jax.tree.leaves((actor, critic)), jax.tree.leaves((expected_actor, expected_critic))):
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
+  moved = max(float(np.abs(np.asarray(a) - np.asarray(b)).max())
+              for a, b in zip(jax.tree.leaves(actor), jax.tree.leaves(state.actor_params)))
+  assert moved > 1e-3  # the comparison is not between two unchanged actors
+
+
+def test_padding_changes_nothing(env):
+  # The same 13 real steps in buffers of 30 and of 195 steps give the same update.
+  short, long = _agent(env, "asga"), _agent(env, "asga", episode_length=195)
+  state = _state(short, seed=3, actor_lr=0.5)
+  small = _episode(short, state, 13, True)
+  pad = lambda x: jnp.pad(x, [(0, 165)] + [(0, 0)] * (x.ndim - 1)) if x.ndim else x
+  big = Episode(*(pad(x) for x in small))
+  # Same permutation of the real steps: both orders come from the same key and the real
+  # steps are sorted first, by the same random words (shuffle_indices).
+  key = jax.random.PRNGKey(7)
+  np.testing.assert_array_equal(short.minibatch_orders(key, 13)[:, :13], long.minibatch_orders(key, 13)[:, :13])
+  a, _ = jax.jit(short.learn)(state, small, key)
+  b, _ = jax.jit(long.learn)(state, big, key)
+  for x, y in zip(jax.tree.leaves(a[:2]), jax.tree.leaves(b[:2])):
+    np.testing.assert_allclose(x, y, rtol=0, atol=1e-6)
+
+
+def test_rollout_stops_at_the_end_of_the_episode(env):
+  agent = _agent(env, "unconstrained")
+  state = _state(agent)
+  episodes = jax.jit(jax.vmap(lambda k: agent.rollout(state.actor_params, k, jnp.bool_(True))))(
+      jax.random.split(jax.random.PRNGKey(0), 16))
+  lengths = np.asarray(episodes.length)
+  assert lengths.min() >= 1 and lengths.max() <= 30 and len(set(lengths.tolist())) > 1
+  for i, n in enumerate(lengths):
+    terminated = np.asarray(episodes.terminated[i])
+    assert terminated[n:].sum() == 0 and np.asarray(episodes.reward[i, n:]).sum() == 0
+    assert terminated[:n - 1].sum() == 0  # only the last step can be a failure
+    if n < 30:
+      assert terminated[n - 1] == 1.0  # an episode shorter than the limit failed
+    np.testing.assert_array_equal(np.asarray(episodes.obs[i, n:]), 0.0)
+    np.testing.assert_allclose(np.asarray(episodes.obs[i, 1:n]), np.asarray(episodes.next_obs[i, :n - 1]), atol=1e-6)
+    log_probs = jax.nn.log_softmax(agent.network.apply({"params": state.actor_params}, episodes.obs[i, :n]))
+    taken = np.asarray(log_probs)[np.arange(n), np.asarray(episodes.action[i, :n])]
+    np.testing.assert_allclose(np.asarray(episodes.log_prob[i, :n]), taken, rtol=1e-5)
+  idle = agent.rollout(state.actor_params, jax.random.PRNGKey(0), jnp.bool_(False))
+  assert int(idle.length) == 0
+
+
+def _train(agent, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):
+  keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+  n = len(seeds)
+  hparams = HParams(jnp.asarray(actor_lrs, jnp.float32), jnp.full((n,), 0.003), jnp.full((n,), 100.0))
+  state = jax.jit(jax.vmap(agent.init))(keys, hparams)
+  chunk = jax.jit(jax.vmap(agent.run_chunk))
+  metrics = []
+  for _ in range(agent.max_chunks if chunks is None else chunks):
+    state, m = chunk(state)
+    metrics.append(m)
+  return state, metrics, chunk
+
+
+@pytest.mark.parametrize("method", ["asga", "csga-xavier"])
+def test_short_run_keeps_the_actor_non_negative_and_logs_every_episode(env, method):
+  agent = _agent(env, method)
+  state, metrics, chunk = _train(agent)
+  assert np.asarray(state.episodes).tolist() == [24, 24] and np.asarray(state.update).tolist() == [24, 24]
+  for leaf in jax.tree.leaves(state.actor_params):
+    assert float(leaf.min()) >= 0.0
+  log = np.asarray(state.episode_log)
+  np.testing.assert_array_equal(log[:, :, 0], log[:, :, 1])  # reward 1 per step
+  np.testing.assert_array_equal(log[:, :, 3], np.tile(np.arange(24), (2, 1)))  # one update per episode
+  assert np.all((log[:, :, 1] >= 1) & (log[:, :, 1] <= 30))
+  np.testing.assert_array_equal(np.asarray(state.env_steps), log[:, :, 1].sum(1))
+  assert np.all(np.concatenate([np.asarray(m.applied) for m in metrics], axis=1))
+  assert chunk._cache_size() == 1
+  # Past its episodes a run does nothing more.
+  frozen = state
+  state, m = chunk(state)
+  assert not np.asarray(m.applied).any()
+  for a, b in zip(jax.tree.leaves((frozen.actor_params, frozen.episode_log, frozen.env_steps)),
+                  jax.tree.leaves((state.actor_params, state.episode_log, state.env_steps))):
+    np.testing.assert_array_equal(a, b)
+
+
+def test_unconstrained_actor_goes_negative(env):
+  state, _, _ = _train(_agent(env, "unconstrained"), chunks=1)
+  assert min(float(leaf.min()) for leaf in jax.tree.leaves(state.actor_params)) < 0
+
+
+def test_a_run_does_not_depend_on_the_runs_beside_it(env):
+  # Seeds 0 and 1 alone, and beside seed 2: the while loops run as long as the longest
+  # episode of the batch, and the masked iterations must leave the others untouched.
+  agent = _agent(env, "asga")
+  two, _, _ = _train(agent, seeds=(0, 1))
+  three, _, _ = _train(agent, seeds=(0, 1, 2), actor_lrs=(0.1, 0.1, 0.1))
+  for a, b in zip(jax.tree.leaves((two.actor_params, two.critic_params, two.episode_log)),
+                  jax.tree.leaves((three.actor_params, three.critic_params, three.episode_log))):
+    np.testing.assert_array_equal(a, b[:2])
+
+
+def test_whole_run_program_equals_the_chunked_run(env):
+  agent = _agent(env, "asga")
+  chunked, _, _ = _train(agent)
+  keys = jnp.stack([jax.random.PRNGKey(s) for s in (0, 1)])
+  whole, _ = jax.jit(jax.vmap(agent.train))(keys, HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003),
+                                                          jnp.full((2,), 100.0)))
+  for a, b in zip(jax.tree.leaves((whole.actor_params, whole.episode_log)),
+                  jax.tree.leaves((chunked.actor_params, chunked.episode_log))):
+    np.testing.assert_array_equal(a, b)
+
+
+def test_nonfinite_update_stops_only_that_run(env):
+  state, metrics, _ = _train(_agent(env, "unconstrained"), chunks=1, actor_lrs=(0.1, float("inf")))
+  assert np.asarray(state.nonfinite_update).tolist() == [-1, 0]
+  assert np.asarray(state.episodes).tolist() == [6, 1]  # the failed run logs nothing more
+  for leaf in jax.tree.leaves(state.actor_params):
+    assert bool(jnp.all(jnp.isfinite(leaf)))
+
+
+def test_a_minibatch_larger_than_an_episode_is_refused(env):
+  with pytest.raises(ValueError, match="larger than an episode can be"):
+    _agent(env, "asga", minibatch_size=31)
