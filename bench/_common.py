@@ -12,6 +12,7 @@ import os
 import pathlib
 import platform
 import resource
+import time
 
 import jax
 
@@ -65,3 +66,24 @@ def publish(text: str, append: bool = True) -> None:
   print(text)
   if append:
     append_results(text)
+
+
+def time_one_chunk(agent, preset, seeds: int):
+  """Compiles ``agent.run_chunk`` as ``nnrl.train`` does (seeds vmapped, sharded) and times one call.
+
+  Returns:
+    (the state after the chunk, on the host; run seconds; compile seconds; devices used).
+  """
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  from nnrl import devices  # pylint: disable=g-import-not-at-top
+  layout = devices.run_layout(seeds)
+  keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(seeds))
+  hparams = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,)), preset.hparams())
+  state = layout.place(jax.jit(jax.vmap(agent.init))(keys, hparams))
+  start = time.perf_counter()
+  chunk = jax.jit(layout.vmap(agent.run_chunk), compiler_options=devices.compiler_options(),
+                  **layout.jit_shardings).lower(state).compile()
+  compile_s = time.perf_counter() - start
+  start = time.perf_counter()
+  state, _ = jax.block_until_ready(chunk(state))
+  return layout.to_host(state), time.perf_counter() - start, compile_s, layout.num_devices

@@ -1,16 +1,19 @@
-"""The trainer's targets, measured: the paper protocol, the tuned preset, and throughput.
+"""The trainer's targets, measured: the default command, the tuned preset, and throughput.
 
 1. The default command, ``python -m nnrl.train`` (asga, csga-kaiming, csga-xavier x 5 seeds,
-   ``paper`` preset), timed end to end as a user runs it (compile, evaluation and the
-   explain step included); compile time per method from its results.
+   the ``paper`` preset: Algorithm 1, 10^4 episodes per seed), timed end to end as a user runs
+   it (compile, evaluation, explanations and videos included). Target: 5 minutes on this
+   2-core CPU, at most one compile of the training program per method (counted from JAX's
+   compile log, ``JAX_LOG_COMPILES=1``). The wall time of each phase comes from the run's
+   results and from the time stamps of its outputs.
 2. ``python -m nnrl.train --preset tuned`` on all four methods: per-seed training score (mean
    of the last 100 training episodes) and evaluation (100 greedy episodes from random
    starts), and the smallest actor parameter. Target for asga: every seed >= 180 training
    and >= 190 evaluation, every actor parameter >= 0.
-3. Training throughput (env steps/s while training, from each run's results) against the
-   env alone at the same batch (the same number of seeds x envs, ``wrap_for_training``,
-   random actions, jitted ``lax.scan``, sharded over the same CPU devices as the trainer),
-   measured in this same process right after.
+3. Training throughput of the vectorised presets (env steps/s while training, from each
+   run's results) against the env alone at the same batch (the same number of seeds x envs,
+   ``wrap_for_training``, random actions, jitted ``lax.scan``, sharded over the same CPU
+   devices as the trainer), measured in this same process right after.
 
 Prints a markdown table and appends it, with the machine description, to bench/RESULTS.md.
 
@@ -24,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -39,24 +43,29 @@ import numpy as np  # noqa: E402
 
 from _common import load_average, machine, publish  # noqa: E402  (bench/ is on sys.path)
 
+from nnrl import devices  # noqa: E402
 from nnrl.envs import WheeledCartPole, wrap_for_training  # noqa: E402
 from nnrl.presets import PRESETS  # noqa: E402
-from nnrl import devices  # noqa: E402
 
 ALL_METHODS = ("asga", "csga-kaiming", "csga-xavier", "unconstrained")
 
 
-def run_command(args: list[str]) -> tuple[float, dict]:
-  """Runs ``python -m nnrl.train ARGS``; returns (wall seconds, {method: results})."""
+def run_command(args: list[str]) -> tuple[float, dict, int]:
+  """Runs ``python -m nnrl.train ARGS``; returns (wall s, {method: results}, training compiles)."""
+  env = dict(os.environ, JAX_LOG_COMPILES="1")
   start = time.perf_counter()
-  subprocess.run([sys.executable, "-m", "nnrl.train", *args, "--no-progress"], check=True)
+  done = subprocess.run([sys.executable, "-m", "nnrl.train", *args, "--no-progress"], env=env,
+                        capture_output=True, text=True)
   wall = time.perf_counter() - start
+  if done.returncode:
+    raise RuntimeError(f"nnrl.train {' '.join(args)} failed:\n{done.stderr[-3000:]}")
+  compiles = len(re.findall(r"Compiling jit\(run_chunk\)", done.stderr))
   out = args[args.index("--out") + 1]
   results = {}
   for name in sorted(os.listdir(os.path.join(out, "results"))):
     with open(os.path.join(out, "results", name)) as f:
       results[name.removesuffix(".json")] = json.load(f)
-  return wall, results
+  return wall, results, compiles
 
 
 def env_only_steps_per_second(num_runs: int, num_envs: int, steps: int = 256) -> float:
@@ -77,17 +86,27 @@ def env_only_steps_per_second(num_runs: int, num_envs: int, steps: int = 256) ->
   # The same layout as the trainer's: runs padded to the devices and sharded.
   layout = devices.run_layout(num_runs)
   keys = layout.place(jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)]))
-  compiled = jax.jit(jax.vmap(rollout), compiler_options=devices.compiler_options()).lower(keys).compile()
+  compiled = jax.jit(layout.vmap(rollout), compiler_options=devices.compiler_options(),
+                     **layout.jit_shardings).lower(keys).compile()
   compiled(keys).block_until_ready()
   start = time.perf_counter()
   compiled(keys + 1).block_until_ready()
   return num_runs * num_envs * steps / (time.perf_counter() - start)  # real runs only, as the trainer
 
 
+def _phases(out: str, results: dict) -> str:
+  """Seconds of compile / train per method, and of the finishing phase (from file times)."""
+  parts = [f"{m}: compile {r['compile_s']:.1f} s + train {r['train_s']:.1f} s" for m, r in results.items()]
+  finished = max(os.path.getmtime(os.path.join(out, "results", f"{m}.json")) for m in results)
+  last = max(os.path.getmtime(os.path.join(d, f)) for d, _, files in os.walk(out) for f in files)
+  return "; ".join(parts) + f"; after the last method (report, explanations, videos): {last - finished:.0f} s"
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
   parser.add_argument("--quick", action="store_true", help="1000 episodes, asga only")
   parser.add_argument("--seeds", type=int, default=5)
+  parser.add_argument("--no-append", action="store_true", help="print only; leave RESULTS.md alone")
   args = parser.parse_args()
   extra = ["--episodes", "1000"] if args.quick else []
   tuned_methods = ("asga",) if args.quick else ALL_METHODS
@@ -98,34 +117,37 @@ def main() -> None:
     paper_args = ["--out", paper_out, "--seeds", str(args.seeds), *extra]
     if args.quick:
       paper_args += ["--methods", "asga"]
-    paper_wall, paper = run_command(paper_args)
-    tuned_wall, tuned = run_command(["--preset", "tuned", "--methods", *tuned_methods, "--out",
-                                     os.path.join(tmp, "tuned"), "--seeds", str(args.seeds), "--no-explain",
-                                     *extra])
-  lines += [f"Default command (`python -m nnrl.train{' ' + ' '.join(paper_args[2:]) if paper_args[2:] else ''}`):"
-            f" **{paper_wall:.0f} s** wall, target <= 300 s; compile per method: "
-            + ", ".join(f"{m} {r['compile_s']:.1f} s" for m, r in paper.items()) + ".", "",
+    paper_wall, paper, compiles = run_command(paper_args)
+    phases = _phases(paper_out, paper)
+    tuned_wall, tuned, _ = run_command(["--preset", "tuned", "--methods", *tuned_methods, "--out",
+                                        os.path.join(tmp, "tuned"), "--seeds", str(args.seeds), "--no-explain",
+                                        "--no-render", *extra])
+  shown = " ".join(paper_args[2:])
+  lines += [f"Default command (`python -m nnrl.train{' ' + shown if shown else ''}`): **{paper_wall:.0f} s** wall, "
+            f"target <= 300 s; {compiles} compile(s) of the training program for {len(paper)} method(s) "
+            f"(target: one each). {phases}.", "",
             f"`--preset tuned` run: {tuned_wall:.0f} s wall.", ""]
   lines += ["| preset | method | training per seed | evaluation per seed | min actor param | train s | env steps/s |",
             "| --- | --- | --- | --- | --- | ---: | ---: |"]
+  show = lambda values: " ".join("failed" if x is None else f"{x:.1f}" for x in values)
   for preset, results in (("paper", paper), ("tuned", tuned)):
     for method, r in results.items():
-      lines.append(f"| {preset} | {method} | {' '.join(f'{x:.1f}' for x in r['training'])} | "
-                   f"{' '.join(f'{x:.1f}' for x in r['evaluation'])} | {r['min_actor_param']:.3g} | "
-                   f"{r['train_s']:.1f} | {r['steps_per_s']:,.0f} |")
+      lines.append(f"| {preset} | {method} | {show(r['training'])} | {show(r['evaluation'])} | "
+                   f"{r['min_actor_param']:.3g} | {r['train_s']:.1f} | {r['steps_per_s']:,.0f} |")
   asga = tuned["asga"]
-  met = (min(asga["training"]) >= 180 and min(asga["evaluation"]) >= 190 and asga["min_actor_param"] >= 0)
-  lines += ["", f"asga with the tuned preset: min training {min(asga['training']):.1f} (target 180), "
-            f"min evaluation {min(asga['evaluation']):.1f} (target 190), min actor param "
+  scores = lambda values: [x if x is not None else float("-inf") for x in values]
+  met = (min(scores(asga["training"])) >= 180 and min(scores(asga["evaluation"])) >= 190
+         and asga["min_actor_param"] >= 0)
+  lines += ["", f"asga with the tuned preset: min training {min(scores(asga['training'])):.1f} (target 180), "
+            f"min evaluation {min(scores(asga['evaluation'])):.1f} (target 190), min actor param "
             f"{asga['min_actor_param']:.3g}: target {'met' if met else 'NOT met'}.", ""]
-  lines += ["| preset | batch (runs x envs) | training env steps/s | env alone steps/s | ratio (target >= 0.8) |",
+  lines += ["| preset | batch (runs x envs) | training env steps/s | env alone steps/s | ratio |",
             "| --- | --- | ---: | ---: | ---: |"]
-  for preset, results in (("paper", paper), ("tuned", tuned)):
-    num_envs = PRESETS[preset].ppo.num_envs
-    alone = env_only_steps_per_second(args.seeds, num_envs)
-    training = np.mean([r["steps_per_s"] for r in results.values()])
-    lines.append(f"| {preset} | {args.seeds} x {num_envs} | {training:,.0f} | {alone:,.0f} | {training / alone:.2f} |")
-  publish("\n".join(lines) + "\n")
+  num_envs = PRESETS["tuned"].config.num_envs
+  alone = env_only_steps_per_second(args.seeds, num_envs)
+  training = np.mean([r["steps_per_s"] for r in tuned.values()])
+  lines.append(f"| tuned | {args.seeds} x {num_envs} | {training:,.0f} | {alone:,.0f} | {training / alone:.2f} |")
+  publish("\n".join(lines) + "\n", append=not args.no_append)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ advantages standardised, the paper's 4-10-10-2 ReLU2 actor and 4-10-10-1 ReLU cr
   straight to the env: no continuous-action adapter). Brax's layout for the same data:
   ``unroll_length = rollout``, ``batch_size = minibatch / rollout`` unrolls per minibatch,
   ``num_minibatches = num_envs * rollout / minibatch``, ``num_updates_per_batch = epochs``.
-* nnrl ``unconstrained`` and ``asga`` (``nnrl.ppo.make_train``, vmapped over one seed, the
+* nnrl ``unconstrained`` and ``asga`` (``nnrl.agents.make_vectorised_ppo``, vmapped over one seed, the
   way ``nnrl.train`` runs it; ``run_chunk`` jitted with the state donated, as the runner does).
 
 What still differs (algorithm, not speed): Brax shuffles whole ``rollout``-step unrolls and
@@ -43,7 +43,7 @@ Each trainer's time excludes the others'. Reported per trainer:
 * wall s: set-up to the end of the last chunk (its own time only), and the training env steps/s
   over that wall time;
 * greedy eval: mean return of 100 greedy episodes (most probable action) from the same
-  random starts on the unwrapped env, ``nnrl.evaluate.evaluate`` for nnrl and the same loop
+  random starts on the unwrapped env, ``nnrl.policy.evaluate`` for nnrl and the same loop
   with Brax's deterministic inference fn for Brax; time limit 195.
 
 Also timed, interleaved the same way: "env only", the same env steps through
@@ -78,11 +78,11 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 import numpy as np
 
 from nnrl import devices
+from nnrl.agents import HParams, VectorisedPPOConfig as PPOConfig, make_vectorised_ppo
 from nnrl.envs import WheeledCartPole, wrap_for_training
-from nnrl.evaluate import evaluate
 from nnrl.methods import METHODS
 from nnrl.networks import relu2
-from nnrl.ppo import HParams, PPOConfig, make_train
+from nnrl.policy import evaluate
 
 from _common import publish, load_average, machine  # bench/ is on sys.path
 
@@ -164,7 +164,7 @@ def make_categorical_ppo_networks(
 
 def greedy_returns(env: WheeledCartPole, policy, key: jax.Array, num_episodes: int,
                    episode_length: int) -> jax.Array:
-  """nnrl.evaluate.evaluate's loop with any ``policy(obs [N, 4]) -> actions [N]``."""
+  """nnrl.policy.evaluate's loop with any ``policy(obs [N, 4]) -> actions [N]``."""
   states = jax.vmap(env.reset)(jax.random.split(key, num_episodes))
 
   def step(carry, _):
@@ -232,7 +232,7 @@ class NnrlRun:
     clock.active = self.record.name
     start = time.perf_counter()
     self.env = WheeledCartPole()
-    self.trainer = make_train(config, wrap_for_training(self.env, config.episode_length), METHODS[method])
+    self.trainer = make_vectorised_ppo(config, self.env, METHODS[method])
     keys = jax.random.PRNGKey(seed)[None]
     hparams = jax.tree.map(lambda x: x[None], HParams.create(lr, lr))
     self.state = jax.block_until_ready(jax.jit(jax.vmap(self.trainer.init))(keys, hparams))
@@ -252,8 +252,8 @@ class NnrlRun:
 
   def evaluate(self, num_episodes: int) -> None:
     params = jax.tree.map(lambda x: x[0], self.state.actor_params)
-    returns = jax.jit(functools.partial(evaluate, self.env, num_episodes=num_episodes,
-                                        episode_length=self.config.episode_length))(
+    returns = jax.jit(functools.partial(evaluate, self.env, self.trainer.network, num_episodes=num_episodes,
+                                        max_steps=self.config.episode_length))(
                                             params, jax.random.PRNGKey(EVAL_KEY))
     self.record.eval_return = float(jnp.mean(returns))
     applied = np.concatenate(self.applied, axis=-1)

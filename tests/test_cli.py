@@ -156,6 +156,21 @@ def test_bad_input_is_one_line_exit_2_nothing_written(train_outcomes, name, mess
   assert after == before  # nothing written, nothing removed
 
 
+def test_an_immutable_parent_folder_is_one_line_exit_2(tmp_path):
+  locked = tmp_path / "immutable"
+  locked.mkdir()
+  if subprocess.run(["chattr", "+i", str(locked)], capture_output=True).returncode:
+    pytest.skip("chattr +i is not available here")
+  try:
+    result = _run(TINY + ["--out", str(locked / "run")], cwd=str(tmp_path))
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert "cannot be created: Operation not permitted" in lines[0]
+    assert os.listdir(locked) == []
+  finally:
+    subprocess.run(["chattr", "-i", str(locked)], check=True)
+
+
 def test_explain_bad_input_is_one_line_exit_2_nothing_written(tmp_path):
   tmp = str(tmp_path)
   _prepare_case(tmp)

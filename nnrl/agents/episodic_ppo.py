@@ -38,10 +38,10 @@ import jax.numpy as jnp
 import optax
 
 from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
-from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
-from nnrl.agents.ppo_losses import actor_loss, critic_loss, gae
+from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer
+from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
-from nnrl.methods import Method, init_actor
+from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
 
 
@@ -194,17 +194,8 @@ class EpisodicPPO:
 
   def init(self, key: jax.Array, hparams: HParams) -> EpisodicState:
     actor_key, critic_key, key = jax.random.split(key, 3)
-    observation_size = self.env.observation_size
-    actor_params = init_actor(self.method, actor_key, observation_size, self.env.action_size,
-                              hparams.exponential_rate)
-    critic_params = self.critic.init(critic_key, jnp.zeros((observation_size,)))["params"]
-    # asarray(float32) drops weak types: the chunk's output types equal its input's.
     return EpisodicState(
-        actor_params=actor_params,
-        critic_params=critic_params,
-        actor_opt_state=set_learning_rate(self.actor_tx.init(actor_params), jnp.asarray(hparams.actor_lr, jnp.float32)),
-        critic_opt_state=set_learning_rate(self.critic_tx.init(critic_params),
-                                           jnp.asarray(hparams.critic_lr, jnp.float32)),
+        **init_actor_critic(self, actor_key, critic_key, hparams)._asdict(),
         key=key,
         update=jnp.int32(0),
         episodes=jnp.int32(0),
@@ -219,6 +210,16 @@ class EpisodicPPO:
 
   def saved_params(self, state: EpisodicState) -> dict[str, Any]:
     return {"actor": state.actor_params, "critic": state.critic_params}
+
+  def loop(self, cond, body, carry, max_trips: int):
+    """The loops whose trip count is the episode's (its steps, its minibatch steps).
+
+    A ``lax.while_loop``: a short episode costs only its own steps. ``max_trips`` bounds
+    the count; bench/episode_cost.py overrides this with a masked ``lax.scan`` of
+    ``max_trips`` trips (the fixed-shape alternative) to measure the difference.
+    """
+    del max_trips
+    return jax.lax.while_loop(cond, body, carry)
 
   # -- Algorithm 1, lines 6-7: one episode ------------------------------------------
   def rollout(self, actor_params, key: jax.Array, live: jax.Array) -> Episode:
@@ -247,7 +248,7 @@ class EpisodicPPO:
       going = (next_state.done == 0) & (t + 1 < steps)
       return next_state, episode, going
 
-    _, episode, _ = jax.lax.while_loop(lambda carry: carry[2], act, (self.env.reset(reset_key), empty, live))
+    _, episode, _ = self.loop(lambda carry: carry[2], act, (self.env.reset(reset_key), empty, live), steps)
     return episode
 
   # -- lines 8-12: GAE, then epochs of minibatches ------------------------------------
@@ -309,7 +310,8 @@ class EpisodicPPO:
 
     carry = (jnp.int32(0), state.actor_params, state.critic_params, state.actor_opt_state,
              state.critic_opt_state, (jnp.float32(0),) * 4)
-    _, *new, sums = jax.lax.while_loop(lambda carry: carry[0] < steps, minibatch_step, carry)
+    _, *new, sums = self.loop(lambda carry: carry[0] < steps, minibatch_step, carry,
+                              cfg.update_epochs * cfg.max_minibatches)
     means = tuple(x / jnp.maximum(steps, 1).astype(jnp.float32) for x in sums)
     return new, means
 

@@ -36,9 +36,9 @@ import optax
 
 from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
 from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
-from nnrl.agents.ppo_losses import actor_loss, critic_loss, gae
+from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
-from nnrl.methods import Method, init_actor
+from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
 
 
@@ -224,19 +224,9 @@ class VectorisedPPO:
 
   def init(self, key: jax.Array, hparams: HParams) -> TrainState:
     actor_key, critic_key, env_key, key = jax.random.split(key, 4)
-    observation_size = self.env.observation_size
-    actor_params = init_actor(self.method, actor_key, observation_size, self.env.action_size,
-                              hparams.exponential_rate)
-    critic_params = self.critic.init(critic_key, jnp.zeros((observation_size,)))["params"]
     env_state = self.env.reset(jax.random.split(env_key, self.config.num_envs))
     return TrainState(
-        actor_params=actor_params,
-        critic_params=critic_params,
-        # asarray(float32) drops a weak type, so the chunk's output state has
-        # exactly the input's types and a jitted chunk never retraces.
-        actor_opt_state=set_learning_rate(self.actor_tx.init(actor_params), jnp.asarray(hparams.actor_lr, jnp.float32)),
-        critic_opt_state=set_learning_rate(self.critic_tx.init(critic_params),
-                                           jnp.asarray(hparams.critic_lr, jnp.float32)),
+        **init_actor_critic(self, actor_key, critic_key, hparams)._asdict(),
         env_state=env_state,
         episode_prob_sum=jnp.zeros((self.config.num_envs,)),
         key=key,

@@ -1,10 +1,10 @@
-"""Tests for PPO's shared maths (nnrl.agents.ppo_losses): GAE and the losses by hand."""
+"""Tests for PPO's shared maths (nnrl.agents.ppo): GAE and the losses by hand."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nnrl.agents.ppo_losses import actor_loss, critic_loss, gae
+from nnrl.agents.ppo import actor_loss, critic_loss, gae
 from nnrl.networks import Actor, Critic
 
 
