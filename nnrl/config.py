@@ -67,6 +67,10 @@ class TrainConfig:
   updates_per_chunk: int | None = None
   """Override the preset: updates per jitted chunk (progress and checkpoint granularity;
   for the paper preset an update is one episode's)."""
+  actor_optimizer: str | None = None
+  """Override the preset: the actor's inner optimiser, sgd or adam (the projection stays last)."""
+  critic_optimizer: str | None = None
+  """Override the preset: the critic's optimiser, sgd or adam."""
   actor_lr: float | None = None
   """Override the preset: actor learning rate."""
   critic_lr: float | None = None
@@ -91,13 +95,15 @@ class TrainConfig:
   """This process's index, 0 .. num-processes - 1, in a --coordinator run."""
   explain: bool = True
   """Run nnrl.explain on the trained actors at the end."""
+  render: bool = True
+  """Render one video per method at the end (nnrl.render: its best seed, with the explanation)."""
   progress: bool = True
   """Show a progress bar per method."""
 
 
 # Settings of the agents' configs that the command line may override, and which agents have them.
 AGENT_OVERRIDES = ("episodes", "num_envs", "rollout_length", "minibatch_size", "update_epochs",
-                   "updates_per_chunk")
+                   "updates_per_chunk", "actor_optimizer", "critic_optimizer")
 FLOAT_SETTINGS = ("actor_lr", "critic_lr", "exponential_rate", "reset_noise")
 # Upper bounds that keep every count inside the int32 counters of the training state and
 # every loop finite; memory is checked separately, against the machine (nnrl.runner).
@@ -167,8 +173,8 @@ def make_plan(config: TrainConfig) -> Plan:
       raise UsageError(f"unknown method {method!r}: choose from {', '.join(METHODS)}")
   if len(set(config.methods)) != len(config.methods):
     raise UsageError(f"--methods lists a method twice: {' '.join(config.methods)}")
-  for name in ("seeds", "episodes", "checkpoint_every", "eval_episodes", *AGENT_OVERRIDES, "actor_lr",
-               "critic_lr", "exponential_rate"):
+  for name in ("seeds", "episodes", "checkpoint_every", "eval_episodes", "num_envs", "rollout_length",
+               "minibatch_size", "update_epochs", "updates_per_chunk", "actor_lr", "critic_lr", "exponential_rate"):
     _check_number(name, getattr(config, name))
   _check_number("reset_noise", config.reset_noise, positive=False)
   if config.reset_noise < 0:

@@ -355,16 +355,23 @@ class Runner:
       markdown = report.write_table(plan.out, table_results, preset=plan.config.preset)
       report.plot_training(os.path.join(plan.out, "training.png"), curves)
       print("\n" + markdown)
-      redo = f"python -m nnrl.explain {plan.out}"
+      # The explanations, then the videos: each can be redone on its own afterwards.
+      finishing = []
       if plan.config.explain and not plan.config.sweep:
         from nnrl.explain import explain_run
+        finishing.append(("explain", lambda: explain_run(plan.out, methods=list(outcomes))))
+      if plan.config.render and not plan.config.sweep:
+        from nnrl.render import render_run
+        finishing.append(("render", lambda: render_run(plan.out, methods=list(outcomes), env=self.env)))
+      for step, (name, work) in enumerate(finishing):
+        redo = " && ".join(f"python -m nnrl.{later} {plan.out}" for later, _ in finishing[step:])
         try:
-          explain_run(plan.out, methods=list(outcomes))
+          work()
         except (KeyboardInterrupt, OSError):
           raise
         except Exception as error:  # training outputs are written: keep them, say what failed
-          print(f"nnrl.train: explain failed ({type(error).__name__}: {error}); the training outputs are "
-                f"complete, rerun it with: {redo}", file=sys.stderr)
+          print(f"nnrl.train: {name} failed ({type(error).__name__}: {error}); the training outputs are "
+                f"complete, redo what is left with: {redo}", file=sys.stderr)
           return 1
     except KeyboardInterrupt:
       print(f"\ninterrupted while writing the report; the training outputs are kept. Finish with:\n  {redo}",

@@ -10,8 +10,8 @@ See ``--help``.
 This module is only the command line: parsing (tyro, from ``nnrl.config.TrainConfig``),
 signals, and exit codes. Nothing imports it.
 
-Exit codes: 0 done; 1 the explanation failed after training (the training outputs are
-complete); 2 bad input (one line, nothing written); 74 a write failed (disk full, file too
+Exit codes: 0 done; 1 the explanation or the videos failed after training (the training
+outputs are complete); 2 bad input (one line, nothing written); 74 a write failed (disk full, file too
 large, read-only, permission; the last checkpoint is intact: ``--resume`` continues);
 75 the run folder is in use by another process; 130 / 143 interrupted by SIGINT / SIGTERM
 (a checkpoint was saved; ``--resume`` continues).

@@ -26,10 +26,10 @@ from nnrl import run_folder
 
 TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
         "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",
-        "--eval-episodes", "8", "--no-progress", "--no-explain", "--cpu-devices", "1"]
+        "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 LONGER = [a if a != "60" else "600" for a in TINY]
 TINY_PAPER = ["--methods", "asga", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",
-              "--eval-episodes", "8", "--no-progress", "--no-explain", "--cpu-devices", "1"]
+              "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 
 
 def _run(args, cwd, module="nnrl.train", timeout=600, env=None, prefix=()):
@@ -75,6 +75,8 @@ TRAIN_CASES = [
     ("inf-sweep-lr", ["--sweep", "--sweep-actor-lrs", "0.1", "inf"], "--sweep-actor-lrs must be a finite number"),
     ("empty-sweep", ["--sweep", "--sweep-actor-lrs"], "--sweep-actor-lrs"),
     ("minibatch-does-not-divide", ["--minibatch-size", "48"], "minibatch-size 48 does not divide"),
+    ("unknown-optimizer", ["--actor-optimizer", "foo"], "actor-optimizer 'foo' is not one of sgd, adam"),
+    ("dqn-method-with-ppo-preset", ["--methods", "dqn-asga"], "method 'dqn-asga' trains a DQN agent"),
     ("huge-seeds", ["--seeds", "10000000"], "--seeds must be at most 100,000"),
     ("huge-episodes", ["--episodes", "1000000000000"], "--episodes must be at most 10,000,000"),
     ("huge-num-envs", ["--num-envs", "100000000"], "--num-envs must be at most 1,000,000"),

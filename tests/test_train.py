@@ -29,10 +29,10 @@ from nnrl.train import main
 # A run small enough for the test suite: 1 method, 2 seeds, a few seconds of training.
 TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
         "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",
-        "--eval-episodes", "8", "--no-progress", "--no-explain", "--cpu-devices", "1"]
+        "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 # The paper's Algorithm 1 (the default preset), shortened.
 TINY_PAPER = ["--methods", "asga", "csga-kaiming", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",
-              "--eval-episodes", "8", "--no-progress", "--no-explain", "--cpu-devices", "1"]
+              "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 
 
 def _tree(path):
@@ -89,8 +89,8 @@ def _latest_checkpoint(out, method="asga"):
 def reference_run(tmp_path_factory):
   """One uninterrupted tiny run, the yardstick of the interruption tests."""
   out = str(tmp_path_factory.mktemp("reference") / "run")
-  # With the explain step, so that every output of the command is checked.
-  assert main([a for a in TINY if a != "--no-explain"] + ["--out", out]) == 0
+  # With the explanations and the videos, so that every output of the command is checked.
+  assert main([a for a in TINY if a not in ("--no-explain", "--no-render")] + ["--out", out]) == 0
   return out
 
 
@@ -100,6 +100,7 @@ def test_writes_every_output(reference_run):
                "explain/part_based.png", "explain/input_optimisation.png", "explain/explain.json",
                "explain/explain.md"):
     assert os.path.getsize(os.path.join(out, name)) > 0, name
+  assert len(os.listdir(os.path.join(out, "videos"))) == 1  # the best seed's, with its explanation
   assert run_folder.nnrl_run_problem(out) is None  # provably nnrl's, nothing else in it
   points = _scalars(out)
   assert [step for tag, step in points if tag == "episode/return"] == list(range(60))  # every episode once
@@ -341,6 +342,7 @@ def test_default_command_end_to_end(tmp_path):
   for name in ("table.md", "training.png", "explain/part_based.png", "explain/input_optimisation.png",
                "explain/explain.json", "explain/explain.md"):
     assert os.path.getsize(os.path.join(out, name)) > 0, name
+  assert sorted(os.listdir(os.path.join(out, "videos")))[0].startswith("asga_seed")
   explained = json.load(open(os.path.join(out, "explain", "explain.json")))
   for method in ("asga", "csga-kaiming", "csga-xavier"):
     assert explained["methods"][method]["mean"]["cancellation_ratio"] == 0.0

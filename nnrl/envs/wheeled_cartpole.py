@@ -32,6 +32,7 @@ time-limited, auto-resetting version a trainer uses):
 
 from __future__ import annotations
 
+import copy
 import importlib.resources
 import os
 import pathlib
@@ -221,3 +222,93 @@ class WheeledCartPole(Env):
         reward=jnp.ones((), dtype=jnp.float32),
         done=self.terminated(data.qpos),
     )
+
+  def render(self, trajectory: np.ndarray, height: int = 240, width: int = 320,
+             camera: str | int | mujoco.MjvCamera | None = None,
+             scene_option: mujoco.MjvOption | None = None) -> list[np.ndarray]:
+    """Draws physics states with MuJoCo's own renderer (as MuJoCo Playground's ``render``).
+
+    Each state's qpos is copied into a host ``mujoco.MjData``, ``mj_forward`` places the
+    bodies, and ``mujoco.Renderer`` draws the scene with the track limits marked (see
+    `add_scenery`). An OpenGL backend must work in this process (``MUJOCO_GL``;
+    `nnrl.render.gl_backend` chooses one headless).
+
+    Args:
+      trajectory: qpos [T, nq], e.g. one episode of `nnrl.policy.Trajectory.qpos`.
+      height, width: frame size in pixels.
+      camera: None for `tracking_camera` (the side view that follows the cart); else an
+        MJCF camera's name or id, or a ``mujoco.MjvCamera``.
+      scene_option: visualisation options (``mujoco.MjvOption``); None for the defaults.
+
+    Returns:
+      T frames, uint8 [height, width, 3].
+    """
+    model = copy.copy(self.mj_model)  # visual settings only: the physics model stays as loaded
+    # The offscreen framebuffer (640 x 480 by default) must hold the frame.
+    model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), width)
+    model.vis.global_.offheight = max(int(model.vis.global_.offheight), height)
+    # The MJCF's spot light paints a radial gradient on the floor that slides through the
+    # frame as the camera follows the cart; lit as by the sun, and without highlights, the
+    # floor is even, so consecutive frames differ only where something moved (a GIF of
+    # them is 10 times smaller).
+    model.light_type[:] = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+    data = mujoco.MjData(model)
+    renderer = mujoco.Renderer(model, height, width)
+    try:
+      # Shadows are the shadow-map pass, 90% of a frame in software GL (llvmpipe: 46 ms vs
+      # 5 ms at 360 x 360); the cart-pole reads as well without them.
+      renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+      frames = []
+      for qpos in np.asarray(trajectory):
+        data.qpos[:] = qpos
+        mujoco.mj_forward(model, data)
+        view = self.tracking_camera(float(qpos[self._cart_qpos])) if camera is None else camera
+        renderer.update_scene(data, camera=view, scene_option=scene_option)
+        for i in range(renderer.scene.ngeom):
+          if renderer.scene.geoms[i].type == mujoco.mjtGeom.mjGEOM_PLANE:
+            renderer.scene.geoms[i].specular = 0.0
+        add_scenery(renderer.scene)
+        frames.append(renderer.render())
+      return frames
+    finally:
+      renderer.close()
+
+  def tracking_camera(self, cart_position: float) -> mujoco.MjvCamera:
+    """A free camera looking at the cart from the side (+x to the right), at pole-middle height.
+
+    2.2 m away with the default 45 degree field of view, it shows 1.8 m of track: both
+    limits stay in view wherever the cart is on the track.
+    """
+    camera = mujoco.MjvCamera()
+    camera.type = mujoco.mjtCamera.mjCAMERA_FREE
+    camera.lookat[:] = (cart_position, 0.0, 0.45)
+    camera.distance, camera.azimuth, camera.elevation = 2.2, 90.0, -8.0
+    return camera
+
+
+TRACK_COLOUR = (0.3, 0.3, 0.32, 1.0)
+LIMIT_COLOUR = (0.85, 0.1, 0.1, 1.0)
+BACKDROP_COLOUR = (0.8, 0.85, 0.92, 1.0)
+
+
+def add_scenery(scene: mujoco.MjvScene) -> None:
+  """Adds visual geoms (no physics) to a scene: the track and a backdrop.
+
+  The track is a dark strip on the floor where the cart's centre may go,
+  |x| <= MAX_CART_POSITION, with a red post at each limit. The backdrop is a pale wall at
+  the floor's far edge: the model has no skybox, so the sky would render black. Call it
+  after ``mjv_updateScene``, which clears the scene's geoms on every frame.
+  """
+  # Partly self-lit (emission): the light from above barely reaches faces turned to the camera.
+  geoms = [((MAX_CART_POSITION, 0.12, 0.001), (0.0, 0.0, 0.001), TRACK_COLOUR, 0.0),
+           ((4.0, 0.01, 3.0), (0.0, 1.0, 0.0), BACKDROP_COLOUR, 0.5)]
+  geoms += [((0.008, 0.12, 0.08), (side * MAX_CART_POSITION, 0.0, 0.08), LIMIT_COLOUR, 0.4)
+            for side in (-1.0, 1.0)]
+  for size, pos, rgba, emission in geoms:
+    if scene.ngeom >= scene.maxgeom:
+      return  # a full scene: the scenery is not worth an error
+    geom = scene.geoms[scene.ngeom]
+    mujoco.mjv_initGeom(geom, mujoco.mjtGeom.mjGEOM_BOX, np.asarray(size), np.asarray(pos),
+                        np.eye(3).ravel(), np.asarray(rgba, np.float32))
+    geom.specular, geom.emission = 0.0, emission  # even surfaces: no highlight sliding over them
+    scene.ngeom += 1
