@@ -72,6 +72,15 @@ CONVERGED_DELTA = 1e-6
 MOVED_THRESHOLD = 1e-3
 
 
+def acting_params(saved: dict) -> dict:
+  """The acting network of an agent's saved parameters: a PPO actor, or a DQN's online Q-network.
+
+  Both are the same 4 -> 10 -> 10 -> 2 module (``nnrl.networks.Actor``); a Q-network's outputs
+  are values rather than logits, and everything here reads them through the same layers.
+  """
+  return saved["actor"] if "actor" in saved else saved["q"]
+
+
 def observation_and_action_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
   """The cart-pole's names; imported here so that this module imports without the env."""
   from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES
@@ -348,10 +357,12 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
   """
   config = run_folder.load_config(run_dir)
   methods = list(config.get("methods", [])) if methods is None else list(methods)
-  actors = {}
+  actors, outputs_of = {}, {}
   for method in methods:
     try:
-      actors[method] = jax.tree.map(jnp.asarray, run_folder.load_params(run_dir, method)["actor"])
+      saved = run_folder.load_params(run_dir, method)
+      actors[method] = jax.tree.map(jnp.asarray, acting_params(saved))
+      outputs_of[method] = "logits" if "actor" in saved else "Q-values"
     except FileNotFoundError as error:
       print(f"nnrl.explain: warning: skipping {method}: {error}", file=sys.stderr)
   if not actors:
@@ -403,6 +414,7 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     paths = [os.path.join(out_dir, f"part_based_{method}.png"),
              os.path.join(out_dir, f"input_optimisation_{method}.png")]
     plot_part_based(jax.tree.map(np.asarray, seed_params), responses, STATE_LABELS, paths[0],
+                    outputs=outputs_of[method],
                     title=title, **names)
     plot_input_optimisation(jax.tree.map(lambda x: x[shown], optimised), paths[1],
                             title=title, paper_epochs=PAPER_EPOCHS, **names)

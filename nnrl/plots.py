@@ -63,7 +63,7 @@ def _shared_scale(responses: dict, hidden: int) -> tuple[float, float]:
 
 def plot_part_based(actor_params: dict, responses: dict, state_labels: Sequence[str], path: str,
                     observation_names: Sequence[str], action_names: Sequence[str],
-                    title: str = "") -> None:
+                    title: str = "", outputs: str = "logits") -> None:
   """The paper's Figure 2: two states' layer responses around the actor's weights.
 
   Rows: state 0 (observation, each layer's response, action probabilities); the three
@@ -79,13 +79,15 @@ def plot_part_based(actor_params: dict, responses: dict, state_labels: Sequence[
     path: PNG file to write.
     observation_names, action_names: axis labels.
     title: figure title.
+    outputs: what the last layer computes: "logits" (an actor) or "Q-values" (a DQN).
   """
   columns = [  # (response key, panel title, tick labels, colour scale or None = shared range)
       ("observation", "observation (normalised)", _wrap(observation_names), (0.0, 1.0)),
       (ACTOR_LAYERS[0], f"{ACTOR_LAYERS[0]} response (ReLU2)", None, _shared_scale(responses, 0)),
       (ACTOR_LAYERS[1], f"{ACTOR_LAYERS[1]} response (ReLU2)", None, _shared_scale(responses, 1)),
-      (ACTOR_LAYERS[2], "output (logits)", list(action_names), None),
-      ("probabilities", "action probabilities", list(action_names), (0.0, 1.0)),
+      (ACTOR_LAYERS[2], f"output ({outputs})", list(action_names), None),
+      ("probabilities", "action probabilities" if outputs == "logits" else f"softmax of the {outputs}",
+       list(action_names), (0.0, 1.0)),
   ]
   widths = [responses[key].shape[-1] for key, *_ in columns]
   # Two-unit panels get room for their titles; wider panels keep one cell per unit.

@@ -23,7 +23,8 @@ from nnrl.run_folder import save_figure, write_atomic
 MOVING_AVERAGE = 100  # the paper's smoothing window
 TRAINING_WINDOW = 100  # episodes averaged for the "training" column
 MAX_RETURN = 195
-PROPOSED = "asga"
+# The paper's proposal, for PPO and for the DQN of its future work: what the others are compared with.
+PROPOSED = ("asga", "dqn-asga")
 
 # Kirtas et al. 2023, Table 1: mean +- variance over 5 runs (their Webots cart-pole, Algorithm 1).
 PAPER_TABLE = {
@@ -97,12 +98,18 @@ def table_rows(results: Mapping[str, Mapping]) -> list[dict]:
   return rows
 
 
-def comparison_rows(results: Mapping[str, Mapping], proposed: str = PROPOSED) -> list[dict]:
+def proposed_method(results: Mapping[str, Mapping]) -> str | None:
+  """The method the others are compared with: asga (or dqn-asga), if the run has it."""
+  return next((m for m in PROPOSED if m in results), None)
+
+
+def comparison_rows(results: Mapping[str, Mapping]) -> list[dict]:
   """Per baseline: ASGA - baseline (training and evaluation), with intervals and P(ASGA > baseline).
 
-  Empty unless ``proposed`` is among the methods and has at least one scored run.
+  Empty unless the proposed method (:func:`proposed_method`) is among the methods.
   """
-  if proposed not in results:
+  proposed = proposed_method(results)
+  if proposed is None:
     return []
   mine = {column: scored(results[proposed][column]) for column in ("training", "evaluation")}
   rows = []
@@ -137,8 +144,9 @@ def _estimate(row: Mapping, key: str) -> str:
   return f"{row[key]:+.2f}{interval}" if key.endswith("difference") else f"{row[key]:.2f}{interval}"
 
 
-def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), preset: str | None = None) -> str:
-  """The rows as the paper's Table 1 (mean +- variance), with std, seeds and the comparisons."""
+def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), preset: str | None = None,
+                   proposed: str = "asga") -> str:
+  """The rows as the paper's Table 1 (mean +- variance), with std, seeds and the comparisons of ``proposed``."""
   out = io.StringIO()
   out.write("| method | training | evaluation | training (paper) | evaluation (paper) | training std | "
             "evaluation std | min actor param |\n")
@@ -155,9 +163,9 @@ def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), prese
             f"{TRAINING_WINDOW} training episodes; evaluation: greedy episodes from random starts. "
             f"Columns marked (paper): {PAPER_NOTE}.\n")
   if comparisons:
-    out.write(f"\n| {PROPOSED} vs | training difference [95% CI] | P({PROPOSED} > baseline), training | "
+    out.write(f"\n| {proposed} vs | training difference [95% CI] | P({proposed} > baseline), training | "
               "Mann-Whitney p, training | evaluation difference [95% CI] | "
-              f"P({PROPOSED} > baseline), evaluation | Mann-Whitney p, evaluation |\n")
+              f"P({proposed} > baseline), evaluation | Mann-Whitney p, evaluation |\n")
     out.write("| --- | --- | --- | --- | --- | --- | --- |\n")
     for c in comparisons:
       p = lambda column: f"{c[column]:.3g}" if column in c else "-"
@@ -165,8 +173,8 @@ def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), prese
                 f"{_estimate(c, 'training_p_improvement')} | {p('training_mann_whitney_p')} | "
                 f"{_estimate(c, 'evaluation_difference')} | {_estimate(c, 'evaluation_p_improvement')} | "
                 f"{p('evaluation_mann_whitney_p')} |\n")
-    out.write(f"\nDifference: mean of {PROPOSED} minus mean of the baseline over seeds; P: the chance that a "
-              f"{PROPOSED} run scores more than a baseline run (ties half); intervals: 95% percentile bootstrap "
+    out.write(f"\nDifference: mean of {proposed} minus mean of the baseline over seeds; P: the chance that a "
+              f"{proposed} run scores more than a baseline run (ties half); intervals: 95% percentile bootstrap "
               f"over seeds ({stats.RESAMPLES} resamples, scipy.stats); p: one-sided Mann-Whitney U.\n")
   out.write("\n| method | training per seed | evaluation per seed | failed runs |\n| --- | --- | --- | --- |\n")
   for r in rows:
@@ -179,10 +187,11 @@ def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None
   """Writes ``table.md`` and ``table.csv`` (one row per method, the comparisons as columns)."""
   rows = table_rows(results)
   comparisons = comparison_rows(results)
-  markdown = table_markdown(rows, comparisons, preset)
+  proposed = proposed_method(results) or "asga"
+  markdown = table_markdown(rows, comparisons, preset, proposed)
   write_atomic(os.path.join(run_dir, "table.md"), markdown)
   by_baseline = {c["baseline"]: c for c in comparisons}
-  csv_rows = [dict(r, **{f"{PROPOSED}_minus_this_{k}": v for k, v in by_baseline.get(r["method"], {}).items()
+  csv_rows = [dict(r, **{f"{proposed}_minus_this_{k}": v for k, v in by_baseline.get(r["method"], {}).items()
                          if k != "baseline"}) for r in rows]
   fields = list(dict.fromkeys(k for r in csv_rows for k in r))
   out = io.StringIO()
@@ -211,13 +220,15 @@ def write_episode_csv(path: str, episode_logs: Sequence[np.ndarray],
   write_atomic(path, out.getvalue())
 
 
-def plot_training(path: str, logs: Mapping[str, np.ndarray]) -> None:
+def plot_training(path: str, logs: Mapping[str, np.ndarray],
+                  chosen_label: str = "probability of the chosen action") -> None:
   """The paper's Figure 1: return and chosen-action probability over episodes.
 
   Args:
     path: the PNG to write.
     logs: ``{method: episode_logs [S, E, 4]}``; curves are moving averages of
       100 episodes, the line the mean over seeds, the band its min..max.
+    chosen_label: what the log's third column is (a DQN logs the share of greedy actions).
   """
   from matplotlib.figure import Figure  # no pyplot: no display, no global state
   fig = Figure(figsize=(12, 4.2))
@@ -225,7 +236,7 @@ def plot_training(path: str, logs: Mapping[str, np.ndarray]) -> None:
   for method, log in logs.items():
     if log.shape[1] == 0:
       continue
-    for ax, field, label in ((axes[0], 0, "return"), (axes[1], 2, "probability of the chosen action")):
+    for ax, field, label in ((axes[0], 0, "return"), (axes[1], 2, chosen_label)):
       curves = np.stack([moving_average(seed_log[:, field]) for seed_log in log])
       episodes = np.arange(1, curves.shape[1] + 1)
       line, = ax.plot(episodes, curves.mean(0), label=method, lw=1.5)
@@ -234,7 +245,7 @@ def plot_training(path: str, logs: Mapping[str, np.ndarray]) -> None:
       ax.set_ylabel(label)
   axes[0].axhline(MAX_RETURN, color="gray", ls=":", lw=1)
   axes[0].set_title(f"training return (moving average {MOVING_AVERAGE}; band: min-max over seeds)")
-  axes[1].set_title("action probability")
+  axes[1].set_title(chosen_label)
   axes[0].legend(loc="upper left")
   fig.tight_layout()
   save_figure(fig, path, dpi=120)

@@ -353,7 +353,9 @@ class Runner:
         table_results = {m: o.results for m, o in outcomes.items()}
         curves = {m: o.curves() for m, o in outcomes.items()}
       markdown = report.write_table(plan.out, table_results, preset=plan.config.preset)
-      report.plot_training(os.path.join(plan.out, "training.png"), curves)
+      # A DQN logs the share of its greedy actions where PPO logs the chosen action's probability.
+      chosen = "share of greedy actions" if plan.agent == "dqn" else "probability of the chosen action"
+      report.plot_training(os.path.join(plan.out, "training.png"), curves, chosen_label=chosen)
       print("\n" + markdown)
       # The explanations, then the videos: each can be redone on its own afterwards.
       finishing = []

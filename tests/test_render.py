@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import nnrl
-from nnrl import render, run_folder
+from nnrl import panel, render, run_folder, scene
 from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES, WheeledCartPole
 from nnrl.networks import Actor
 
@@ -98,21 +98,21 @@ def test_mujoco_frames_have_the_size_and_show_the_pole_angle(env):
 
 
 def test_sketch_has_the_size_and_shows_the_pole_angle(env):
-  sketch = render.CartPoleSketch(env, 100, 90)
+  sketch = scene.CartPoleSketch(env, 100, 90)
   upright, leaning = (sketch.frame(q) for q in _qpos(env, [0.0, 0.2]))
   assert upright.shape == (100, 90, 3) and upright.dtype == np.uint8
   _assert_pole_leans_right(upright, leaning)
 
 
 def test_no_gl_backend_falls_back_to_the_sketch_and_says_so_once(env, fresh_backend, monkeypatch, capsys):
-  monkeypatch.setattr(render, "_probe", lambda backend: f"{backend} forced to fail")
+  monkeypatch.setattr(scene, "_probe", lambda backend: f"{backend} forced to fail")
   monkeypatch.delenv("MUJOCO_GL", raising=False)
   frames = render.scene_frames(env, _qpos(env, [0.0, 0.1]), 60, 80)
   render.scene_frames(env, _qpos(env, [0.0]), 60, 80)
   err = capsys.readouterr().err
   assert err.count("\n") == 1 and "matplotlib" in err
   assert "egl: egl forced to fail; osmesa: osmesa forced to fail" in err
-  np.testing.assert_array_equal(frames[1], render.CartPoleSketch(env, 60, 80).frame(_qpos(env, [0.1])[0]))
+  np.testing.assert_array_equal(frames[1], scene.CartPoleSketch(env, 60, 80).frame(_qpos(env, [0.1])[0]))
 
 
 def test_an_invalid_mujoco_gl_is_no_backend(fresh_backend, monkeypatch, capsys):
@@ -128,7 +128,7 @@ def test_parts_add_up_to_the_outputs_and_are_gradient_times_input():
   jacobians = jax.jit(lambda params, obs: jax.vmap(jax.jacobian(apply, argnums=1), (None, 0))(params, obs))
   for init, non_negative in ((nnrl.exponential(3.0), True), (jax.nn.initializers.lecun_normal(), False)):
     params = _actor(init, seed=2)
-    values = render.decision_values(params, np.asarray(obs))
+    values = panel.decision_values(params, np.asarray(obs))
     logits = np.asarray(Actor().apply({"params": params}, obs))
     np.testing.assert_allclose(values["output"], logits, rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(values["parts"].sum(1) + values["rest"], logits, rtol=1e-5, atol=1e-5)
@@ -140,14 +140,14 @@ def test_parts_add_up_to_the_outputs_and_are_gradient_times_input():
 @pytest.mark.parametrize("outputs", ["probabilities", "q_values"])
 def test_panel_has_the_size_and_shows_the_decision(outputs):
   params = _actor(nnrl.exponential(3.0))
-  values = render.decision_values(params, np.asarray([[0.5, 0.5, 0.8, 0.8], [0.5, 0.5, 0.2, 0.2]]))
-  panel = render.ExplanationPanel(150, 210, OBSERVATION_NAMES, ACTION_NAMES, [10, 10], outputs=outputs, title="t")
-  panel.fit(values)
-  first, second = (panel.draw({k: v[t] for k, v in values.items()}, 0, t, 2, t + 1.0) for t in range(2))
+  values = panel.decision_values(params, np.asarray([[0.5, 0.5, 0.8, 0.8], [0.5, 0.5, 0.2, 0.2]]))
+  drawer = panel.ExplanationPanel(150, 210, OBSERVATION_NAMES, ACTION_NAMES, [10, 10], outputs=outputs, title="t")
+  drawer.fit(values)
+  first, second = (drawer.draw({k: v[t] for k, v in values.items()}, 0, t, 2, t + 1.0) for t in range(2))
   assert first.shape == (150, 210, 3) and first.dtype == np.uint8
   assert np.any(first != second)
   with pytest.raises(ValueError, match="outputs"):
-    render.ExplanationPanel(150, 210, OBSERVATION_NAMES, ACTION_NAMES, [10, 10], outputs="logits")
+    panel.ExplanationPanel(150, 210, OBSERVATION_NAMES, ACTION_NAMES, [10, 10], outputs="logits")
 
 
 def test_best_seed_skips_failed_runs(tmp_path):
