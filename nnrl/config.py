@@ -276,15 +276,26 @@ def resolve(config: TrainConfig) -> tuple[Plan, bool]:
     raise UsageError(f"--out {plan.out!r} exists and is not a folder")
   if os.path.isdir(plan.out):
     run_folder.RunLock(plan.out).check_free()
-    entries = set(os.listdir(plan.out)) - {run_folder.LOCK_FILE}
-    if run_folder.CONFIG_FILE in entries:
-      problem = run_folder.nnrl_run_problem(plan.out)
-      if problem is not None:
-        raise UsageError(f"--out {plan.out!r} is not an nnrl run ({problem}): nnrl will not replace it; "
-                         "choose another --out")
-      if not config.overwrite:
-        raise UsageError(f"--out {plan.out!r} already holds a run: pass --resume {plan.out} to continue it, "
-                         "--overwrite to replace it, or another --out")
-    elif entries:
-      raise UsageError(f"--out {plan.out!r} is a non-empty folder that is not an nnrl run: choose another --out")
+    check_output_folder(plan.out, config.overwrite)
   return plan, False
+
+
+def check_output_folder(out: str, overwrite: bool) -> bool:
+  """Raises UsageError unless the existing folder ``out`` may take a new run.
+
+  It may when it is empty (but for nnrl's lock), or when it is provably an nnrl run and
+  ``overwrite`` is set. Returns whether it holds a run, to be replaced.
+  """
+  from nnrl import run_folder  # light: no JAX
+  entries = set(os.listdir(out)) - {run_folder.LOCK_FILE}
+  if run_folder.CONFIG_FILE not in entries:
+    if entries:
+      raise UsageError(f"--out {out!r} is a non-empty folder that is not an nnrl run: choose another --out")
+    return False
+  problem = run_folder.nnrl_run_problem(out)
+  if problem is not None:
+    raise UsageError(f"--out {out!r} is not an nnrl run ({problem}): nnrl will not replace it; choose another --out")
+  if not overwrite:
+    raise UsageError(f"--out {out!r} already holds a run: pass --resume {out} to continue it, "
+                     "--overwrite to replace it, or another --out")
+  return True

@@ -35,7 +35,7 @@ import numpy as np
 from nnrl import devices, policy, report, run_folder, scalar_log
 from nnrl.agents import HParams, make_agent
 from nnrl.checkpoint import CheckpointError, Checkpointer
-from nnrl.config import Plan, UsageError, config_to_json
+from nnrl.config import Plan, UsageError, check_output_folder, config_to_json
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
 
@@ -141,18 +141,9 @@ class Runner:
     try:
       if not self.resuming:
         # Checked again under the lock: another process may have written it meanwhile.
-        config_file = os.path.join(plan.out, run_folder.CONFIG_FILE)
-        if os.path.exists(config_file):
-          problem = run_folder.nnrl_run_problem(plan.out)
-          if problem is not None:
-            raise UsageError(f"--out {plan.out!r} is not an nnrl run ({problem}): nnrl will not replace it; "
-                             "choose another --out")
-          if not plan.config.overwrite:
-            raise UsageError(f"--out {plan.out!r} already holds a run: pass --resume {plan.out} to continue it, "
-                             "--overwrite to replace it, or another --out")
+        if check_output_folder(plan.out, plan.config.overwrite):
           run_folder.clear_run(plan.out)
-        elif set(os.listdir(plan.out)) - {run_folder.LOCK_FILE}:
-          raise UsageError(f"--out {plan.out!r} is a non-empty folder that is not an nnrl run: choose another --out")
+        config_file = os.path.join(plan.out, run_folder.CONFIG_FILE)
         run_folder.write_json_atomic(config_file, dict(config_to_json(plan.config), format=run_folder.FORMAT,
                                                        plan=self._plan_summary()))
     except BaseException:
