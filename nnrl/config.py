@@ -67,6 +67,18 @@ class TrainConfig:
   updates_per_chunk: int | None = None
   """Override the preset: updates per jitted chunk (progress and checkpoint granularity;
   for the paper preset an update is one episode's)."""
+  buffer_size: int | None = None
+  """Override the preset (dqn): transitions the replay buffer holds."""
+  learning_starts: int | None = None
+  """Override the preset (dqn): transitions in the buffer before the first gradient step."""
+  target_update_period: int | None = None
+  """Override the preset (dqn): updates between two refreshes of the target network."""
+  epsilon_start: float | None = None
+  """Override the preset (dqn): exploration rate at the start, in [0, 1]."""
+  epsilon_end: float | None = None
+  """Override the preset (dqn): exploration rate after the decay, in [0, 1]."""
+  epsilon_decay_steps: int | None = None
+  """Override the preset (dqn): env steps over which epsilon falls linearly."""
   actor_optimizer: str | None = None
   """Override the preset: the actor's inner optimiser, sgd or adam (the projection stays last)."""
   critic_optimizer: str | None = None
@@ -103,13 +115,15 @@ class TrainConfig:
 
 # Settings of the agents' configs that the command line may override, and which agents have them.
 AGENT_OVERRIDES = ("episodes", "num_envs", "rollout_length", "minibatch_size", "update_epochs",
-                   "updates_per_chunk", "actor_optimizer", "critic_optimizer")
+                   "updates_per_chunk", "actor_optimizer", "critic_optimizer", "buffer_size", "learning_starts",
+                   "target_update_period", "epsilon_start", "epsilon_end", "epsilon_decay_steps")
 FLOAT_SETTINGS = ("actor_lr", "critic_lr", "exponential_rate", "reset_noise")
 # Upper bounds that keep every count inside the int32 counters of the training state and
 # every loop finite; memory is checked separately, against the machine (nnrl.runner).
 COUNT_LIMITS = {"seeds": 100_000, "episodes": 10_000_000, "eval_episodes": 1_000_000, "num_envs": 1_000_000,
                 "rollout_length": 1_000_000, "minibatch_size": INT32_MAX, "update_epochs": 10_000,
-                "updates_per_chunk": INT32_MAX, "checkpoint_every": INT32_MAX}
+                "updates_per_chunk": INT32_MAX, "checkpoint_every": INT32_MAX, "buffer_size": 100_000_000,
+                "learning_starts": INT32_MAX, "target_update_period": INT32_MAX, "epsilon_decay_steps": INT32_MAX}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,8 +188,11 @@ def make_plan(config: TrainConfig) -> Plan:
   if len(set(config.methods)) != len(config.methods):
     raise UsageError(f"--methods lists a method twice: {' '.join(config.methods)}")
   for name in ("seeds", "episodes", "checkpoint_every", "eval_episodes", "num_envs", "rollout_length",
-               "minibatch_size", "update_epochs", "updates_per_chunk", "actor_lr", "critic_lr", "exponential_rate"):
+               "minibatch_size", "update_epochs", "updates_per_chunk", "actor_lr", "critic_lr", "exponential_rate",
+               "buffer_size", "target_update_period", "epsilon_decay_steps"):
     _check_number(name, getattr(config, name))
+  for name in ("learning_starts", "epsilon_start", "epsilon_end"):
+    _check_number(name, getattr(config, name), positive=False)
   _check_number("reset_noise", config.reset_noise, positive=False)
   if config.reset_noise < 0:
     raise UsageError(f"--reset-noise must be >= 0, got {config.reset_noise}")

@@ -73,7 +73,8 @@ MOVED_THRESHOLD = 1e-3
 
 
 def acting_params(saved: dict) -> dict:
-  """The acting network of an agent's saved parameters: a PPO actor, or a DQN's online Q-network.
+  """The acting network of an agent's saved parameters: a PPO actor, or a DQN's online Q-network
+  (a dueling DQN's advantage stream, whose argmax is the Q-values').
 
   Both are the same 4 -> 10 -> 10 -> 2 module (``nnrl.networks.Actor``); a Q-network's outputs
   are values rather than logits, and everything here reads them through the same layers.
@@ -362,7 +363,8 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     try:
       saved = run_folder.load_params(run_dir, method)
       actors[method] = jax.tree.map(jnp.asarray, acting_params(saved))
-      outputs_of[method] = "logits" if "actor" in saved else "Q-values"
+      # A dueling DQN's explained network is its advantage stream (nnrl.agents.dqn).
+      outputs_of[method] = "logits" if "actor" in saved else "advantages" if "value" in saved else "Q-values"
     except FileNotFoundError as error:
       print(f"nnrl.explain: warning: skipping {method}: {error}", file=sys.stderr)
   if not actors:

@@ -16,6 +16,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+# What the acting network's outputs are, by the panel's ``outputs`` kind.
+OUTPUT_NAMES = {"probabilities": "logit", "q_values": "Q-value", "advantages": "advantage"}
 # tab:blue and tab:orange, as nnrl.plots; then the rest of tab10 for more actions.
 ACTION_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189))
 
@@ -82,7 +84,9 @@ class ExplanationPanel:
     observation_names, action_names: the labels.
     hidden_sizes: the width of each hidden layer.
     outputs: "probabilities" (an actor: the softmax of its logits, bars 0..1) or
-      "q_values" (a DQN: the outputs are Q-values, bars over the video's range of them).
+      "q_values" (a DQN: the outputs are Q-values, bars over the video's range of them), or
+      "advantages" (a dueling DQN's non-negative stream A(s, a): Q = V + A - mean A, so its
+      order is the Q-values' order; drawn as Q-values are).
     title: the first line, e.g. "asga, seed 1".
   """
 
@@ -92,8 +96,8 @@ class ExplanationPanel:
                action_names: Sequence[str], hidden_sizes: Sequence[int],
                outputs: str = "probabilities", title: str = ""):
     from PIL import Image, ImageDraw
-    if outputs not in ("probabilities", "q_values"):
-      raise ValueError(f"outputs must be 'probabilities' or 'q_values', got {outputs!r}")
+    if outputs not in OUTPUT_NAMES:
+      raise ValueError(f"outputs must be one of {', '.join(map(repr, OUTPUT_NAMES))}, got {outputs!r}")
     self.height, self.width, self.outputs, self.title = height, width, outputs, title
     self.observation_names, self.action_names = list(observation_names), list(action_names)
     self.hidden_sizes = list(hidden_sizes)
@@ -106,7 +110,7 @@ class ExplanationPanel:
 
     # Layout in design units: label column, bar track, value column; rows top to bottom.
     self._label_x, self._track, self._value_x = 10, (150, 400), 406
-    output_name = "logit" if outputs == "probabilities" else "Q-value"
+    output_name = OUTPUT_NAMES[outputs]
     self._sections = []  # (y, title)
     y = 48
     self._sections.append((y, "inputs (normalised; 0.5 = centred, still, upright)"))
@@ -120,7 +124,8 @@ class ExplanationPanel:
     self._part_rows = [y + 16 + 15 * i for i in range(len(self.observation_names) + 1)]
     y = self._part_rows[-1] + 22
     self._sections.append((y, "action probabilities (softmax of the logits)" if outputs == "probabilities"
-                           else "Q-values (the greedy action has the largest)"))
+                           else "advantages (only their difference counts; bars: the video's range)"
+                           if outputs == "advantages" else "Q-values (the greedy action has the largest)"))
     self._output_rows = [y + 16 + 18 * a for a in range(len(self.action_names))]
 
     base = Image.new("RGB", (width, height), "white")
@@ -157,8 +162,12 @@ class ExplanationPanel:
     """Sets the scales from a whole video's `decision_values` (every leaf [T, ...])."""
     parts = np.concatenate([values["parts"].reshape(len(values["parts"]), -1), values["rest"]], axis=1)
     outputs = values["output"]
-    low = min(0.0, float(outputs.min())) if self.outputs == "q_values" else 0.0
-    high = float(outputs.max()) if self.outputs == "q_values" else 1.0
+    if self.outputs == "probabilities":
+      low, high = 0.0, 1.0
+    elif self.outputs == "advantages":  # their level is free: bars over the video's range show the difference
+      low, high = float(outputs.min()), float(outputs.max())
+    else:
+      low, high = min(0.0, float(outputs.min())), float(outputs.max())
     self.set_scales(float(np.abs(parts).max()), (low, high))
     # Bars from a left axis when nothing is negative (a non-negative actor), else centred.
     self._parts_signed = bool((parts < 0).any())
@@ -232,7 +241,8 @@ class ExplanationPanel:
       label += f" (logit {output[a]:.2f})" if self.outputs == "probabilities" else ""
       draw.text(self._xy(self._label_x, row_y), label, font=self._bold[10] if chosen else self._fonts[10],
                 fill=(0, 0, 0))
-      number = f"{shown[a]:.2f}" if self.outputs == "probabilities" else f"Q {shown[a]:.2f}"
+      symbol = {"probabilities": "", "q_values": "Q ", "advantages": "A "}[self.outputs]
+      number = f"{symbol}{shown[a]:.2f}" if self.outputs == "probabilities" else f"{symbol}{shown[a]:.3f}"
       draw.text(self._xy(self._value_x, row_y), number, font=self._bold[10] if chosen else self._fonts[10],
                 fill=(0, 0, 0))
     return np.asarray(image)

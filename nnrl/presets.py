@@ -9,13 +9,15 @@ preset         agent               use it for
 ``vectorised`` ``vectorised-ppo``  the paper's hyperparameters on 64 envs x 32 steps per update:
                                    a fast approximation, not the paper's protocol
 ``tuned``      ``vectorised-ppo``  agents that balance the pole (Adam inside ASGA, annealing)
+``dqn``        ``dqn``             non-negative DQN (the paper's future work): dueling, double DQN,
+                                   16 envs, replay; the ``dqn-*`` methods
 =============  ==================  ============================================================
 """
 
 import dataclasses
 from typing import Any
 
-from nnrl.agents import EpisodicPPOConfig, HParams, VectorisedPPOConfig, agent_name
+from nnrl.agents import DQNConfig, EpisodicPPOConfig, HParams, VectorisedPPOConfig, agent_name
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,4 +145,39 @@ TUNED = Preset(
     exponential_rate=10.0,
 )
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER, VECTORISED, TUNED)}
+DQN = Preset(
+    name="dqn",
+    description="non-negative dueling double DQN: 16 envs, replay 50,000, Adam 3e-4 inside the projection, "
+                "3000 episodes",
+    # Chosen on dqn-asga, seeds 0-4, from 5-seed runs of 3000-5000 episodes (the comparisons
+    # below are between such runs, not a full grid).
+    config=DQNConfig(
+        num_envs=16,  # an update = 16 env steps + 1 gradient step: 4 methods x 5 seeds fit 5 minutes on 2 cores
+        episodes=3_000,  # seeds that learn do so by 1500-2500; 4000-5000 gave as many late collapses as late learners
+        episode_length=195,  # the Deepbots supervisor's limit, as in the PPO presets
+        updates_per_chunk=1_000,  # 16,000 env steps per seed per chunk: progress every second or two
+        buffer_size=50_000,  # ~250 full episodes; 200,000 learned more slowly (more stale early data)
+        minibatch_size=512,  # one step of 512 per update: half the work of the 2 x 256 tried first
+        learning_starts=1_000,
+        gradient_steps=1,
+        target_update_period=50,  # with 250 the values took too long to propagate (Q stayed far below its target)
+        # Horizon ~50 steps (the cart drifts off the track in ~60); 0.99, otherwise alike,
+        # learned on 1 of 5 seeds.
+        gamma=0.98,
+        reward_scale=0.02,  # = 1 - gamma: Q-values in [0, 1]; unscaled (up to 1/(1-gamma)) the ReLU2 units saturated
+        epsilon_start=1.0,
+        epsilon_end=0.05,
+        epsilon_decay_steps=20_000,  # early episodes are ~20 steps: 50,000 spent ~2000 episodes near-random
+        huber_delta=1.0,  # TD errors of values in [0, 1] stay within it: squared error in effect
+        optimizer="adam",  # SGD at 0.3-3 did not learn from the exponential start (as in the tuned PPO preset)
+        max_grad_norm=10.0,  # a guard (Stable-Baselines3's DQN value)
+        double_dqn=True,  # van Hasselt et al. 2016: no upward bias from the max in the targets
+        anneal_lr=False,  # annealing over the run froze seeds that start late before they learned
+        dueling=True,  # a non-negative network cannot learn plain DQN's Q-values here (nnrl.agents.dqn)
+    ),
+    actor_lr=3e-4,  # Adam, the non-negative advantage stream: 1e-3 erratic, 1e-4 too slow for 3000 episodes
+    critic_lr=1e-3,  # Adam, the unconstrained value stream
+    exponential_rate=30.0,  # initial weights of mean 1/30; 100 (the paper's) barely learned, 10 and 30 alike
+)
+
+PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER, VECTORISED, TUNED, DQN)}

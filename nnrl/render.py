@@ -14,8 +14,8 @@ holds, side by side:
   probabilities (a DQN's Q-values), the step and the return so far.
 
 The scene comes from ``nnrl.scene``, the explanation from ``nnrl.panel`` (which says how an
-output is split into its parts). Encoding is a separate step (:func:`encode`): imageio, GIF through Pillow (no ffmpeg needed)
-or mp4 through imageio-ffmpeg, whose wheel ships ffmpeg.
+output is split into its parts). Encoding is a separate step (:func:`encode`): imageio, GIF
+through Pillow (no ffmpeg needed) or mp4 through imageio-ffmpeg, whose wheel ships ffmpeg.
 
 References:
   Kirtas et al., "Using Part-based Representations for Explainable Deep Reinforcement
@@ -126,7 +126,7 @@ class Video(NamedTuple):
   method: str
   seed: int
   params: dict  # the acting network's params of that seed (numpy, no run axis)
-  outputs: str  # "probabilities" (an actor) or "q_values" (a DQN's Q-network)
+  outputs: str  # "probabilities" (an actor), "q_values" (a DQN's Q-network), "advantages" (a dueling one's)
   path: str
 
 
@@ -196,7 +196,8 @@ def plan_videos(run_dir: str, methods: Sequence[str] | None = None, seed: int | 
     chosen = best_seed(run_dir, method, num_runs) if seed is None else seed
     params = jax.tree.map(lambda leaf: np.asarray(leaf[chosen]), saved[acting])
     name = f"{method}_seed{chosen}.{fmt}"
-    videos.append(Video(method, chosen, params, "probabilities" if acting == "actor" else "q_values",
+    outputs = "probabilities" if acting == "actor" else "advantages" if "value" in saved else "q_values"
+    videos.append(Video(method, chosen, params, outputs,
                         os.path.join(run_dir, "videos", name)))
   if not videos:
     raise ValueError(f"{run_dir!r} has no trained parameters (params/<method>.msgpack)")

@@ -148,8 +148,10 @@ def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), prese
                    proposed: str = "asga") -> str:
   """The rows as the paper's Table 1 (mean +- variance), with std, seeds and the comparisons of ``proposed``."""
   out = io.StringIO()
+  # The acting network's name: every DQN method's name starts with "dqn" (nnrl.methods).
+  network = "Q-network" if rows and all(r["method"].startswith("dqn") for r in rows) else "actor"
   out.write("| method | training | evaluation | training (paper) | evaluation (paper) | training std | "
-            "evaluation std | min actor param |\n")
+            f"evaluation std | min {network} param |\n")
   out.write("| --- | --- | --- | --- | --- | --- | --- | --- |\n")
   for r in rows:
     out.write(f"| {r['method']} | {_mean_var(r['training_mean'], r['training_var'])} | "

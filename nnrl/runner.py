@@ -312,7 +312,8 @@ class Runner:
       run_folder.write_json_atomic(run_folder.results_path(plan.out, method), results)
     rate = f"{results['steps_per_s']:,.0f} env steps/s" if run_s else "no training left"
     print(f"{method}: compile {compile_s:.1f} s, train {run_s:.1f} s, {rate}, "
-          f"min actor param {results['min_actor_param']:.3g}", file=sys.stderr)
+          f"min {'Q-network' if plan.agent == 'dqn' else 'actor'} param {results['min_actor_param']:.3g}",
+          file=sys.stderr)
     return dataclasses.replace(outcome, results=results)
 
   def _finished(self, method: str) -> MethodOutcome:
@@ -347,17 +348,24 @@ class Runner:
       # A DQN logs the share of its greedy actions where PPO logs the chosen action's probability.
       chosen = "share of greedy actions" if plan.agent == "dqn" else "probability of the chosen action"
       report.plot_training(os.path.join(plan.out, "training.png"), curves, chosen_label=chosen)
-      print("\n" + markdown)
-      # The explanations, then the videos: each can be redone on its own afterwards.
-      finishing = []
-      if plan.config.explain and not plan.config.sweep:
+      # The explanations, then the videos: each can be redone on its own afterwards, so from
+      # here on an interruption names those commands (their modules load inside the steps).
+      def explain():
         from nnrl.explain import explain_run
-        finishing.append(("explain", lambda: explain_run(plan.out, methods=list(outcomes))))
-      if plan.config.render and not plan.config.sweep:
+        explain_run(plan.out, methods=list(outcomes))
+
+      def render():
         from nnrl.render import render_run
-        finishing.append(("render", lambda: render_run(plan.out, methods=list(outcomes), env=self.env)))
+        render_run(plan.out, methods=list(outcomes), env=self.env)
+
+      finishing = [(name, work) for name, work, wanted in (("explain", explain, plan.config.explain),
+                                                           ("render", render, plan.config.render))
+                   if wanted and not plan.config.sweep]
+      redo_from = lambda step: " && ".join(f"python -m nnrl.{later} {plan.out}" for later, _ in finishing[step:])
+      redo = redo_from(0) or redo
+      print("\n" + markdown)
       for step, (name, work) in enumerate(finishing):
-        redo = " && ".join(f"python -m nnrl.{later} {plan.out}" for later, _ in finishing[step:])
+        redo = redo_from(step)
         try:
           work()
         except (KeyboardInterrupt, OSError):
@@ -366,6 +374,11 @@ class Runner:
           print(f"nnrl.train: {name} failed ({type(error).__name__}: {error}); the training outputs are "
                 f"complete, redo what is left with: {redo}", file=sys.stderr)
           return 1
+        if stop.signal is not None and step + 1 < len(finishing):
+          # A signal arrived but its KeyboardInterrupt was lost (raised inside a finaliser,
+          # which Python only reports): stop before what is left, as it asked.
+          redo = redo_from(step + 1)
+          raise KeyboardInterrupt
     except KeyboardInterrupt:
       print(f"\ninterrupted while writing the report; the training outputs are kept. Finish with:\n  {redo}",
             file=sys.stderr)

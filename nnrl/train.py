@@ -35,7 +35,9 @@ class StopRequest:
 
   While training, the first signal asks for a checkpoint and a clean stop and a second one
   stops at once. Once ``finishing`` is set (the report and explanations, nothing left to
-  checkpoint) the first signal stops at once.
+  checkpoint) the first signal stops at once, and a second one ends the process there and
+  then: Python drops an exception raised while a finaliser runs (it only prints it), so the
+  first one's may be lost (the runner then stops after the step it interrupted).
   """
 
   def __init__(self):
@@ -50,6 +52,10 @@ class StopRequest:
     del frame
     first = self.signal is None
     self.signal = self.signal or signum
+    if self.finishing and not first:
+      print(f"\n{signal.Signals(signum).name} received again: stopping now; the training outputs are kept",
+            file=sys.stderr, flush=True)
+      os._exit(128 + signum)  # nothing is left half-written: every file is written to *.tmp, then renamed
     if self.finishing or not first:
       raise KeyboardInterrupt
     print(f"\n{signal.Signals(signum).name} received: saving a checkpoint after this chunk "

@@ -30,6 +30,8 @@ TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episod
 LONGER = [a if a != "60" else "600" for a in TINY]
 TINY_PAPER = ["--methods", "asga", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",
               "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
+TINY_DQN = ["--preset", "dqn", "--methods", "dqn-asga", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",
+            "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 
 
 def _run(args, cwd, module="nnrl.train", timeout=600, env=None, prefix=()):
@@ -104,6 +106,20 @@ TRAIN_CASES = [
     ("out-empty", ["--out", " "], "--out is empty"),
     ("out-foreign-config", ["--out", "{tmp}/foreign", "--overwrite"], "is not an nnrl run"),
     ("out-foreign-files", ["--out", "{tmp}/notes", "--overwrite"], "is a non-empty folder that is not an nnrl run"),
+    ("dqn-buffer-smaller-than-minibatch", ["--preset", "dqn", "--buffer-size", "100"],
+     "buffer-size 100 is smaller than a minibatch (512)"),
+    ("dqn-epsilon-above-1", ["--preset", "dqn", "--epsilon-end", "1.5"], "epsilon-end must be in [0, 1], got 1.5"),
+    ("dqn-negative-epsilon", ["--preset", "dqn", "--epsilon-start=-0.1"], "epsilon-start must be in [0, 1], got -0.1"),
+    ("dqn-nan-epsilon", ["--preset", "dqn", "--epsilon-start", "nan"], "--epsilon-start must be a finite number"),
+    ("dqn-target-period-zero", ["--preset", "dqn", "--target-update-period", "0"],
+     "--target-update-period must be > 0, got 0"),
+    ("dqn-learning-never-starts", ["--preset", "dqn", "--learning-starts", "60000"], "learning would never start"),
+    ("ppo-method-with-dqn-preset", ["--preset", "dqn", "--methods", "asga"],
+     "method 'asga' trains a PPO agent, preset 'dqn' a DQN one: use it with --preset paper or vectorised or tuned"),
+    ("rollout-length-with-dqn", ["--preset", "dqn", "--rollout-length", "8"],
+     "--rollout-length does not apply to preset 'dqn' (agent dqn)"),
+    ("buffer-size-with-ppo", ["--buffer-size", "1000"], "--buffer-size does not apply to preset 'vectorised'"),
+    ("dqn-out-of-memory", ["--preset", "dqn", "--seeds", "2000", "--buffer-size", "50000000"], "GiB of memory"),
     ("resume-missing", ["--resume", "{tmp}/missing"], "config.json is missing"),
     ("resume-not-json", ["--resume", "{tmp}/badjson"], "is not valid JSON"),
     ("resume-foreign", ["--resume", "{tmp}/foreign"], "was not written by this version of nnrl"),
@@ -138,7 +154,7 @@ def train_outcomes(tmp_path_factory):
     _prepare_case(tmp)
     args = [a.replace("{tmp}", tmp) for a in extra]
     has_out = any(a in ("--out", "--resume") for a in args)
-    base = TINY_PAPER if "paper" in args else TINY
+    base = TINY_PAPER if "paper" in args else TINY_DQN if "dqn" in args else TINY
     argv = (args if args[:1] == ["--resume"] else base + ([] if has_out else ["--out", f"{tmp}/out"]) + args)
     before = _snapshot(tmp)
     result = _run(argv, cwd=tmp, timeout=300)
@@ -339,17 +355,25 @@ def test_killed_before_the_first_checkpoint_resumes_from_the_beginning(longer_ru
 
 def test_sigint_in_the_finishing_phase_stops_and_names_what_is_left(tmp_path):
   out = str(tmp_path / "finishing")
-  args = [a for a in TINY if a != "--no-explain"] + ["--out", out]
+  args = [a for a in TINY if a not in ("--no-explain", "--no-render")] + ["--out", out]
   process = subprocess.Popen([sys.executable, "-m", "nnrl.train", *args], cwd=str(tmp_path),
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-  # The figure is the last output before the explanations.
+  # The figure is the last output before the explanations, then the videos.
   _wait_for(lambda: os.path.exists(os.path.join(out, "training.png")), process)
+  time.sleep(1)  # past the figure's last lines: the explanations take seconds more
   process.send_signal(signal.SIGINT)
   start = time.time()
   _, err = process.communicate(timeout=60)
   assert process.returncode == 130, err
   assert time.time() - start < 30
-  assert f"python -m nnrl.explain {out}" in err
   assert os.path.exists(os.path.join(out, "results", "asga.json"))  # the training outputs are kept
-  finished = _run([out], cwd=str(tmp_path), module="nnrl.explain")
-  assert finished.returncode == 0, finished.stderr
+  # What is left: the explanations and the videos, or only the videos when the signal landed
+  # inside a finaliser (Python drops the exception; the runner stops after that step).
+  redo = err.split("Finish with:\n", 1)[1].strip().splitlines()[0]
+  commands = [c.split() for c in redo.split(" && ")]
+  assert [c[:2] for c in commands] in ([["python", "-m"]] * 2, [["python", "-m"]]), redo
+  assert [c[2] for c in commands] in (["nnrl.explain", "nnrl.render"], ["nnrl.render"]), redo
+  for command in commands:
+    finished = _run(command[3:], cwd=str(tmp_path), module=command[2])
+    assert finished.returncode == 0, finished.stderr
+  assert os.path.exists(os.path.join(out, "explain", "explain.json")) and os.listdir(os.path.join(out, "videos"))

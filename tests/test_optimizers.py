@@ -7,7 +7,7 @@ import optax
 import pytest
 
 import nnrl
-from nnrl.agents.optimizers import clip_by_global_norm, make_optimizer, set_learning_rate
+from nnrl.agents.optimizers import adam, clip_by_global_norm, make_optimizer, set_learning_rate
 
 
 @pytest.mark.parametrize("grads, expected", [
@@ -32,3 +32,20 @@ def test_chain_clips_steps_and_projects_by_hand():
   updates, _ = tx.update(grads, state, params)
   # sgd: -0.1 * [0.3, -0.4] = [-0.03, 0.04]; then |.|: |0.02 - 0.03| = 0.01, 0.05
   np.testing.assert_allclose(optax.apply_updates(params, updates), [0.01, 0.05], atol=1e-7)
+
+
+def test_adam_is_optax_adam_to_a_rounding():
+  # nnrl's Adam only reorders the bias corrections' roundings (nnrl.agents.optimizers).
+  params = {"w": jnp.array([[0.5, -1.0], [2.0, 0.25]]), "b": jnp.array([0.1, -0.3])}
+  ours, theirs = adam(1e-2), optax.adam(1e-2)
+  ours_state, theirs_state = ours.init(params), theirs.init(params)
+  ours_params = theirs_params = params
+  for step in range(20):
+    grads = jax.tree.map(lambda p: jnp.sin(p * (step + 1)), ours_params)  # any changing gradient
+    ours_updates, ours_state = ours.update(grads, ours_state, ours_params)
+    theirs_updates, theirs_state = theirs.update(grads, theirs_state, theirs_params)
+    for a, b in zip(jax.tree.leaves(ours_updates), jax.tree.leaves(theirs_updates), strict=True):
+      np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-9)
+    ours_params = optax.apply_updates(ours_params, ours_updates)
+    theirs_params = optax.apply_updates(theirs_params, theirs_updates)
+  assert int(ours_state[0].count) == 20

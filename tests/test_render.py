@@ -137,7 +137,7 @@ def test_parts_add_up_to_the_outputs_and_are_gradient_times_input():
     assert (values["parts"].min() >= 0) == non_negative
 
 
-@pytest.mark.parametrize("outputs", ["probabilities", "q_values"])
+@pytest.mark.parametrize("outputs", ["probabilities", "q_values", "advantages"])
 def test_panel_has_the_size_and_shows_the_decision(outputs):
   params = _actor(nnrl.exponential(3.0))
   values = panel.decision_values(params, np.asarray([[0.5, 0.5, 0.8, 0.8], [0.5, 0.5, 0.2, 0.2]]))

@@ -33,6 +33,10 @@ TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episod
 # The paper's Algorithm 1 (the default preset), shortened.
 TINY_PAPER = ["--methods", "asga", "csga-kaiming", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",
               "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
+# The DQN preset, shortened: learning starts after 4 updates and the 1000-slot buffer wraps.
+TINY_DQN = ["--preset", "dqn", "--methods", "dqn-asga", "dqn", "--seeds", "2", "--episodes", "60",
+            "--buffer-size", "1000", "--learning-starts", "64", "--updates-per-chunk", "10", "--eval-episodes", "8",
+            "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 
 
 def _tree(path):
@@ -324,6 +328,63 @@ def test_paper_preset_on_two_devices_gives_the_one_device_results(paper_run, tmp
                            "--out", out], capture_output=True, text=True, timeout=600)
   assert result.returncode == 0, result.stderr
   one, two = run_folder.load_params(paper_run, "asga"), run_folder.load_params(out, "asga")
+  for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
+
+
+# -- the dqn preset -----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def dqn_run(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("dqn") / "run")
+  # With the explanations and the videos: every output of a DQN run is checked once.
+  assert main([a for a in TINY_DQN if a not in ("--no-explain", "--no-render")] + ["--out", out]) == 0
+  return out
+
+
+def test_dqn_run_writes_every_output(dqn_run):
+  out = dqn_run
+  config = run_folder.load_config(out)
+  assert config["plan"]["agent"] == "dqn" and config["plan"]["agent_config"]["buffer_size"] == 1000
+  for method in ("dqn-asga", "dqn"):
+    results = json.load(open(os.path.join(out, "results", f"{method}.json")))
+    assert results["episodes"] == [60, 60] and len(results["evaluation_returns"][0]) == 8
+    params = run_folder.load_params(out, method)
+    assert set(params) == {"q", "target", "value", "target_value"}
+    lowest = min(float(np.min(x)) for x in jax.tree.leaves((params["q"], params["target"])))
+    assert (lowest >= 0) if method == "dqn-asga" else (lowest < 0), (method, lowest)
+    for name in (f"metrics/{method}.csv", f"explain/part_based_{method}.png",
+                 f"explain/input_optimisation_{method}.png"):
+      assert os.path.getsize(os.path.join(out, name)) > 0, name
+  assert len(os.listdir(os.path.join(out, "videos"))) == 2
+  table = open(os.path.join(out, "table.md")).read()
+  assert "| dqn-asga | " in table and "dqn-asga vs" in table and "| dqn | " in table
+  points = _scalars(out, "dqn-asga")
+  assert [step for tag, step in points if tag == "episode/return"] == list(range(60))
+  assert {tag for tag, _ in points} >= {"update/loss", "update/q_mean", "update/epsilon",
+                                        "episode/chosen_action_probability"}
+
+
+def test_dqn_interrupted_and_resumed_equals_uninterrupted(dqn_run, tmp_path):
+  # The replay buffer, the target network and epsilon's schedule travel in the checkpoint:
+  # with any of them lost the resumed run would learn from other samples.
+  from nnrl.runner import Runner
+  out = str(tmp_path / "dqn_interrupted")
+  plan, resuming = resolve(_config(TINY_DQN + ["--out", out, "--checkpoint-every", "1"]))
+  assert Runner(plan, resuming).run(_StopAfter(chunks=3)) == 130  # dqn-asga part-way
+  assert not os.path.exists(os.path.join(out, "results", "dqn-asga.json"))
+  assert main(["--resume", out, "--no-progress"]) == 0
+  for method in ("dqn-asga", "dqn"):
+    _same_results(dqn_run, out, method)
+  assert all(len(values) == 1 for values in _scalars(out, "dqn-asga").values())
+
+
+def test_dqn_on_two_devices_gives_the_one_device_results(dqn_run, tmp_path):
+  out = str(tmp_path / "dqn_sharded")
+  argv = TINY_DQN[:-1] + ["2"]
+  result = subprocess.run([sys.executable, "-m", "nnrl.train", *argv, "--seeds", "3", "--methods", "dqn-asga",
+                           "--out", out], capture_output=True, text=True, timeout=600)
+  assert result.returncode == 0, result.stderr
+  one, two = run_folder.load_params(dqn_run, "dqn-asga"), run_folder.load_params(out, "dqn-asga")
   for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
 

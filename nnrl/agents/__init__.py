@@ -8,16 +8,19 @@ agent              what it is                                                   
 =================  ==========================================================  ===============
 ``episodic-ppo``   the paper's Algorithm 1: one env, an update after each episode  ``paper``
 ``vectorised-ppo`` PureJaxRL-style PPO: many envs, an update per fixed rollout     ``vectorised``, ``tuned``
+``dqn``            (dueling, double) DQN: many envs, replay, a target network       ``dqn``
 =================  ==========================================================  ===============
 """
 
 from nnrl.agents.base import EPISODE_FIELDS, Agent, HParams, RunStatus
+from nnrl.agents.dqn import DQN, DQNConfig, make_dqn
 from nnrl.agents.episodic_ppo import EpisodicPPO, EpisodicPPOConfig, make_episodic_ppo
 from nnrl.agents.vectorised_ppo import VectorisedPPO, VectorisedPPOConfig, make_vectorised_ppo
 
 AGENTS = {
     "episodic-ppo": (EpisodicPPOConfig, make_episodic_ppo),
     "vectorised-ppo": (VectorisedPPOConfig, make_vectorised_ppo),
+    "dqn": (DQNConfig, make_dqn),
 }
 
 
@@ -34,6 +37,6 @@ def make_agent(config, env, method) -> Agent:
   return AGENTS[agent_name(config)][1](config, env, method)
 
 
-__all__ = ["AGENTS", "EPISODE_FIELDS", "Agent", "EpisodicPPO", "EpisodicPPOConfig", "HParams", "RunStatus",
-           "VectorisedPPO", "VectorisedPPOConfig", "agent_name", "make_agent", "make_episodic_ppo",
-           "make_vectorised_ppo"]
+__all__ = ["AGENTS", "DQN", "DQNConfig", "EPISODE_FIELDS", "Agent", "EpisodicPPO", "EpisodicPPOConfig", "HParams",
+           "RunStatus", "VectorisedPPO", "VectorisedPPOConfig", "agent_name", "make_agent", "make_dqn",
+           "make_episodic_ppo", "make_vectorised_ppo"]

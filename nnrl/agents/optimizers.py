@@ -5,6 +5,11 @@ inject_hyperparams(sgd | adam)(learning_rate), projection)``, the projection (AS
 ``nnrl.optim``) last. The learning rate lives in the optimiser state as an array
 (``optax.inject_hyperparams``), so a sweep can vmap over it and an annealing schedule can set
 it between updates without recompiling.
+
+Clipping and Adam's moment scaling are written here rather than taken from optax, for one
+reason (nnrl.devices): a run's numbers must not depend on how many devices the runs are
+spread over, and optax's forms of both divide by a per-run scalar, which XLA rewrites
+differently in a sharded and in a single-device program.
 """
 
 import jax
@@ -34,12 +39,45 @@ def clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
   return optax.GradientTransformation(optax.init_empty_state, update_fn)
 
 
+def scale_by_adam(b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8) -> optax.GradientTransformation:
+  """``optax.scale_by_adam`` with its bias corrections as one multiplication per element.
+
+  The state is optax's (``optax.ScaleByAdamState``) and the update the same formula,
+  ``mu_hat / (sqrt(nu_hat) + eps)``; only ``mu / (1 - b1^t)`` is computed as
+  ``mu * (1 / (1 - b1^t))`` (and alike for ``nu``), which differs from optax's by at most a
+  rounding. Deliberately not optax's own: with its division by the per-run scalar, a DQN or
+  tuned-PPO run on two devices drifted from the same run on one (measured: every leaf of an
+  actor differs after one step; bitwise equal with this form).
+  """
+  def init_fn(params):
+    zeros = lambda: optax.tree.zeros_like(params)
+    return optax.ScaleByAdamState(count=jnp.zeros([], jnp.int32), mu=zeros(), nu=zeros())
+
+  def update_fn(updates, state, params=None):
+    del params
+    mu = optax.tree.update_moment(updates, state.mu, b1, 1)
+    nu = optax.tree.update_moment_per_elem_norm(updates, state.nu, b2, 2)
+    count = optax.safe_increment(state.count)
+    step = count.astype(jnp.float32)
+    mu_scale, nu_scale = 1.0 / (1.0 - b1**step), 1.0 / (1.0 - b2**step)
+    scale = lambda m, v: (m * mu_scale.astype(m.dtype)) / (jnp.sqrt(v * nu_scale.astype(v.dtype)) + eps)
+    scaled = jax.tree.map(scale, mu, nu)
+    return scaled, optax.ScaleByAdamState(count=count, mu=mu, nu=nu)
+
+  return optax.GradientTransformation(init_fn, update_fn)
+
+
+def adam(learning_rate) -> optax.GradientTransformation:
+  """``optax.adam`` (default betas and eps) on :func:`scale_by_adam`."""
+  return optax.chain(scale_by_adam(), optax.scale_by_learning_rate(learning_rate))
+
+
 def make_optimizer(name: str, max_grad_norm: float, projection=None) -> optax.GradientTransformation:
   """Clipping, then ``name`` ("sgd" or "adam") with an injected learning rate, then ``projection()``.
 
   The learning rate starts at 0: set it with :func:`set_learning_rate` after ``init``.
   """
-  inner = {"sgd": optax.sgd, "adam": optax.adam}[name]
+  inner = {"sgd": optax.sgd, "adam": adam}[name]
   chain = [clip_by_global_norm(max_grad_norm), optax.inject_hyperparams(inner)(learning_rate=0.0)]
   if projection is not None:
     chain.append(projection())

@@ -1,0 +1,560 @@
+"""Non-negative DQN: the paper's future work, a part-based Q-network on the batched cart-pole.
+
+The ``dqn`` preset and the methods of family "dqn" (``nnrl.methods``). Each update takes one
+epsilon-greedy step in every one of ``num_envs`` batched, auto-resetting envs
+(``nnrl.envs.wrap_for_training``), writes those transitions into a replay ring buffer kept in
+the state, and (once the buffer holds ``learning_starts`` transitions) takes
+``gradient_steps`` Adam or SGD steps on the Huber loss of uniformly sampled minibatches
+against double-DQN targets. The target network is a copy of the online one, refreshed every
+``target_update_period`` updates. A time-limit end is bootstrapped from the state the step
+reached (``info['last_obs']``), a failure is not.
+
+The method's network is nnrl's :class:`~nnrl.networks.Actor` itself (4 -> 10 -> 10 -> 2,
+ReLU2), and its projection (ASGA for ``dqn-asga``, CSGA for the ``dqn-csga-*`` methods, none
+for ``dqn``) keeps every weight and bias non-negative after every step, whatever the inner
+optimiser. Its argmax is the greedy action (``nnrl.policy``), and it is what is explained.
+
+Why the preset's Q-network is dueling. The reward is +1 per step, so every Q-value is
+positive and a non-negative network can reach it; but a network with non-negative weights
+and biases and non-decreasing activations is non-decreasing in every input, so its
+Q-values can only grow with each observation (all in [0, 1], 0.5 centred). The true value
+of the cart-pole falls off on both sides of upright: it cannot be represented, and the
+squared TD error is dominated by that misfit rather than by the small differences between
+the actions. Measured: the best non-negative least-squares fit (ASGA, Adam) of a trained
+unconstrained DQN's Q-values on the states it visits picks a constant action (greedy return
+18.5 of 195, the teacher's 195), and plain non-negative DQN (``dueling=False``) did not
+learn in any setting tried (return about 27, a random policy's 19). With ``dueling=True``
+the Q-values are ``V(s) + A(s, a) - mean_a A(s, a)``: the method's non-negative network is
+the advantage stream A, whose level is free as a policy's logits are, and an unconstrained
+:class:`~nnrl.networks.Critic` is the value stream V, kept apart as the paper keeps PPO's
+critic unconstrained. A then only has to order the actions, and a difference of two
+non-decreasing functions can order them any way.
+
+Reading the outputs. They are values, not probabilities: the greedy action is the one
+with the larger output, and no softmax normalises them against each other. In the
+non-negative network every hidden unit's contribution to an output is ``w * h >= 0``: each
+part found in the observation can only add evidence to an action's value (its advantage,
+with dueling), never subtract from it, so an action is preferred because its parts add up to
+more, not because the other action's were cancelled. An explanation (``nnrl.explain``) of a
+greedy decision reads "these parts made forward worth more than backward"; what the state
+is worth as a whole is the value stream's, not the parts'.
+
+``DQN`` is an agent (``nnrl.agents.base.Agent``) with pure functions of one run's
+:class:`DQNState`: ``init(key, hparams)``, ``run_chunk(state) -> (state, ChunkMetrics)``
+(``config.updates_per_chunk`` updates in one ``lax.scan``) and ``train(key, hparams)`` (the
+whole run). A run that has its ``config.episodes`` or whose update went non-finite stops
+changing (parameters, buffer, envs and counters are masked, not branched) and logs nothing
+more, so seeds that finish at different times stay one program and a chunked run equals the
+whole run bit for bit.
+
+References:
+  Mnih et al., "Human-level control through deep reinforcement learning", Nature 2015.
+  Wang et al., "Dueling Network Architectures for Deep Reinforcement Learning", ICML 2016.
+  van Hasselt, Guez and Silver, "Deep Reinforcement Learning with Double Q-learning", AAAI 2016.
+  Kirtas et al., "Using Part-based Representations for Explainable Deep Reinforcement
+  Learning", ECML PKDD 2023, Section 6 (future work).
+"""
+
+import dataclasses
+import math
+from typing import Any, NamedTuple
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
+from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
+from nnrl.methods import Method, init_actor
+from nnrl.networks import Actor, Critic
+
+
+@dataclasses.dataclass(frozen=True)
+class DQNConfig:
+  """Static settings of DQN (baked into the compiled program).
+
+  The defaults are the ``dqn`` preset's (``nnrl.presets``, where each choice has its reason).
+
+  Attributes:
+    num_envs: parallel environments per seed; each update takes one step in each.
+    episodes: training episodes per seed; the run ends when every seed has them.
+    episode_length: time limit (truncation) in control steps.
+    updates_per_chunk: updates per jitted chunk (progress and checkpoint granularity).
+    buffer_size: transitions the replay ring buffer holds; the oldest are overwritten.
+    minibatch_size: transitions per gradient step, drawn uniformly (with replacement) from
+      the filled part of the buffer.
+    learning_starts: transitions the buffer must hold before the first gradient step.
+    gradient_steps: gradient steps per update (per ``num_envs`` env steps).
+    target_update_period: updates between two copies of the online parameters into the
+      target network.
+    gamma: discount.
+    reward_scale: factor on the env's reward (+1 per step) in the TD targets, so that the
+      Q-values come out in a range the ReLU2 network reaches easily (the logged returns are
+      the env's own).
+    epsilon_start, epsilon_end: exploration rate at the start and after the decay.
+    epsilon_decay_steps: env steps of the run (all its envs together) over which epsilon
+      falls linearly from ``epsilon_start`` to ``epsilon_end``.
+    huber_delta: where the Huber loss turns from quadratic to linear in the TD error.
+    optimizer: "sgd" or "adam" (the inner optimiser; the projection stays last).
+    max_grad_norm: global-norm gradient clipping.
+    double_dqn: the target's action is the online network's argmax, valued by the target
+      network (double DQN); the target network's own max otherwise.
+    anneal_lr: decay the learning rates linearly to 0 over the run's episodes; fixed otherwise.
+    dueling: Q-values ``V(s) + A(s, a) - mean_a A(s, a)`` (:func:`dueling_q`), with the
+      method's (non-negative) network as the advantage stream A and an unconstrained
+      :class:`~nnrl.networks.Critic` as the value stream V, trained at ``hparams.critic_lr``;
+      the method's network alone gives the Q-values otherwise (plain DQN, which a
+      non-negative network cannot learn here: see the module docstring).
+  """
+
+  num_envs: int = 16
+  episodes: int = 3_000
+  episode_length: int = 195
+  updates_per_chunk: int = 1_000
+  buffer_size: int = 50_000
+  minibatch_size: int = 512
+  learning_starts: int = 1_000
+  gradient_steps: int = 1
+  target_update_period: int = 50
+  gamma: float = 0.98
+  reward_scale: float = 0.02
+  epsilon_start: float = 1.0
+  epsilon_end: float = 0.05
+  epsilon_decay_steps: int = 20_000
+  huber_delta: float = 1.0
+  optimizer: str = "adam"
+  max_grad_norm: float = 10.0
+  double_dqn: bool = True
+  anneal_lr: bool = False
+  dueling: bool = True
+
+  @property
+  def batch_size(self) -> int:
+    """Env steps per update."""
+    return self.num_envs
+
+  @property
+  def max_updates(self) -> int:
+    """Updates that certainly complete ``episodes``.
+
+    Every env ends an episode at least every ``episode_length`` steps, so after
+    ``k * episode_length`` updates each has at least ``k``: ``k = ceil(episodes / num_envs)``.
+    """
+    return math.ceil(self.episodes / self.num_envs) * self.episode_length
+
+  @property
+  def max_chunks(self) -> int:
+    return math.ceil(self.max_updates / self.updates_per_chunk)
+
+  def validate(self) -> None:
+    """Raises ValueError naming the first bad setting, in command-line spelling."""
+    flag = lambda name: name.replace("_", "-")
+    for name in ("num_envs", "episodes", "episode_length", "updates_per_chunk", "buffer_size", "minibatch_size",
+                 "gradient_steps", "target_update_period", "epsilon_decay_steps"):
+      value = getattr(self, name)
+      if not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{flag(name)} must be a positive integer, got {value}")
+    if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
+      raise ValueError(f"learning-starts must be a non-negative integer, got {self.learning_starts}")
+    if self.buffer_size < self.minibatch_size:
+      raise ValueError(f"buffer-size {self.buffer_size} is smaller than a minibatch ({self.minibatch_size})")
+    if self.buffer_size < self.num_envs:
+      # One update writes num_envs slots at once; fewer slots would collide.
+      raise ValueError(f"buffer-size {self.buffer_size} is smaller than one update's transitions "
+                       f"(num-envs {self.num_envs})")
+    if self.learning_starts > self.buffer_size:
+      raise ValueError(f"learning-starts {self.learning_starts} exceeds buffer-size {self.buffer_size}: "
+                       "learning would never start")
+    for name in ("epsilon_start", "epsilon_end"):
+      if not 0 <= getattr(self, name) <= 1:
+        raise ValueError(f"{flag(name)} must be in [0, 1], got {getattr(self, name)}")
+    if not 0 < self.gamma <= 1:
+      raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
+    if self.optimizer not in OPTIMIZERS:
+      raise ValueError(f"optimizer {self.optimizer!r} is not one of {', '.join(OPTIMIZERS)}")
+    for name in ("huber_delta", "max_grad_norm", "reward_scale"):
+      if not getattr(self, name) > 0:
+        raise ValueError(f"{flag(name)} must be > 0, got {getattr(self, name)}")
+
+
+@flax.struct.dataclass
+class Replay:
+  """A ring buffer of transitions, fixed arrays [buffer_size, ...] kept in the state.
+
+  Deliberately not flashbax's item buffer, although flashbax 0.1.3 installs with the pinned
+  jax and works under jit and vmap: a finished run must not write (it stops changing), and
+  flashbax's ``add`` can be skipped per run only by selecting the whole buffer afterwards.
+  Measured (5 runs vmapped, 50,000 slots, 16 transitions per update): 1,616 us per update
+  that way, 8 us for flashbax's unmasked add and 8 us for this masked scatter. The buffer is
+  also two dependencies (chex, toolz) lighter.
+
+  Attributes:
+    obs: [N, obs] the observation acted on.
+    action: int32 [N] the action taken.
+    reward: [N] the reward of the step (times ``reward_scale``).
+    next_obs: [N, obs] the state the step reached, before any auto-reset
+      (``info['last_obs']``): a time-limit end bootstraps from it.
+    terminated: [N] 1 where the episode ended by failure (no bootstrap).
+    index: int32 [] the slot the next transition goes to.
+    filled: int32 [] slots holding a transition (at most N).
+  """
+
+  obs: jax.Array
+  action: jax.Array
+  reward: jax.Array
+  next_obs: jax.Array
+  terminated: jax.Array
+  index: jax.Array
+  filled: jax.Array
+
+  @classmethod
+  def empty(cls, size: int, observation_size: int) -> "Replay":
+    return cls(jnp.zeros((size, observation_size)), jnp.zeros((size,), jnp.int32), jnp.zeros((size,)),
+               jnp.zeros((size, observation_size)), jnp.zeros((size,)), jnp.int32(0), jnp.int32(0))
+
+  @property
+  def size(self) -> int:
+    return self.action.shape[0]
+
+  def add(self, batch: "Transitions", write: jax.Array) -> "Replay":
+    """Writes the B transitions of ``batch`` after the last ones, wrapping around.
+
+    Args:
+      batch: [B] leaves, B at most the buffer size.
+      write: bool []; where False the buffer is returned unchanged (a finished run).
+    """
+    count = batch.action.shape[0]
+    # An index past the end drops the write: cheaper than selecting the whole buffer.
+    slots = jnp.where(write, (self.index + jnp.arange(count)) % self.size, self.size)
+    put = lambda table, rows: table.at[slots].set(rows, mode="drop")
+    return self.replace(
+        obs=put(self.obs, batch.obs), action=put(self.action, batch.action), reward=put(self.reward, batch.reward),
+        next_obs=put(self.next_obs, batch.next_obs), terminated=put(self.terminated, batch.terminated),
+        index=jnp.where(write, (self.index + count) % self.size, self.index),
+        filled=jnp.where(write, jnp.minimum(self.filled + count, self.size), self.filled))
+
+  def sample(self, key: jax.Array, count: int) -> "Transitions":
+    """``count`` transitions drawn uniformly, with replacement, from the filled slots."""
+    slots = jax.random.randint(key, (count,), 0, jnp.maximum(self.filled, 1))
+    return Transitions(self.obs[slots], self.action[slots], self.reward[slots], self.next_obs[slots],
+                       self.terminated[slots])
+
+
+class Transitions(NamedTuple):
+  """A batch of transitions ([B] leaves), as the buffer stores them."""
+
+  obs: jax.Array  # [B, obs]
+  action: jax.Array  # [B] int32
+  reward: jax.Array  # [B]
+  next_obs: jax.Array  # [B, obs] the state reached, before auto-reset
+  terminated: jax.Array  # [B] 1 where the episode ended by failure
+
+
+def td_targets(reward: jax.Array, terminated: jax.Array, next_q_online: jax.Array, next_q_target: jax.Array,
+               gamma: float, double_dqn: bool = True) -> jax.Array:
+  """One-step TD targets ``r + gamma * (1 - terminated) * Q_target(s', a')`` [B].
+
+  Args:
+    reward, terminated: [B]; a time-limit end is not terminated: it bootstraps (from the
+      state it reached, the transition's ``next_obs``).
+    next_q_online, next_q_target: [B, A] the online and target networks' values of s'.
+    gamma: discount.
+    double_dqn: ``a'`` is the online argmax (double DQN); the target's own argmax otherwise.
+  """
+  chooser = next_q_online if double_dqn else next_q_target
+  next_action = jnp.argmax(chooser, axis=-1)
+  next_value = jnp.take_along_axis(next_q_target, next_action[:, None], axis=-1)[:, 0]
+  return reward + gamma * (1.0 - terminated) * next_value
+
+
+def huber(error: jax.Array, delta: float) -> jax.Array:
+  """Huber loss of a TD error: ``error^2 / 2`` within ``delta``, ``delta * (|error| - delta / 2)`` beyond."""
+  return optax.losses.huber_loss(error, delta=delta)
+
+
+def dueling_q(advantages: jax.Array, value: jax.Array) -> jax.Array:
+  """Q-values ``V(s) + A(s, a) - mean_a A(s, a)`` [..., A] from advantages [..., A] and a value [...].
+
+  The advantage stream's level is free (only its differences reach Q), as a policy's logits
+  are: a non-negative advantage network then needs only to order the actions, while the
+  unconstrained value network carries the state's value.
+  """
+  return value[..., None] + advantages - jnp.mean(advantages, axis=-1, keepdims=True)
+
+
+def q_loss(q_values, online, target, batch: Transitions, gamma: float, huber_delta: float,
+           double_dqn: bool) -> tuple[jax.Array, jax.Array]:
+  """Mean Huber loss of the online Q-values of ``batch`` against fixed (double-)DQN targets.
+
+  Args:
+    q_values: ``q_values(params, obs [B, obs]) -> [B, A]``.
+    online, target: the online and target parameters (whatever ``q_values`` takes).
+    batch: sampled transitions ([B] leaves).
+    gamma, huber_delta, double_dqn: as in :class:`DQNConfig`.
+
+  Returns:
+    (loss [], mean online Q-value of the actions taken []).
+  """
+  q = q_values(online, batch.obs)
+  taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
+  next_q_target = q_values(target, batch.next_obs)
+  # Without double DQN the online values of s' go unused and XLA drops them.
+  next_q_online = q_values(online, batch.next_obs)
+  target_q = jax.lax.stop_gradient(
+      td_targets(batch.reward, batch.terminated, next_q_online, next_q_target, gamma, double_dqn))
+  return jnp.mean(huber(taken - target_q, huber_delta)), jnp.mean(taken)
+
+
+def epsilon_at(config: DQNConfig, env_steps: jax.Array) -> jax.Array:
+  """The exploration rate after ``env_steps`` steps of the run (linear decay, then flat)."""
+  progress = jnp.minimum(env_steps / config.epsilon_decay_steps, 1.0)
+  return jnp.float32(config.epsilon_start + (config.epsilon_end - config.epsilon_start) * progress)
+
+
+@flax.struct.dataclass
+class DQNState:
+  """Everything one seed's run carries from update to update.
+
+  Attributes:
+    q_params, target_params: the online and target parameters of the method's network (the
+      Q-network, or the advantage stream of a dueling one).
+    opt_state: the online network's optax state (its learning rate inside).
+    value_params, target_value_params, value_opt_state: the same for the dueling value
+      stream; None without one.
+    env_state: the batched, auto-resetting env state [num_envs].
+    replay: the replay ring buffer.
+    episode_greedy: per env, the steps of the current episode whose action was the
+      greedy one [num_envs].
+    key: PRNG key.
+    update, episodes, env_steps, nonfinite_update: as ``nnrl.agents.base.RunStatus``.
+    hparams: this run's traced hyperparameters (``actor_lr`` is the Q-network's rate).
+    episode_log: the first ``config.episodes`` training episodes, in the order they
+      ended: [episodes, 4] rows of (return, length, greedy share, update index). The greedy
+      share is the fraction of the episode's steps whose action equals the argmax of the
+      online Q-values at that step (whether exploitation chose it or a random draw
+      coincided with it); in expectation ``1 - epsilon * (1 - 1 / num_actions)``. It is the
+      DQN column of the log's ``chosen_prob`` field. Rows not yet reached are 0.
+  """
+
+  q_params: Any
+  target_params: Any
+  opt_state: Any
+  value_params: Any
+  target_value_params: Any
+  value_opt_state: Any
+  env_state: Any
+  replay: Replay
+  episode_greedy: jax.Array
+  key: jax.Array
+  update: jax.Array
+  episodes: jax.Array
+  env_steps: jax.Array
+  nonfinite_update: jax.Array
+  hparams: HParams
+  episode_log: jax.Array
+
+  @property
+  def active(self) -> jax.Array:
+    return self.nonfinite_update < 0
+
+
+class ChunkMetrics(NamedTuple):
+  """What one chunk reports: leaves [U] for its U updates."""
+
+  loss: jax.Array  # [U] mean Huber loss over the update's gradient steps
+  q_mean: jax.Array  # [U] mean online Q-value of the sampled actions
+  epsilon: jax.Array  # [U] the exploration rate of the update's env step
+  applied: jax.Array  # [U] whether the update changed the parameters
+
+
+@dataclasses.dataclass(frozen=True)
+class DQN:
+  """The pure functions of one method's DQN (see the module docstring).
+
+  Attributes:
+    config: the static settings.
+    method: how the Q-network starts and which projection keeps it non-negative.
+    env: the batched, time-limited, auto-resetting training env.
+    network: the method's network (an :class:`~nnrl.networks.Actor`): Q-values out, or the
+      advantages of a dueling Q-network; its argmax is the greedy action either way.
+    critic: the value stream of a dueling Q-network, or None.
+  """
+
+  config: DQNConfig
+  method: Method
+  env: Any
+  network: Actor
+  critic: Critic | None = None
+
+  # -- set-up ---------------------------------------------------------------
+  @property
+  def max_chunks(self) -> int:
+    return self.config.max_chunks
+
+  @property
+  def tx(self) -> optax.GradientTransformation:
+    return make_optimizer(self.config.optimizer, self.config.max_grad_norm, self.method.projection)
+
+  @property
+  def value_tx(self) -> optax.GradientTransformation:
+    return make_optimizer(self.config.optimizer, self.config.max_grad_norm)
+
+  def q_values(self, params: tuple[Any, Any], obs: jax.Array) -> jax.Array:
+    """Q-values [..., A] of ``obs`` [..., obs] under ``params`` = (network's, value stream's or None)."""
+    outputs = self.network.apply({"params": params[0]}, obs)
+    if self.critic is None:
+      return outputs
+    return dueling_q(outputs, self.critic.apply({"params": params[1]}, obs))
+
+  def init(self, key: jax.Array, hparams: HParams) -> DQNState:
+    q_key, value_key, env_key, key = jax.random.split(key, 4)
+    observation_size = self.env.observation_size
+    q_params = init_actor(self.method, q_key, observation_size, self.env.action_size, hparams.exponential_rate)
+    value_params = value_opt_state = None
+    if self.critic is not None:
+      value_params = self.critic.init(value_key, jnp.zeros((observation_size,)))["params"]
+      value_opt_state = set_learning_rate(self.value_tx.init(value_params), jnp.asarray(hparams.critic_lr, jnp.float32))
+    return DQNState(
+        q_params=q_params,
+        target_params=q_params,
+        # asarray(float32) drops a weak type, so a jitted chunk's output state has exactly
+        # its input's types and never retraces.
+        opt_state=set_learning_rate(self.tx.init(q_params), jnp.asarray(hparams.actor_lr, jnp.float32)),
+        value_params=value_params,
+        target_value_params=value_params,
+        value_opt_state=value_opt_state,
+        env_state=self.env.reset(jax.random.split(env_key, self.config.num_envs)),
+        replay=Replay.empty(self.config.buffer_size, observation_size),
+        episode_greedy=jnp.zeros((self.config.num_envs,)),
+        key=key,
+        update=jnp.int32(0),
+        episodes=jnp.int32(0),
+        env_steps=jnp.int32(0),
+        nonfinite_update=jnp.int32(-1),
+        hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
+        episode_log=jnp.zeros((self.config.episodes, len(EPISODE_FIELDS)), jnp.float32),
+    )
+
+  def acting_params(self, state: DQNState):
+    return state.q_params
+
+  def saved_params(self, state: DQNState) -> dict[str, Any]:
+    saved = {"q": state.q_params, "target": state.target_params}
+    if self.critic is not None:
+      saved.update(value=state.value_params, target_value=state.target_value_params)
+    return saved
+
+  # -- acting -------------------------------------------------------------------
+  def _env_step(self, state: DQNState, running: jax.Array, key: jax.Array) -> tuple[DQNState, jax.Array]:
+    """One epsilon-greedy step of every env, stored and logged; returns (state, epsilon).
+
+    Where ``running`` is False the envs, buffer and counters are kept as they were.
+    """
+    explore_key, random_key = jax.random.split(key)
+    epsilon = epsilon_at(self.config, state.env_steps)
+    obs = state.env_state.obs
+    greedy = jnp.argmax(self.network.apply({"params": state.q_params}, obs), axis=-1).astype(jnp.int32)
+    random_action = jax.random.randint(random_key, greedy.shape, 0, self.env.action_size, jnp.int32)
+    explore = jax.random.uniform(explore_key, greedy.shape) < epsilon
+    action = jnp.where(explore, random_action, greedy)
+    next_state = self.env.step(state.env_state, action)
+
+    ended = next_state.done
+    failed = ended * (1.0 - next_state.info["truncation"])
+    replay = state.replay.add(
+        Transitions(obs, action, self.config.reward_scale * next_state.reward, next_state.info["last_obs"], failed),
+        running)
+    greedy_steps = state.episode_greedy + (action == greedy)
+    length = next_state.info["episode_length"]
+    rows = jnp.stack([next_state.info["episode_return"], length, greedy_steps / jnp.maximum(length, 1.0),
+                      jnp.full(ended.shape, state.update, jnp.float32)], axis=-1)
+    episode_log, episodes = log_episodes(state.episode_log, state.episodes, (ended > 0) & running, rows)
+    moved = state.replace(
+        env_state=next_state, episode_greedy=jnp.where(ended > 0, 0.0, greedy_steps),
+        env_steps=state.env_steps + self.config.batch_size)
+    # The buffer and log were written under the mask already; the small rest is selected.
+    kept = keep_where(running, (moved.env_state, moved.episode_greedy, moved.env_steps),
+                      (state.env_state, state.episode_greedy, state.env_steps))
+    state = state.replace(env_state=kept[0], episode_greedy=kept[1], env_steps=kept[2], replay=replay,
+                          episode_log=episode_log, episodes=episodes)
+    return state, epsilon
+
+  # -- one update ---------------------------------------------------------------------
+  def update(self, state: DQNState, _=None) -> tuple[DQNState, ChunkMetrics]:
+    """One env step of every env, then ``gradient_steps`` minibatch steps (once learning starts)."""
+    cfg = self.config
+    key, act_key, learn_key = jax.random.split(state.key, 3)
+    running = state.active & (state.episodes < cfg.episodes)
+    episodes_before = state.episodes
+    state, epsilon = self._env_step(state, running, act_key)
+
+    opts = (state.opt_state, state.value_opt_state)
+    if cfg.anneal_lr:
+      remaining = jnp.clip(1.0 - episodes_before / cfg.episodes, 0.0, 1.0)
+      opts = (set_learning_rate(opts[0], state.hparams.actor_lr * remaining),
+              None if opts[1] is None else set_learning_rate(opts[1], state.hparams.critic_lr * remaining))
+    target = (state.target_params, state.target_value_params)
+
+    def gradient_step(carry, step_key):
+      params, opts, sums = carry
+      batch = state.replay.sample(step_key, cfg.minibatch_size)
+      (loss, q_mean), grads = jax.value_and_grad(q_loss, argnums=1, has_aux=True)(
+          self.q_values, params, target, batch, cfg.gamma, cfg.huber_delta, cfg.double_dqn)
+      # The trainer always passes params: the projection needs them.
+      updates, opt = self.tx.update(grads[0], opts[0], params[0])
+      new_params, new_opts = [optax.apply_updates(params[0], updates), None], [opt, None]
+      if self.critic is not None:
+        updates, new_opts[1] = self.value_tx.update(grads[1], opts[1], params[1])
+        new_params[1] = optax.apply_updates(params[1], updates)
+      # Summed step by step, not reduced afterwards: see nnrl.devices.
+      return (tuple(new_params), tuple(new_opts), jax.tree.map(jnp.add, sums, (loss, q_mean))), None
+
+    online = (state.q_params, state.value_params)
+    carry = (online, opts, (jnp.float32(0),) * 2)
+    new_online, new_opts, sums = jax.lax.scan(
+        gradient_step, carry, jax.random.split(learn_key, cfg.gradient_steps))[0]
+    loss, q_mean = (x / cfg.gradient_steps for x in sums)
+
+    learning = running & (state.replay.filled >= cfg.learning_starts)
+    finite = jnp.isfinite(loss) & all_finite(new_online)
+    applied = learning & finite
+    online, opts = keep_where(applied, (new_online, new_opts), (online, (state.opt_state, state.value_opt_state)))
+    refresh = applied & ((state.update + 1) % cfg.target_update_period == 0)
+    target = keep_where(refresh, online, target)
+    went_bad = learning & ~finite
+    state = state.replace(
+        q_params=online[0], value_params=online[1], target_params=target[0], target_value_params=target[1],
+        opt_state=opts[0], value_opt_state=opts[1],
+        key=jnp.where(running, key, state.key), update=state.update + 1,
+        nonfinite_update=jnp.where(went_bad, state.update, state.nonfinite_update))
+    return state, ChunkMetrics(loss, q_mean, epsilon, applied)
+
+  # -- chunks and the whole run ----------------------------------------------------
+  def run_chunk(self, state: DQNState) -> tuple[DQNState, ChunkMetrics]:
+    """``config.updates_per_chunk`` updates in one ``lax.scan``."""
+    return jax.lax.scan(self.update, state, length=self.config.updates_per_chunk)
+
+  def train(self, key: jax.Array, hparams: HParams) -> tuple[DQNState, ChunkMetrics]:
+    """The whole run as one program: ``config.max_chunks`` chunks (metrics leaves [C, U])."""
+    state = self.init(key, hparams)
+    return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)
+
+
+def make_dqn(config: DQNConfig, env, method: Method) -> DQN:
+  """Builds DQN for ``method`` on ``env``.
+
+  Args:
+    config: static settings (validated here).
+    env: an unbatched env (``nnrl.envs.WheeledCartPole``); the agent batches it
+      (``nnrl.envs.wrap_for_training``) with ``config.episode_length`` as the time limit.
+    method: one of ``nnrl.methods.METHODS`` (family "dqn").
+
+  Returns:
+    A :class:`DQN`; ``jax.jit(jax.vmap(agent.train))(keys, hparams)`` runs every seed in one
+    compile.
+  """
+  from nnrl.envs import wrap_for_training  # the env package loads MuJoCo: only when building
+  config.validate()
+  return DQN(config, method, wrap_for_training(env, config.episode_length), Actor(num_actions=env.action_size),
+             Critic() if config.dueling else None)
