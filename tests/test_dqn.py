@@ -168,8 +168,9 @@ def test_dqn_asga_learns(asga_run):
 
 
 def test_chunked_run_equals_the_whole_run_program_and_nonfinite_stops_alone(env):
-  config = dataclasses.replace(SHORT, episodes=60, num_envs=4, buffer_size=2000, minibatch_size=32,
-                               learning_starts=64, updates_per_chunk=100, epsilon_decay_steps=2000)
+  # A 30-step time limit keeps the whole-run program short: 15 x 30 updates in 5 chunks.
+  config = dataclasses.replace(SHORT, episodes=60, num_envs=4, episode_length=30, buffer_size=2000,
+                               minibatch_size=32, learning_starts=64, updates_per_chunk=90, epsilon_decay_steps=2000)
   agent = make_dqn(config, env, METHODS["dqn-asga"])
   # Run 1's learning rate is inf: its first gradient step goes non-finite.
   hparams = HParams(jnp.array([3e-4, jnp.inf], jnp.float32), jnp.full((2,), 1e-3, jnp.float32),

@@ -259,9 +259,11 @@ def test_two_devices_give_the_one_device_results(reference_run, tmp_path):
     assert reference[key] == sharded[key][:2], key
 
 
+@pytest.mark.slow
 def test_two_processes_give_the_one_process_results(reference_run, tmp_path):
   # The several-host path on one machine: two processes of one CPU device each,
-  # joined through jax.distributed (--coordinator), five seeds over both.
+  # joined through jax.distributed (--coordinator), five seeds over both. Slow (about 50 s:
+  # two processes start, compile and join); `pytest -m slow` runs it.
   with socket.socket() as probe:  # a free port for the coordinator
     probe.bind(("localhost", 0))
     port = probe.getsockname()[1]
