@@ -236,10 +236,13 @@ def test_corrupt_checkpoint_is_refused(tmp_path, capsys):
   assert _tree(out) == before
 
 
+@pytest.mark.slow
 def test_two_devices_give_the_one_device_results(reference_run, tmp_path):
   # Five seeds on two (CPU) devices: three runs per device (one of them padding)
   # against the reference's two runs on one device. Seeds 0 and 1 must come out
-  # bit for bit the same: every file the run writes about them.
+  # bit for bit the same: every file the run writes about them. Slow (about 35 s); the
+  # default suite checks the same for the paper and dqn presets, and test_devices.py the
+  # vectorised agent's chunk at 3 and 5 runs per device.
   out = str(tmp_path / "sharded")
   argv = TINY[:-1] + ["2"]  # --cpu-devices 2
   result = subprocess.run([sys.executable, "-m", "nnrl.train", *argv, "--seeds", "5", "--out", out],
