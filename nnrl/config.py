@@ -117,7 +117,6 @@ class TrainConfig:
 AGENT_OVERRIDES = ("episodes", "num_envs", "rollout_length", "minibatch_size", "update_epochs",
                    "updates_per_chunk", "actor_optimizer", "critic_optimizer", "buffer_size", "learning_starts",
                    "target_update_period", "epsilon_start", "epsilon_end", "epsilon_decay_steps")
-FLOAT_SETTINGS = ("actor_lr", "critic_lr", "exponential_rate", "reset_noise")
 # Upper bounds that keep every count inside the int32 counters of the training state and
 # every loop finite; memory is checked separately, against the machine (nnrl.runner).
 COUNT_LIMITS = {"seeds": 100_000, "episodes": 10_000_000, "eval_episodes": 1_000_000, "num_envs": 1_000_000,
