@@ -116,7 +116,7 @@ def _phases(out: str, results: dict, wall: float) -> str:
 
 
 def _command_line(args: list[str]) -> str:
-  return "python -m nnrl.train" + "".join(" " + a for a in args if not a.startswith("/"))
+  return " ".join(["python -m nnrl.train", *args])
 
 
 def main() -> None:

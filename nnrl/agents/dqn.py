@@ -185,9 +185,9 @@ class Replay:
   Deliberately not flashbax's item buffer, although flashbax 0.1.3 installs with the pinned
   jax and works under jit and vmap: a finished run must not write (it stops changing), and
   flashbax's ``add`` can be skipped per run only by selecting the whole buffer afterwards.
-  Measured (5 runs vmapped, 50,000 slots, 16 transitions per update): 1,616 us per update
-  that way, 8 us for flashbax's unmasked add and 8 us for this masked scatter. The buffer is
-  also two dependencies (chex, toolz) lighter.
+  Measured (``python bench/replay_buffer.py``: 5 runs vmapped, 50,000 slots, 16 transitions
+  per update): 952 us per update that way, 6.3 us for flashbax's unmasked add and 8.0 us for
+  this masked scatter. The buffer is also two dependencies (chex, toolz) lighter.
 
   Attributes:
     obs: [N, obs] the observation acted on.
