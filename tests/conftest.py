@@ -1,13 +1,22 @@
-"""Shared test set-up: a persistent XLA compilation cache for the session.
+"""Shared test set-up: an XLA compilation cache for this test session only.
 
-Many tests compile the same small training program (in this process and in
-subprocesses of ``python -m nnrl.train``); the cache makes the second compile
-of an identical program a disk read.
+Many tests compile the same small training program (in this process and in subprocesses of
+``python -m nnrl.train``); the cache makes the second compile of an identical program a disk
+read. It is a fresh folder per session, removed at the end, not one shared under /tmp: JAX
+writes cache entries in place (no rename), so a process killed while writing one (the tests
+SIGKILL runs while they compile) or another test session on the machine could leave an entry
+that later sessions would read. Set JAX_COMPILATION_CACHE_DIR yourself to keep a cache across
+sessions.
 """
 
+import atexit
 import os
+import shutil
 import tempfile
 
-_CACHE = os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "nnrl-test-jax-cache"))
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+  _CACHE = tempfile.mkdtemp(prefix="nnrl-test-jax-cache-")
+  os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE
+  atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")

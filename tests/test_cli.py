@@ -147,21 +147,27 @@ def _prepare_case(tmp):
 
 @pytest.fixture(scope="module")
 def train_outcomes(tmp_path_factory):
-  """Runs every case of TRAIN_CASES at once (a pool of processes): {id: (result, before, after)}."""
-  def one(case):
-    name, extra, _ = case
+  """Runs every case of TRAIN_CASES at once (a pool of threads, each waiting on a process):
+  {id: (result, before, after)}.
+
+  Every folder is made and filled here, in this thread, before the pool starts: pytest's
+  tmp_path_factory is not thread-safe (it creates its base folder lazily, and two threads
+  creating it at once make mktemp reject the other's paths). The workers only start a
+  subprocess and wait for it; each case has its own folder, its own cwd and its own --out.
+  """
+  prepared = []
+  for name, extra, _ in TRAIN_CASES:
     tmp = str(tmp_path_factory.mktemp(name))
     _prepare_case(tmp)
     args = [a.replace("{tmp}", tmp) for a in extra]
     has_out = any(a in ("--out", "--resume") for a in args)
     base = TINY_PAPER if "paper" in args else TINY_DQN if "dqn" in args else TINY
     argv = (args if args[:1] == ["--resume"] else base + ([] if has_out else ["--out", f"{tmp}/out"]) + args)
-    before = _snapshot(tmp)
-    result = _run(argv, cwd=tmp, timeout=300)
-    return name, (result, before, _snapshot(tmp))
+    prepared.append((name, tmp, argv, _snapshot(tmp)))
 
   with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
-    return dict(pool.map(one, TRAIN_CASES))
+    results = list(pool.map(lambda case: _run(case[2], cwd=case[1], timeout=300), prepared))
+  return {name: (result, before, _snapshot(tmp)) for (name, tmp, _, before), result in zip(prepared, results)}
 
 
 @pytest.mark.parametrize("name, message", [(c[0], c[2]) for c in TRAIN_CASES], ids=[c[0] for c in TRAIN_CASES])

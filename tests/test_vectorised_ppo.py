@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nnrl import devices
 from nnrl.agents import HParams, VectorisedPPOConfig, make_vectorised_ppo
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
@@ -27,10 +28,12 @@ _COMPILED = {}
 
 
 def _programs(env, method):
-  """One trainer and one compile per method for the whole module (two runs each)."""
+  """One trainer and one compile per method for the whole module (two runs each), with the
+  compiler options the trainer's own chunk program uses (nnrl.runner)."""
   if method not in _COMPILED:
     trainer = make_vectorised_ppo(SMALL, env, METHODS[method])
-    _COMPILED[method] = (jax.jit(jax.vmap(trainer.init)), jax.jit(jax.vmap(trainer.run_chunk)))
+    _COMPILED[method] = (jax.jit(jax.vmap(trainer.init)),
+                         jax.jit(jax.vmap(trainer.run_chunk), compiler_options=devices.compiler_options()))
   return _COMPILED[method]
 
 
@@ -107,7 +110,7 @@ def test_whole_run_program_equals_the_chunked_run(env):
   trainer = make_vectorised_ppo(SMALL, env, METHODS["asga"])
   keys = jnp.stack([jax.random.PRNGKey(i) for i in (0, 1)])
   hparams = HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003), jnp.full((2,), 100.0))
-  whole, metrics = jax.jit(jax.vmap(trainer.train))(keys, hparams)
+  whole, metrics = jax.jit(jax.vmap(trainer.train), compiler_options=devices.compiler_options())(keys, hparams)
   assert metrics.actor_loss.shape == (2, SMALL.max_chunks, SMALL.updates_per_chunk)
   _, chunked, _, _ = _run(env, "asga", [0.1, 0.1], chunks=0)
   init, chunk = _programs(env, "asga")
@@ -138,14 +141,7 @@ RECORDED_BEFORE_THE_MOVE = {
 
 @pytest.mark.parametrize("method", sorted(RECORDED_BEFORE_THE_MOVE))
 def test_results_are_those_recorded_before_the_restructure(env, method):
-  from nnrl import devices
-  trainer = make_vectorised_ppo(SMALL, env, METHODS[method])
-  keys = jnp.stack([jax.random.PRNGKey(i) for i in (0, 1)])
-  hparams = HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003), jnp.full((2,), 100.0))
-  state = jax.jit(jax.vmap(trainer.init))(keys, hparams)
-  chunk = jax.jit(jax.vmap(trainer.run_chunk), compiler_options=devices.compiler_options())
-  for _ in range(2):
-    state, _ = chunk(state)
+  _, state, _, _ = _run(env, method, [0.1, 0.1], chunks=2)  # the trainer's program, seeds 0 and 1
   expected = RECORDED_BEFORE_THE_MOVE[method]
   sums = lambda tree: [float(np.asarray(x, np.float64).sum()) for x in jax.tree.leaves(tree)]
   np.testing.assert_allclose(sums(state.actor_params), expected["actor"], rtol=1e-5, atol=1e-6)
