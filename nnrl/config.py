@@ -12,8 +12,10 @@ command-line module twice, as ``__main__`` and as ``nnrl.train``) never misses o
 """
 
 import dataclasses
+import json
 import math
 import os
+import typing
 from typing import Any
 
 from nnrl.methods import METHODS
@@ -66,7 +68,8 @@ class TrainConfig:
   """Override the preset: epochs over each rollout (or episode)."""
   updates_per_chunk: int | None = None
   """Override the preset: updates per jitted chunk (progress and checkpoint granularity;
-  for the paper preset an update is one episode's)."""
+  for the paper preset an update is one episode's). Left unset, the preset's shrinks to fit a
+  short run."""
   buffer_size: int | None = None
   """Override the preset (dqn): transitions the replay buffer holds."""
   learning_starts: int | None = None
@@ -105,6 +108,8 @@ class TrainConfig:
   """Processes taking part in a --coordinator run."""
   process_id: int = 0
   """This process's index, 0 .. num-processes - 1, in a --coordinator run."""
+  coordinator_timeout: int = 120
+  """Seconds a --coordinator run waits for every process to join before it gives up."""
   explain: bool = True
   """Run nnrl.explain on the trained actors at the end."""
   render: bool = True
@@ -175,6 +180,13 @@ def _check_number(name: str, value, positive: bool = True) -> None:
     raise UsageError(f"{_flag(name)} must be at most {COUNT_LIMITS[name]:,}, got {value:,}")
 
 
+def _check_address(address: str) -> None:
+  """``host:port`` with a port in 1..65535 (``[::1]:port`` for an IPv6 host)."""
+  host, colon, port = address.rpartition(":")
+  if not colon or not host.strip("[]") or not port.isdigit() or not 1 <= int(port) <= 65535:
+    raise UsageError(f"--coordinator {address!r} is not host:port with a port in 1..65535")
+
+
 def make_plan(config: TrainConfig) -> Plan:
   """Validates ``config`` and resolves its preset; raises UsageError naming the bad value."""
   if config.preset not in PRESETS:
@@ -199,6 +211,13 @@ def make_plan(config: TrainConfig) -> Plan:
     raise UsageError(f"--cpu-devices must be in 0..4096 (0: one per core), got {config.cpu_devices}")
   if config.coordinator is None and (config.num_processes, config.process_id) != (1, 0):
     raise UsageError("--num-processes and --process-id need --coordinator (the address of process 0)")
+  if config.coordinator is not None:
+    _check_address(config.coordinator)
+    if config.num_processes == 1:
+      raise UsageError(f"--coordinator {config.coordinator} joins several processes: give --num-processes (2 or "
+                       "more) and each process its --process-id, or leave --coordinator out for one process")
+  if not 1 <= config.coordinator_timeout <= 86_400:
+    raise UsageError(f"--coordinator-timeout must be in 1..86400 seconds, got {config.coordinator_timeout}")
   if config.num_processes < 1 or not 0 <= config.process_id < config.num_processes:
     raise UsageError(f"--process-id must be in 0..{config.num_processes - 1} and --num-processes >= 1, "
                      f"got {config.process_id} and {config.num_processes}")
@@ -229,6 +248,9 @@ def make_plan(config: TrainConfig) -> Plan:
   except ValueError as error:
     raise UsageError(str(error)) from None
   max_updates = agent_config.max_updates
+  if config.updates_per_chunk is None and agent_config.updates_per_chunk > max_updates:
+    # The preset's chunk is a progress granularity: a short run takes all its updates in one.
+    agent_config = dataclasses.replace(agent_config, updates_per_chunk=max_updates)
   if agent_config.updates_per_chunk > max_updates:
     raise UsageError(f"--updates-per-chunk {agent_config.updates_per_chunk:,} is more than the "
                      f"{max_updates:,} updates the run can take at most")
@@ -252,16 +274,81 @@ def config_to_json(config: TrainConfig) -> dict:
   return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
 
 
-def config_from_json(data: dict) -> TrainConfig:
-  """The TrainConfig a run's config.json records; extra nnrl keys (plan, format) are ignored."""
-  fields = {f.name for f in dataclasses.fields(TrainConfig)}
-  unknown = set(data) - fields - {"plan", "format"}
+# Settings that belong to one invocation, not to the run: --resume takes them from its own
+# command line, so a config.json may lack them (one written before they existed, say).
+INVOCATION_SETTINGS = ("out", "resume", "progress", "coordinator", "num_processes", "process_id",
+                       "coordinator_timeout")
+# What config.json holds besides the settings: nnrl's marker and the derived plan.
+RECORD_KEYS = ("format", "plan")
+
+
+def _describe(annotation) -> str:
+  """A person's name for the JSON values a field of this type takes."""
+  args = typing.get_args(annotation)
+  if type(None) in args:
+    return "null or " + _describe(next(a for a in args if a is not type(None)))
+  if typing.get_origin(annotation) is tuple:
+    return "a list of " + {str: "strings", int: "integers", float: "numbers"}[args[0]]
+  return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}[annotation]
+
+
+def _json_value(value, annotation):
+  """``value`` (parsed JSON) as a value of the field type ``annotation``; TypeError if it is not one.
+
+  JSON knows no tuples and no difference between 3 and 3.0 for a float field, so lists become
+  tuples and integers become floats where a float is asked for; nothing else is converted
+  (``true`` is no integer, ``"3"`` no number, ``"asga"`` no list of methods).
+  """
+  args = typing.get_args(annotation)
+  if type(None) in args:
+    return None if value is None else _json_value(value, next(a for a in args if a is not type(None)))
+  if typing.get_origin(annotation) is tuple:
+    if not isinstance(value, list):
+      raise TypeError
+    return tuple(_json_value(item, args[0]) for item in value)
+  if annotation is bool and isinstance(value, bool):
+    return value
+  if annotation is int and isinstance(value, int) and not isinstance(value, bool):
+    return value
+  if annotation is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+    return float(value)
+  if annotation is str and isinstance(value, str):
+    return value
+  raise TypeError
+
+
+def config_from_json(data, source: str = "config.json") -> TrainConfig:
+  """The TrainConfig a run's config.json records, checked as strictly as the command line.
+
+  Checks every key's JSON type against ``TrainConfig``'s annotations (the same types tyro
+  builds the command line from), unknown and missing keys, and ``null`` where a value is
+  required; the values' ranges are then checked by :func:`make_plan`, as for a command line.
+  Raises UsageError: one line naming ``source``, the key, the bad value and what is allowed.
+
+  Deliberately a few lines over the dataclass's own annotations rather than a validation
+  library (pydantic, typeguard): the types are five, and the messages name what a person wrote.
+  """
+  if not isinstance(data, dict):
+    raise UsageError(f"{source}: holds {type(data).__name__}, expected an object of settings")
+  hints = typing.get_type_hints(TrainConfig)
+  unknown = sorted(set(data) - set(hints) - set(RECORD_KEYS))
   if unknown:
-    raise UsageError(f"config.json has unknown settings {sorted(unknown)}")
-  try:
-    return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in fields})
-  except TypeError as error:
-    raise UsageError(f"config.json is malformed: {error}") from None
+    raise UsageError(f"{source}: unknown key {unknown[0]!r}: the keys are the settings of "
+                     "python -m nnrl.train --help, with _ for -")
+  missing = [k for k in hints if k not in data and k not in INVOCATION_SETTINGS]
+  if missing:
+    raise UsageError(f"{source}: key {missing[0]!r} is missing")
+  values = {}
+  for key, annotation in hints.items():
+    if key not in data:
+      continue
+    try:
+      values[key] = _json_value(data[key], annotation)
+    except TypeError:
+      shown = json.dumps(data[key], ensure_ascii=False)
+      shown = shown if len(shown) <= 60 else shown[:57] + "..."
+      raise UsageError(f"{source}: {key!r} is {shown}, expected {_describe(annotation)}") from None
+  return TrainConfig(**values)
 
 
 def resolve(config: TrainConfig) -> tuple[Plan, bool]:
@@ -281,10 +368,15 @@ def resolve(config: TrainConfig) -> tuple[Plan, bool]:
       saved = run_folder.load_config(run_dir)
     except (OSError, ValueError) as error:
       raise UsageError(f"--resume {run_dir!r}: {error}") from None
-    resumed = dataclasses.replace(config_from_json(saved), out=run_dir, resume=run_dir, progress=config.progress,
-                                  coordinator=config.coordinator, num_processes=config.num_processes,
-                                  process_id=config.process_id)
-    return make_plan(resumed), True
+    source = os.path.join(run_dir, run_folder.CONFIG_FILE)
+    invocation = {k: getattr(config, k) for k in INVOCATION_SETTINGS if k not in ("out", "resume")}
+    resumed = dataclasses.replace(config_from_json(saved, source), out=run_dir, resume=run_dir, **invocation)
+    try:
+      plan = make_plan(resumed)
+    except UsageError as error:
+      raise UsageError(f"{source}: {error}") from None
+    _check_agrees_with_record(plan, saved.get("plan"), source)
+    return plan, True
   plan = make_plan(config)
   if config.process_id > 0:
     return plan, False  # the folder is process 0's to check and write
@@ -294,6 +386,36 @@ def resolve(config: TrainConfig) -> tuple[Plan, bool]:
     run_folder.RunLock(plan.out).check_free()
     check_output_folder(plan.out, config.overwrite)
   return plan, False
+
+
+def plan_record(plan: Plan) -> dict:
+  """What decides a run's training state, as config.json's ``plan`` records it (JSON types)."""
+  return {"agent": plan.agent, "agent_config": dataclasses.asdict(plan.agent_config), "runs": plan.num_runs,
+          "actor_lrs": list(plan.actor_lrs), "critic_lr": plan.critic_lr, "exponential_rate": plan.exponential_rate}
+
+
+def _check_agrees_with_record(plan: Plan, record, source: str) -> None:
+  """Refuses a resumed config.json whose settings no longer give the run its checkpoints hold.
+
+  The ``plan`` that nnrl wrote beside the settings when the run started is the record of
+  what was trained; a setting edited since (seeds, episodes, a learning rate, the preset, an
+  override) would mix two runs in one folder. Settings that only say how to finish (evaluation
+  episodes, explanations, videos, checkpoint interval, devices) may change.
+  """
+  if not isinstance(record, dict):
+    raise UsageError(f"{source}: key 'plan' is missing or not an object: it records what the run trained")
+  env = record.get("env") if isinstance(record.get("env"), dict) else {}
+  was_config = record.get("agent_config") if isinstance(record.get("agent_config"), dict) else {}
+  now = json.loads(json.dumps(plan_record(plan)))
+  pairs = [(f"agent_config.{k}", v, was_config.get(k)) for k, v in now.pop("agent_config").items()]
+  pairs += [(k, v, record.get(k)) for k, v in now.items() if k != "runs" or "runs" in record]
+  # ("runs" is absent from runs started before it was recorded: the checkpoints' shapes still are checked.)
+  pairs += [("env.model", plan.config.env_model, env.get("model")),
+            ("env.reset_noise", plan.config.reset_noise, env.get("reset_noise"))]
+  for name, value, was in pairs:
+    if value != was:
+      raise UsageError(f"{source}: its settings give {name} = {json.dumps(value)}, but the run was started with "
+                       f"{json.dumps(was)}: a resumed run keeps what it trains; start a new run with --out")
 
 
 def check_output_folder(out: str, overwrite: bool) -> bool:

@@ -35,7 +35,7 @@ import numpy as np
 from nnrl import devices, policy, report, run_folder, scalar_log
 from nnrl.agents import HParams, make_agent
 from nnrl.checkpoint import CheckpointError, Checkpointer
-from nnrl.config import Plan, UsageError, check_output_folder, config_to_json
+from nnrl.config import Plan, UsageError, check_output_folder, config_to_json, plan_record
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
 
@@ -157,9 +157,7 @@ class Runner:
 
   def _plan_summary(self) -> dict:
     plan = self.plan
-    return {"agent": plan.agent, "agent_config": dataclasses.asdict(plan.agent_config),
-            "actor_lrs": list(plan.actor_lrs), "critic_lr": plan.critic_lr,
-            "exponential_rate": plan.exponential_rate,
+    return {**plan_record(plan),
             "env": {"model": plan.config.env_model, "xml_path": self.env.xml_path,
                     "reset_noise": plan.config.reset_noise, "control_dt": self.env.dt,
                     "episode_length": plan.agent_config.episode_length},

@@ -21,7 +21,9 @@ import contextlib
 import io
 import os
 import signal
+import socket
 import sys
+import time
 
 import tyro
 
@@ -66,12 +68,41 @@ def _join_processes(config: TrainConfig) -> None:
   """Connects this process to the others of a --coordinator run (before JAX's backend starts).
 
   Afterwards ``jax.devices()`` lists every process's devices and nnrl.devices
-  shards the runs over all of them.
+  shards the runs over all of them. XLA's client aborts the whole process (a C++ check
+  failure and a stack trace, exit 134) when it cannot reach the coordinator, so the address is
+  probed here first: process 0 must be able to listen on the port, the others to connect to it
+  within --coordinator-timeout; otherwise one line and exit code 2.
   """
   if config.coordinator is None:
     return
+  _probe_coordinator(config)
   import jax
-  jax.distributed.initialize(config.coordinator, num_processes=config.num_processes, process_id=config.process_id)
+  jax.distributed.initialize(config.coordinator, num_processes=config.num_processes, process_id=config.process_id,
+                             initialization_timeout=config.coordinator_timeout)
+
+
+def _probe_coordinator(config: TrainConfig) -> None:
+  host, _, port = config.coordinator.rpartition(":")
+  host, port = host.strip("[]"), int(port)
+  where = f"--coordinator {config.coordinator}"
+  if config.process_id == 0:  # it will serve there: the port must be free
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as server:
+      server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+      try:
+        server.bind(("", port))
+      except OSError as error:
+        raise UsageError(f"{where}: process 0 cannot listen on port {port}: {error.strerror}") from None
+    return
+  deadline = time.monotonic() + config.coordinator_timeout
+  while True:
+    try:
+      socket.create_connection((host, port), timeout=max(0.1, min(5.0, deadline - time.monotonic()))).close()
+      return
+    except OSError as error:
+      if time.monotonic() >= deadline:
+        raise UsageError(f"{where}: process {config.process_id} could not reach process 0 within "
+                         f"{config.coordinator_timeout} s (--coordinator-timeout): {error.strerror or error}") from None
+      time.sleep(0.25)
 
 
 def _use_cpu_devices(count: int) -> None:

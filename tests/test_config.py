@@ -1,0 +1,269 @@
+"""A run's configuration, checked the same way from the command line and from config.json.
+
+* the typed loader of config.json (``nnrl.config.config_from_json``): every wrong JSON type,
+  unknown or missing key and null is one line naming the file, the key, the value and what is
+  allowed;
+* ``--resume`` of a folder whose config.json was edited, through the real command line: one
+  line, exit 2, the folder untouched, or, for an edit that changes only how the run finishes,
+  a normal resume; a config that disagrees with the checkpoints (2 seeds saved, 3 asked for)
+  is refused;
+* a property-based fuzz of config.json (hypothesis): swapped types, dropped and added keys,
+  nested values, huge numbers, NaN as a string, unicode, truncated JSON;
+* the coordinator address, and chunk sizes that shrink to fit short runs.
+"""
+
+import contextlib
+import io
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+
+import hypothesis
+import hypothesis.strategies as st
+import pytest
+
+from nnrl import run_folder
+from nnrl.config import INVOCATION_SETTINGS, TrainConfig, UsageError, config_from_json, make_plan, resolve
+
+TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
+        "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",
+        "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
+
+
+def _snapshot(root):
+  """Every path under root with its size, modification time and mode: 'untouched' means equal."""
+  found = {}
+  for directory, folders, files in os.walk(root):
+    for name in folders + files:
+      path = os.path.join(directory, name)
+      stat = os.lstat(path)
+      found[os.path.relpath(path, root)] = (stat.st_size, stat.st_mtime_ns, stat.st_mode)
+  return found
+
+
+def _cli(args, cwd):
+  return subprocess.run([sys.executable, "-m", "nnrl.train", *args], cwd=cwd, capture_output=True, text=True,
+                        timeout=300)
+
+
+def _valid_json() -> dict:
+  """What a new run writes (the plan aside): every setting, in JSON types."""
+  from nnrl.config import config_to_json
+  return dict(config_to_json(TrainConfig()), format=run_folder.FORMAT, plan={})
+
+
+# -- the typed loader ----------------------------------------------------------------------------
+@pytest.mark.parametrize("key, value, message", [
+    ("seeds", "two", "'seeds' is \"two\", expected an integer"),
+    ("seeds", 3.5, "'seeds' is 3.5, expected an integer"),
+    ("seeds", True, "'seeds' is true, expected an integer"),
+    ("seeds", None, "'seeds' is null, expected an integer"),
+    ("seeds", [2], "'seeds' is [2], expected an integer"),
+    ("methods", "asga", "'methods' is \"asga\", expected a list of strings"),
+    ("methods", ["asga", 3], "'methods' is [\"asga\", 3], expected a list of strings"),
+    ("episodes", "100", "'episodes' is \"100\", expected null or an integer"),
+    ("actor_lr", "NaN", "'actor_lr' is \"NaN\", expected null or a number"),
+    ("overwrite", 0, "'overwrite' is 0, expected true or false"),
+    ("preset", {"name": "paper"}, "'preset' is {\"name\": \"paper\"}, expected a string"),
+    ("sweep_actor_lrs", [0.1, "x"], "'sweep_actor_lrs' is [0.1, \"x\"], expected a list of numbers"),
+    ("reset_noise", "\u00e9" * 100, "'reset_noise' is \"" + "\u00e9" * 56 + "...,"),
+])
+def test_a_wrong_json_type_is_one_line_naming_file_key_value_and_type(key, value, message):
+  data = _valid_json()
+  data[key] = value
+  with pytest.raises(UsageError) as caught:
+    config_from_json(data, "run/config.json")
+  assert str(caught.value).startswith("run/config.json: ") and message.rstrip(",") in str(caught.value)
+  assert "\n" not in str(caught.value)
+
+
+def test_unknown_missing_and_non_object_configs_are_refused():
+  data = _valid_json()
+  with pytest.raises(UsageError, match="unknown key 'sedes'"):
+    config_from_json(dict(data, sedes=2), "c.json")
+  del data["seeds"]
+  with pytest.raises(UsageError, match="c.json: key 'seeds' is missing"):
+    config_from_json(data, "c.json")
+  with pytest.raises(UsageError, match="holds list, expected an object"):
+    config_from_json([1, 2], "c.json")
+
+
+def test_json_numbers_become_the_field_types_and_invocation_settings_may_be_absent():
+  data = _valid_json()
+  data.update(actor_lr=1, sweep_actor_lrs=[1, 0.5], methods=["asga"])
+  for key in INVOCATION_SETTINGS:
+    data.pop(key, None)
+  config = config_from_json(data)
+  assert config.actor_lr == 1.0 and isinstance(config.actor_lr, float)
+  assert config.sweep_actor_lrs == (1.0, 0.5) and config.methods == ("asga",)
+  assert config == TrainConfig(actor_lr=1.0, sweep_actor_lrs=(1.0, 0.5), methods=("asga",))
+
+
+# -- --resume of an edited folder, through the command line ---------------------------------------
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("finished") / "run")
+  result = _cli(TINY + ["--out", out], cwd=os.path.dirname(out))
+  assert result.returncode == 0, result.stderr
+  return out
+
+
+def _edited(finished_run, where, edit):
+  run = os.path.join(where, "run")
+  shutil.copytree(finished_run, run)
+  path = os.path.join(run, "config.json")
+  data = json.load(open(path))
+  edit(data)
+  with open(path, "w") as f:
+    json.dump(data, f)
+  return run
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda d: d.update(seeds="two"), "'seeds' is \"two\", expected an integer"),
+    (lambda d: d.update(seeds=3.5), "'seeds' is 3.5, expected an integer"),
+    (lambda d: d.update(methods="asga"), "'methods' is \"asga\", expected a list of strings"),
+    (lambda d: d.update(episodes=-3), "config.json: --episodes must be > 0, got -3"),
+    (lambda d: d.update(seeds=3), "its settings give runs = 3, but the run was started with 2"),
+    (lambda d: d.update(episodes=120), "its settings give agent_config.episodes = 120, but the run was started "
+                                       "with 60"),
+    (lambda d: d.update(actor_lr=0.2), "actor_lrs = [0.2], but the run was started with [0.1]"),
+    (lambda d: d.pop("plan"), "key 'plan' is missing"),
+    (lambda d: d.update(episodes=10**30), "--episodes must be at most 10,000,000"),
+])
+def test_resume_of_an_edited_config_is_one_line_exit_2_nothing_written(finished_run, tmp_path, edit, message):
+  run = _edited(finished_run, str(tmp_path), edit)
+  before = _snapshot(str(tmp_path))
+  result = _cli(["--resume", run], cwd=str(tmp_path))
+  lines = result.stderr.strip().splitlines()
+  assert result.returncode == 2 and len(lines) == 1, result.stderr[-2000:]
+  assert lines[0].startswith(f"nnrl.train: error: {run}/config.json: ") and message in lines[0], lines[0]
+  assert _snapshot(str(tmp_path)) == before
+
+
+def test_resume_after_editing_how_the_run_finishes_resumes(finished_run, tmp_path):
+  run = _edited(finished_run, str(tmp_path), lambda d: d.update(eval_episodes=5, checkpoint_every=3))
+  result = _cli(["--resume", run], cwd=str(tmp_path))
+  assert result.returncode == 0, result.stderr
+  assert "asga: already trained, kept" in result.stderr
+  assert os.path.getsize(os.path.join(run, "table.md")) > 0
+
+
+# -- the fuzz --------------------------------------------------------------------------------
+_JSON = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True, allow_infinity=True)
+    | st.text(max_size=12) | st.sampled_from(["NaN", "inf", "asga", "paper", "", "\u2603", "1e400", "null"]),
+    lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=5), inner, max_size=3),
+    max_leaves=5)
+
+
+@st.composite
+def _mutation(draw, keys):
+  """(description, function of the config.json text -> the mutated text)."""
+  kind = draw(st.sampled_from(["replace", "drop", "add", "nest", "truncate", "plan"]))
+  if kind == "truncate":
+    cut = draw(st.integers(0, 2000))
+    return f"truncate at {cut}", lambda text: text[:cut]
+  key = draw(st.sampled_from(sorted(keys)))
+  value = draw(_JSON)
+  def edit(text):
+    data = json.loads(text)
+    if kind == "replace":
+      data[key] = value
+    elif kind == "drop":
+      data.pop(key)
+    elif kind == "add":
+      data[key + "_" + str(value)[:8]] = value
+    elif kind == "nest":
+      data[key] = {key: data[key]}
+    else:  # inside the recorded plan
+      data["plan"][draw_plan_key] = value
+    return json.dumps(data)
+  draw_plan_key = draw(st.sampled_from(["agent", "runs", "actor_lrs", "critic_lr", "agent_config", "env"]))
+  return f"{kind} {key} -> {value!r}", edit
+
+
+def _fuzz(finished_run, scratch, mutation):
+  from nnrl.train import main
+  description, edit = mutation
+  run = os.path.join(scratch, "run")
+  shutil.rmtree(run, ignore_errors=True)
+  shutil.copytree(finished_run, run)
+  path = os.path.join(run, "config.json")
+  with open(path) as f:
+    text = edit(f.read())
+  with open(path, "w") as f:
+    f.write(text)
+  try:
+    mutated = json.loads(text)
+  except ValueError:
+    mutated = None
+  # Turning the explanations or the videos on is a valid edit, but a slow one: not drawn.
+  hypothesis.assume(not (isinstance(mutated, dict) and (mutated.get("explain") is True
+                                                         or mutated.get("render") is True)))
+  before = _snapshot(run)
+  err = io.StringIO()
+  with contextlib.redirect_stderr(err):
+    code = main(["--resume", run, "--no-progress"])
+  lines = err.getvalue().strip().splitlines()
+  if code == 2:
+    assert len(lines) == 1 and lines[0].startswith("nnrl.train: error: "), (description, lines)
+    assert _snapshot(run) == before, description
+  else:  # still valid and still the run its checkpoints hold: it resumes normally
+    assert code == 0, (description, err.getvalue()[-2000:])
+    assert "asga: already trained, kept" in err.getvalue(), description
+    config = resolve(TrainConfig(resume=run))[0].config
+    assert config.seeds == 2 and config.methods == ("asga",), description
+
+
+def _fuzz_test(examples):
+  @hypothesis.settings(max_examples=examples, deadline=None, derandomize=True, database=None,
+                       suppress_health_check=list(hypothesis.HealthCheck))
+  @hypothesis.given(mutation=_mutation(set(_valid_json())))
+  def fuzz(finished_run, tmp_path_factory, mutation):
+    _fuzz(finished_run, str(tmp_path_factory.getbasetemp()), mutation)
+  return fuzz
+
+
+test_fuzzed_config_is_refused_in_one_line_or_resumes = _fuzz_test(40)
+test_fuzzed_config_many_examples = pytest.mark.slow(_fuzz_test(400))
+
+
+# -- the coordinator and short runs ---------------------------------------------------------------
+@pytest.mark.parametrize("address", ["localhost:99999", "localhost:0", "localhost", ":80", "host:x", "[::1]:"])
+def test_a_coordinator_address_must_be_host_and_a_port_in_range(address):
+  with pytest.raises(UsageError, match="is not host:port with a port in 1..65535"):
+    make_plan(TrainConfig(coordinator=address, num_processes=2))
+
+
+def test_a_coordinator_with_one_process_is_refused():
+  with pytest.raises(UsageError, match="--coordinator localhost:1234 joins several processes"):
+    make_plan(TrainConfig(coordinator="localhost:1234"))
+  assert make_plan(TrainConfig(coordinator="[::1]:1234", num_processes=2)).config.num_processes == 2
+
+
+def test_an_unreachable_coordinator_fails_in_bounded_time_with_one_line(tmp_path):
+  with socket.socket() as probe:  # a port nobody listens on
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+  result = _cli(TINY + ["--out", str(tmp_path / "run"), "--coordinator", f"127.0.0.1:{port}", "--num-processes",
+                        "2", "--process-id", "1", "--coordinator-timeout", "2"], cwd=str(tmp_path))
+  lines = result.stderr.strip().splitlines()
+  assert result.returncode == 2 and len(lines) == 1, result.stderr[-2000:]
+  assert f"process 1 could not reach process 0 within 2 s" in lines[0]
+  assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("preset, method", [("paper", "asga"), ("vectorised", "asga"), ("tuned", "asga"),
+                                            ("dqn", "dqn-asga")])
+@pytest.mark.parametrize("episodes", [1, 7, 50])
+def test_a_short_run_shrinks_the_presets_chunk_to_fit(preset, method, episodes):
+  plan = make_plan(TrainConfig(preset=preset, methods=(method,), episodes=episodes))
+  assert plan.agent_config.updates_per_chunk == min(plan.agent_config.max_updates,
+                                                    make_plan(TrainConfig(preset=preset, methods=(method,)))
+                                                    .agent_config.updates_per_chunk)
+  with pytest.raises(UsageError, match="is more than the"):  # one the user set is still checked
+    make_plan(TrainConfig(preset=preset, methods=(method,), episodes=episodes, updates_per_chunk=10**6))
