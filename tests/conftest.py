@@ -20,3 +20,15 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
   atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+# The test files that take longest (compiles and training subprocesses), longest first. pytest-xdist
+# hands each worker whole files in collection order (pyproject: --dist loadfile
+# --no-loadscope-reorder), so starting the long ones first keeps one worker from running the
+# longest file alone at the end. Only the order changes, never what runs.
+_LONGEST_FIRST = ("test_cli.py", "test_train.py", "test_config.py", "test_episodic_ppo.py", "test_dqn.py",
+                  "test_vectorised_ppo.py", "test_devices.py")
+
+
+def pytest_collection_modifyitems(items):
+  rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
+  items.sort(key=lambda item: rank.get(item.path.name, len(rank)))

@@ -215,6 +215,9 @@ def test_explain_bad_input_is_one_line_exit_2_nothing_written(tmp_path):
       ([], "the following arguments are required: run_dir"),
   ]
   before = _snapshot(tmp)
+  # The cases share one folder safely: the workers only wait on processes, every file was made
+  # above in this thread, and each case is refused before nnrl.explain locks or writes anything
+  # (the snapshot below would show it); no .lock file exists for check_free to contend on.
   with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
     results = list(pool.map(lambda case: _run(case[0], cwd=tmp, module="nnrl.explain", timeout=120), cases))
   for (args, message), result in zip(cases, results):
