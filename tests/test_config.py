@@ -267,3 +267,16 @@ def test_a_short_run_shrinks_the_presets_chunk_to_fit(preset, method, episodes):
                                                     .agent_config.updates_per_chunk)
   with pytest.raises(UsageError, match="is more than the"):  # one the user set is still checked
     make_plan(TrainConfig(preset=preset, methods=(method,), episodes=episodes, updates_per_chunk=10**6))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset, method", [("paper", "asga"), ("vectorised", "asga"), ("tuned", "asga"),
+                                            ("dqn", "dqn-asga")])
+def test_a_three_episode_run_of_every_preset_trains(tmp_path, preset, method):
+  # Through the command line: the preset's chunk shrunk to the run's few updates still trains
+  # and reports (slow: a compile per preset).
+  out = str(tmp_path / "run")
+  result = _cli(["--preset", preset, "--methods", method, "--seeds", "2", "--episodes", "3", "--eval-episodes", "2",
+                 "--no-explain", "--no-render", "--no-progress", "--cpu-devices", "1", "--out", out], cwd=str(tmp_path))
+  assert result.returncode == 0, result.stderr[-2000:]
+  assert json.load(open(os.path.join(out, "results", f"{method}.json")))["episodes"] == [3, 3]
