@@ -75,7 +75,7 @@ def time_one_chunk(agent, preset, seeds: int):
     (the state after the chunk, on the host; run seconds; compile seconds; devices used).
   """
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
-  from nnrl import devices  # pylint: disable=g-import-not-at-top
+  from nnrl.training import devices  # pylint: disable=g-import-not-at-top
   layout = devices.run_layout(seeds)
   keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(seeds))
   hparams = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,)), preset.hparams())

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 from _common import load_average, machine, publish  # (bench/ is on sys.path)
 
 from nnrl.agents.dqn import Replay, Transitions
-from nnrl.presets import PRESETS
+from nnrl.training.presets import PRESETS
 
 
 def time_per_update(step, init, updates: int, runs: int) -> float:

@@ -53,12 +53,12 @@ def worker(args) -> None:
   import jax  # pylint: disable=g-import-not-at-top
   # As nnrl.train does: one CPU device per core (or --cpu-devices), the seeds sharded over them.
   jax.config.update("jax_num_cpu_devices", args.cpu_devices or len(os.sched_getaffinity(0)))
-  from nnrl import devices  # pylint: disable=g-import-not-at-top
+  from nnrl.training import devices  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
   from nnrl.agents import make_agent  # pylint: disable=g-import-not-at-top
   from nnrl.envs import WheeledCartPole  # pylint: disable=g-import-not-at-top
   from nnrl.methods import METHODS  # pylint: disable=g-import-not-at-top
-  from nnrl.presets import PRESETS  # pylint: disable=g-import-not-at-top
+  from nnrl.training.presets import PRESETS  # pylint: disable=g-import-not-at-top
 
   preset = PRESETS[args.preset]
   config = dataclasses.replace(preset.config, updates_per_chunk=args.updates_per_chunk)
@@ -191,7 +191,7 @@ def main():
       if seeds not in best or sum(result["chunk_s"]) < sum(best[seeds]["chunk_s"]):
         best[seeds] = result
 
-  from nnrl.presets import PRESETS  # pylint: disable=g-import-not-at-top
+  from nnrl.training.presets import PRESETS  # pylint: disable=g-import-not-at-top
   config = PRESETS[args.preset].config
   base_seeds = min(best)
   base_wall = sum(best[base_seeds]["chunk_s"])

@@ -77,7 +77,7 @@ import jax.numpy as jnp
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 import numpy as np
 
-from nnrl import devices
+from nnrl.training import devices
 from nnrl.agents import HParams, VectorisedPPOConfig as PPOConfig, make_vectorised_ppo
 from nnrl.envs import WheeledCartPole, wrap_for_training
 from nnrl.methods import METHODS

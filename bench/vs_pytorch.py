@@ -43,7 +43,7 @@ from nnrl.agents import HParams, make_episodic_ppo  # noqa: E402
 from nnrl.envs import WheeledCartPole  # noqa: E402
 from nnrl.envs import wheeled_cartpole as wc  # noqa: E402
 from nnrl.methods import METHODS  # noqa: E402
-from nnrl.presets import PRESETS  # noqa: E402
+from nnrl.training.presets import PRESETS  # noqa: E402
 
 
 class MuJoCoCartPole:

@@ -41,12 +41,12 @@ import optax  # noqa: E402
 from _common import load_average, machine, publish  # noqa: E402  (bench/ is on sys.path)
 
 import nnrl  # noqa: E402
-from nnrl import devices  # noqa: E402
+from nnrl.training import devices  # noqa: E402
 from nnrl.agents import HParams, make_dqn  # noqa: E402
 from nnrl.envs import WheeledCartPole, wrap_for_training  # noqa: E402
 from nnrl.methods import METHODS, init_actor  # noqa: E402
 from nnrl.networks import Actor, Critic  # noqa: E402
-from nnrl.presets import PRESETS  # noqa: E402
+from nnrl.training.presets import PRESETS  # noqa: E402
 
 PRESET = PRESETS["dqn"]
 

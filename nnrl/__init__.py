@@ -23,7 +23,7 @@ _LAZY = {
     "VectorisedPPOConfig": "nnrl.agents",
     "HParams": "nnrl.agents",
     "METHODS": "nnrl.methods",
-    "PRESETS": "nnrl.presets",
+    "PRESETS": "nnrl.training.presets",
     "evaluate": "nnrl.policy",
     "rollout": "nnrl.policy",
 }

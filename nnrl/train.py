@@ -7,7 +7,7 @@ with confidence intervals (``table.md``/``table.csv``) and Figure 1 (``training.
 trained parameters, checkpoints, and the explainability analysis (``explain/``).
 See ``--help``.
 
-This module is only the command line: parsing (tyro, from ``nnrl.config.TrainConfig``),
+This module is only the command line: parsing (tyro, from ``nnrl.training.config.TrainConfig``),
 signals, and exit codes. Nothing imports it.
 
 Exit codes: 0 done; 1 the explanation or the videos failed after training (the training
@@ -25,7 +25,7 @@ import sys
 
 import tyro
 
-from nnrl.config import TrainConfig, UsageError, resolve
+from nnrl.training.config import TrainConfig, UsageError, resolve
 
 EXIT_FAILED, EXIT_USAGE, EXIT_IO, EXIT_BUSY = 1, 2, 74, 75
 
@@ -65,7 +65,7 @@ class StopRequest:
 def _join_processes(config: TrainConfig) -> None:
   """Connects this process to the others of a --coordinator run (before JAX's backend starts).
 
-  Afterwards ``jax.devices()`` lists every process's devices and nnrl.devices
+  Afterwards ``jax.devices()`` lists every process's devices and nnrl.training.devices
   shards the runs over all of them.
   """
   if config.coordinator is None:
@@ -122,14 +122,14 @@ def _say(message: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-  from nnrl.run_folder import FolderInUse
+  from nnrl.training.run_folder import FolderInUse
   stop, plan = StopRequest(), None
   try:
     config = parse_args(argv)
     plan, resuming = resolve(config)
     _join_processes(plan.config)
     _use_cpu_devices(plan.config.cpu_devices)
-    from nnrl.runner import Runner  # jax and the physics load only for valid input
+    from nnrl.training.runner import Runner  # jax and the physics load only for valid input
     runner = Runner(plan, resuming)  # builds the env, checks the machine: may raise UsageError
     stop.install()
     return runner.run(stop)

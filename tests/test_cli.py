@@ -22,7 +22,7 @@ import time
 
 import pytest
 
-from nnrl import run_folder
+from nnrl.training import run_folder
 
 TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
         "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nnrl import devices
+from nnrl.training import devices
 
 
 @pytest.mark.parametrize("num_runs, num_devices, num_processes, expected", [
@@ -64,7 +64,7 @@ def _chunk_results(options, num_runs):
 def test_a_run_does_not_depend_on_the_runs_beside_it():
   # What makes a sharded run equal a 1-device run: each run's numbers are the
   # same whether 3 or 5 runs share the device (5 seeds on one device or on two);
-  # XLA's default options fail this (module docstring of nnrl.devices).
+  # XLA's default options fail this (module docstring of nnrl.training.devices).
   three, five = (_chunk_results(devices.compiler_options(), n) for n in (3, 5))
   for a, b in zip(jax.tree.leaves(three), jax.tree.leaves(five), strict=True):
     np.testing.assert_array_equal(a, b[:3])

@@ -19,7 +19,7 @@ from nnrl.agents import DQNConfig, HParams, make_dqn
 from nnrl.agents.dqn import Replay, Transitions, dueling_q, td_targets
 from nnrl.envs import WheeledCartPole, wheeled_cartpole
 from nnrl.methods import METHODS
-from nnrl.presets import PRESETS
+from nnrl.training.presets import PRESETS
 
 PRESET = PRESETS["dqn"]
 # The preset, shortened: 1000 episodes of 2 seeds train in a few seconds.

@@ -1,4 +1,4 @@
-"""Tests for the explainability analysis (nnrl.explain, nnrl.plots)."""
+"""Tests for the explainability analysis (nnrl.explain, nnrl.analysis.plots)."""
 
 import json
 import os
@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 
 import nnrl
-from nnrl import explain, run_folder
+from nnrl import explain as explain_cli
+from nnrl.analysis import explain
+from nnrl.training import run_folder
 from nnrl.networks import Actor
 
 OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angular velocity")
@@ -211,16 +213,16 @@ def test_rollout_settings_read_every_config_layout():
 def test_cli_rejects_bad_input_and_writes_nothing(tmp_path, capsys):
   empty = tmp_path / "not_a_run"
   empty.mkdir()
-  assert explain.main([str(empty)]) == 2
+  assert explain_cli.main([str(empty)]) == 2
   err = capsys.readouterr().err.strip()
   assert err.startswith("nnrl.explain: error:") and "\n" not in err
-  assert explain.main([str(tmp_path / "missing")]) == 2
+  assert explain_cli.main([str(tmp_path / "missing")]) == 2
   (empty / "config.json").write_text(json.dumps({"methods": ["asga"], "seeds": 1}))
-  assert explain.main([str(empty)]) == 2  # no nnrl format marker
+  assert explain_cli.main([str(empty)]) == 2  # no nnrl format marker
   (empty / "config.json").write_text(json.dumps({"format": run_folder.FORMAT, "methods": ["asga"], "seeds": 1}))
-  assert explain.main([str(empty)]) == 2  # no params folder
-  assert explain.main([str(empty), "--methods", "nope"]) == 2
+  assert explain_cli.main([str(empty)]) == 2  # no params folder
+  assert explain_cli.main([str(empty), "--methods", "nope"]) == 2
   assert sorted(os.listdir(empty)) == ["config.json"]
   with pytest.raises(SystemExit) as exit_info:
-    explain.main(["--help"])
+    explain_cli.main(["--help"])
   assert exit_info.value.code == 0

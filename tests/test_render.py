@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 
 import nnrl
-from nnrl import panel, render, run_folder, scene
+from nnrl import render as render_cli
+from nnrl.training import run_folder
+from nnrl.video import panel, render, scene
 from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES, WheeledCartPole
 from nnrl.networks import Actor
 
@@ -245,12 +247,12 @@ def test_cli_rejects_bad_input_and_writes_nothing(fake_run, tmp_path, args, mess
 
 def test_cli_rejects_more_bad_input_in_process(fake_run, tmp_path, capsys):
   before = _snapshot(fake_run)
-  assert render.main([str(tmp_path / "missing")]) == 2
-  assert render.main([fake_run, "--episodes", "0"]) == 2
-  assert render.main([fake_run, "--max-steps", "-1"]) == 2
-  assert render.main([fake_run, "--height", "100000"]) == 2
+  assert render_cli.main([str(tmp_path / "missing")]) == 2
+  assert render_cli.main([fake_run, "--episodes", "0"]) == 2
+  assert render_cli.main([fake_run, "--max-steps", "-1"]) == 2
+  assert render_cli.main([fake_run, "--height", "100000"]) == 2
   with pytest.raises(SystemExit) as exit_info:
-    render.main([fake_run, "--height", "tall"])
+    render_cli.main([fake_run, "--height", "tall"])
   assert exit_info.value.code == 2
   lines = capsys.readouterr().err.strip().splitlines()
   assert len(lines) == 5 and all(line.startswith("nnrl.render: error:") for line in lines)
@@ -261,7 +263,7 @@ def test_cli_rejects_more_bad_input_in_process(fake_run, tmp_path, capsys):
 def test_cli_refuses_a_folder_in_use(fake_run, capsys):
   lock = run_folder.RunLock(fake_run).acquire("a test")
   try:
-    assert render.main([fake_run]) == 75
+    assert render_cli.main([fake_run]) == 75
   finally:
     lock.release()
   assert "in use" in capsys.readouterr().err
@@ -278,7 +280,7 @@ def test_cli_rendering_failure_leaves_the_run_intact(tmp_path, fake_run, monkeyp
   def fail(*args, **kwargs):
     raise RuntimeError("the GL context was lost\nand a second line")
   monkeypatch.setattr(render, "render_video", fail)
-  assert render.main([run_dir]) == 1
+  assert render_cli.main([run_dir]) == 1
   err = capsys.readouterr().err.strip().splitlines()
   assert err[-1] == ("nnrl.render: error: rendering failed (RuntimeError: the GL context was lost); "
                      "the run is unchanged")

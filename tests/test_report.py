@@ -1,4 +1,4 @@
-"""Tests for Table 1 and Figure 1 (nnrl.report), by hand."""
+"""Tests for Table 1 and Figure 1 (nnrl.analysis.report), by hand."""
 
 import csv
 import os
@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from nnrl import report
+from nnrl.analysis import report
 
 
 def _results(training, evaluation, failed=()):

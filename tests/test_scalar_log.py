@@ -1,10 +1,10 @@
-"""Tests for the TensorBoard writer (nnrl.scalar_log)."""
+"""Tests for the TensorBoard writer (nnrl.training.scalar_log)."""
 
 import os
 
 import pytest
 
-from nnrl import scalar_log
+from nnrl.training import scalar_log
 
 
 def test_points_round_trip_and_a_resume_drops_the_intervals_after_its_checkpoint(tmp_path):

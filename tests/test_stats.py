@@ -1,9 +1,9 @@
-"""Tests for the comparison statistics (nnrl.stats), by hand."""
+"""Tests for the comparison statistics (nnrl.analysis.stats), by hand."""
 
 import numpy as np
 import pytest
 
-from nnrl import stats
+from nnrl.analysis import stats
 
 
 def test_probability_of_improvement_by_hand():

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 import tyro
 
-from nnrl import run_folder, scalar_log
-from nnrl.config import TrainConfig, resolve
+from nnrl.training import run_folder, scalar_log
+from nnrl.training.config import TrainConfig, resolve
 from nnrl.train import main
 
 # A run small enough for the test suite: 1 method, 2 seeds, a few seconds of training.
@@ -84,7 +84,7 @@ class _StopAfter:
 
 
 def _latest_checkpoint(out, method="asga"):
-  from nnrl.checkpoint import Checkpointer
+  from nnrl.training.checkpoint import Checkpointer
   step = Checkpointer(os.path.join(out, "checkpoints", method)).latest_step()
   return -1 if step is None else step
 
@@ -139,7 +139,7 @@ def test_same_config_twice_is_bitwise_identical(reference_run, tmp_path):
 
 
 def test_interrupt_then_resume_equals_uninterrupted(reference_run, tmp_path, capsys):
-  from nnrl.runner import Runner
+  from nnrl.training.runner import Runner
 
   out = str(tmp_path / "interrupted")
   plan, resuming = resolve(_config(TINY + ["--out", out]))
@@ -185,7 +185,7 @@ def test_killed_process_resumes_to_the_same_result(longer_reference, tmp_path, s
 def test_nonfinite_run_is_reported_and_others_complete(tmp_path, capsys):
   # The command line refuses a non-finite rate; the runner's guard is tested with a plan
   # that has one anyway (an overflow deep in training looks the same to it).
-  from nnrl.runner import Runner
+  from nnrl.training.runner import Runner
   out = str(tmp_path / "nan")
   plan, _ = resolve(_config(TINY + ["--out", out, "--sweep", "--sweep-actor-lrs", "0.1", "0.2", "--seeds", "1"]))
   plan = dataclasses.replace(plan, actor_lrs=(0.1, float("inf")))
@@ -221,7 +221,7 @@ def test_overwrite_replaces_a_run(reference_run, tmp_path):
 
 
 def test_corrupt_checkpoint_is_refused(tmp_path, capsys):
-  from nnrl.runner import Runner
+  from nnrl.training.runner import Runner
 
   out = str(tmp_path / "corrupt")
   plan, resuming = resolve(_config(TINY + ["--out", out]))
@@ -314,7 +314,7 @@ def test_paper_preset_trains_every_episode_and_compares_with_the_paper(paper_run
 
 
 def test_paper_preset_interrupted_and_resumed_equals_uninterrupted(paper_run, tmp_path):
-  from nnrl.runner import Runner
+  from nnrl.training.runner import Runner
   out = str(tmp_path / "paper_interrupted")
   plan, resuming = resolve(_config(TINY_PAPER + ["--out", out, "--checkpoint-every", "1"]))
   assert Runner(plan, resuming).run(_StopAfter(chunks=6)) == 130  # asga done, csga-kaiming part-way
@@ -372,7 +372,7 @@ def test_dqn_run_writes_every_output(dqn_run):
 def test_dqn_interrupted_and_resumed_equals_uninterrupted(dqn_run, tmp_path):
   # The replay buffer, the target network and epsilon's schedule travel in the checkpoint:
   # with any of them lost the resumed run would learn from other samples.
-  from nnrl.runner import Runner
+  from nnrl.training.runner import Runner
   out = str(tmp_path / "dqn_interrupted")
   plan, resuming = resolve(_config(TINY_DQN + ["--out", out, "--checkpoint-every", "1"]))
   assert Runner(plan, resuming).run(_StopAfter(chunks=3)) == 130  # dqn-asga part-way

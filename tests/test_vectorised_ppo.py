@@ -138,7 +138,7 @@ RECORDED_BEFORE_THE_MOVE = {
 
 @pytest.mark.parametrize("method", sorted(RECORDED_BEFORE_THE_MOVE))
 def test_results_are_those_recorded_before_the_restructure(env, method):
-  from nnrl import devices
+  from nnrl.training import devices
   trainer = make_vectorised_ppo(SMALL, env, METHODS[method])
   keys = jnp.stack([jax.random.PRNGKey(i) for i in (0, 1)])
   hparams = HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003), jnp.full((2,), 100.0))

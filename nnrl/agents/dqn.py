@@ -74,7 +74,7 @@ from nnrl.networks import Actor, Critic
 class DQNConfig:
   """Static settings of DQN (baked into the compiled program).
 
-  The defaults are the ``dqn`` preset's (``nnrl.presets``, where each choice has its reason).
+  The defaults are the ``dqn`` preset's (``nnrl.training.presets``, where each choice has its reason).
 
   Attributes:
     num_envs: parallel environments per seed; each update takes one step in each.
@@ -507,7 +507,7 @@ class DQN:
       if self.critic is not None:
         updates, new_opts[1] = self.value_tx.update(grads[1], opts[1], params[1])
         new_params[1] = optax.apply_updates(params[1], updates)
-      # Summed step by step, not reduced afterwards: see nnrl.devices.
+      # Summed step by step, not reduced afterwards: see nnrl.training.devices.
       return (tuple(new_params), tuple(new_opts), jax.tree.map(jnp.add, sums, (loss, q_mean))), None
 
     online = (state.q_params, state.value_params)

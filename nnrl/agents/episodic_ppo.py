@@ -19,7 +19,7 @@ the episode's end, and the update a ``lax.while_loop`` over ``update_epochs * ce
 minibatch_size)`` minibatch steps whose samples past ``n`` are masked out of every mean. So a
 10-step episode costs 10 env steps and 10 minibatch steps, not 195 and 125. Under ``vmap``
 (seeds) a loop runs until the longest run of its device is done, the others masked;
-``nnrl.devices`` gives every device its own loops. Padding changes nothing: tested against a
+``nnrl.training.devices`` gives every device its own loops. Padding changes nothing: tested against a
 plain Python loop over the same minibatches (tests/test_episodic_ppo.py).
 
 References:
@@ -304,7 +304,7 @@ class EpisodicPPO:
           self.critic, critic_params, obs, returns[index], mask)
       critic_updates, critic_opt = self.critic_tx.update(critic_grads, critic_opt, critic_params)
       critic_params = optax.apply_updates(critic_params, critic_updates)
-      # Summed one step at a time, not reduced afterwards (see nnrl.devices).
+      # Summed one step at a time, not reduced afterwards (see nnrl.training.devices).
       sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, entropy, kl))
       return j + 1, actor_params, critic_params, actor_opt, critic_opt, sums
 

@@ -7,7 +7,7 @@ inject_hyperparams(sgd | adam)(learning_rate), projection)``, the projection (AS
 it between updates without recompiling.
 
 Clipping and Adam's moment scaling are written here rather than taken from optax, for one
-reason (nnrl.devices): a run's numbers must not depend on how many devices the runs are
+reason (nnrl.training.devices): a run's numbers must not depend on how many devices the runs are
 spread over, and optax's forms of both divide by a per-run scalar, which XLA rewrites
 differently in a sharded and in a single-device program.
 """
@@ -25,7 +25,7 @@ def clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
   Deliberately not optax's own, which computes ``(t / norm) * max_norm``: XLA's
   algebraic simplifier rewrites that pair of roundings differently in a
   sharded and in a single-device program, so a run trained on two devices
-  would drift from the same run on one (nnrl.devices). Here each element is
+  would drift from the same run on one (nnrl.training.devices). Here each element is
   ``t * scale`` with one scale per run, which leaves nothing to reorder. Clips
   when the norm is at least ``max_norm``, as optax does.
   """

@@ -304,7 +304,7 @@ class VectorisedPPO:
       # The metrics are summed here, one addition per step, rather than averaged
       # afterwards by a reduce: XLA:CPU orders a reduce's additions by the shape
       # of the whole vmapped batch, so a run's metrics would depend on the runs
-      # beside it (see nnrl.devices).
+      # beside it (see nnrl.training.devices).
       sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, entropy, kl))
       return (optax.apply_updates(actor_params, actor_updates), optax.apply_updates(critic_params, critic_updates),
               actor_opt, critic_opt, sums), None

@@ -6,7 +6,7 @@ variance over seeds (population variance, ddof=0: the paper's "mean +- variance"
 standard deviation, and the paper's reported values beside them, marked as the paper's.
 Below it, for every baseline, the difference ASGA - baseline with a 95% bootstrap interval,
 the probability of improvement P(ASGA > baseline) and a one-sided Mann-Whitney p-value
-(``nnrl.stats``). A run that went non-finite has no score: it is named, and left out.
+(``nnrl.analysis.stats``). A run that went non-finite has no score: it is named, and left out.
 """
 
 import csv
@@ -16,9 +16,9 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from nnrl import stats
+from nnrl.analysis import stats
 from nnrl.agents.base import EPISODE_FIELDS
-from nnrl.run_folder import save_figure, write_atomic
+from nnrl.training.run_folder import save_figure, write_atomic
 
 MOVING_AVERAGE = 100  # the paper's smoothing window
 TRAINING_WINDOW = 100  # episodes averaged for the "training" column

@@ -10,7 +10,7 @@ Failure modes and what they leave:
 
 * bad input found here (the MJCF, a run too large for the machine, a corrupt checkpoint, a
   folder that is not nnrl's): ``UsageError`` before anything is written;
-* another process in the folder: ``FolderInUse`` (nnrl.run_folder.RunLock);
+* another process in the folder: ``FolderInUse`` (nnrl.training.run_folder.RunLock);
 * a write that fails (disk full, file too large, read-only, permission): the ``OSError``
   propagates at once; every checkpoint already committed is intact, and ``--resume``
   continues from the last one;
@@ -32,10 +32,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nnrl import devices, policy, report, run_folder, scalar_log
+from nnrl import policy
+from nnrl.analysis import report
+from nnrl.training import devices, run_folder, scalar_log
 from nnrl.agents import HParams, make_agent
-from nnrl.checkpoint import CheckpointError, Checkpointer
-from nnrl.config import Plan, UsageError, check_output_folder, config_to_json
+from nnrl.training.checkpoint import CheckpointError, Checkpointer
+from nnrl.training.config import Plan, UsageError, check_output_folder, config_to_json
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
 
@@ -45,7 +47,7 @@ MEMORY_HEADROOM = 0.8  # share of the available memory a run may plan to use
 
 
 class Runner:
-  """Executes a :class:`nnrl.config.Plan`.
+  """Executes a :class:`nnrl.training.config.Plan`.
 
   Construction checks the input that needs the physics (the MJCF) and the machine (memory)
   and raises UsageError; it writes nothing. :meth:`run` takes the folder's lock and trains.
@@ -260,7 +262,7 @@ class Runner:
     return self._finish_method(method, state, compile_s, run_s, steps)
 
   def _checkpoint(self, checkpointer: Checkpointer, step: int, state, log: "_ScalarLog", view) -> None:
-    """The TensorBoard points of the interval, then the checkpoint that ends it (nnrl.scalar_log)."""
+    """The TensorBoard points of the interval, then the checkpoint that ends it (nnrl.training.scalar_log)."""
     host_state = self.layout.to_host(state)  # every process takes part in the gather
     if self.primary:
       log.flush(view)
@@ -351,11 +353,11 @@ class Runner:
       # The explanations, then the videos: each can be redone on its own afterwards, so from
       # here on an interruption names those commands (their modules load inside the steps).
       def explain():
-        from nnrl.explain import explain_run
+        from nnrl.analysis.explain import explain_run
         explain_run(plan.out, methods=list(outcomes))
 
       def render():
-        from nnrl.render import render_run
+        from nnrl.video.render import render_run
         render_run(plan.out, methods=list(outcomes), env=self.env)
 
       finishing = [(name, work) for name, work, wanted in (("explain", explain, plan.config.explain),
@@ -435,7 +437,7 @@ class _HostView(NamedTuple):
 
 
 class _ScalarLog:
-  """TensorBoard points of one method, written at each checkpoint (nnrl.scalar_log)."""
+  """TensorBoard points of one method, written at each checkpoint (nnrl.training.scalar_log)."""
 
   def __init__(self, runner: Runner, method: str, view: _HostView):
     self.folders = [runner._tensorboard_dir(method, i) for i in range(runner.plan.num_runs)]

@@ -2,7 +2,7 @@
 
 A run folder ``runs/<name>/`` holds only what nnrl writes::
 
-  config.json              the settings (nnrl.config.TrainConfig), the plan, and the
+  config.json              the settings (nnrl.training.config.TrainConfig), the plan, and the
                            format marker FORMAT that makes the folder provably nnrl's
   .lock                    the lock of the one process working in the folder (its PID)
   metrics/<method>.csv     one row per training episode and seed
@@ -12,7 +12,7 @@ A run folder ``runs/<name>/`` holds only what nnrl writes::
   params/<method>.msgpack  trained parameters (flax msgpack), every leaf with a leading
                            run axis [R, ...]: {"actor": ..., "critic": ...}
   results/<method>.json    per-run scores; written last, so it marks a finished method
-  checkpoints/<method>/    the full training state, for --resume (nnrl.checkpoint)
+  checkpoints/<method>/    the full training state, for --resume (nnrl.training.checkpoint)
   explain/                 figures and numbers written by nnrl.explain
   videos/                  videos written by nnrl.render
 

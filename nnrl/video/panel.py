@@ -18,7 +18,7 @@ import numpy as np
 
 # What the acting network's outputs are, by the panel's ``outputs`` kind.
 OUTPUT_NAMES = {"probabilities": "logit", "q_values": "Q-value", "advantages": "advantage"}
-# tab:blue and tab:orange, as nnrl.plots; then the rest of tab10 for more actions.
+# tab:blue and tab:orange, as nnrl.analysis.plots; then the rest of tab10 for more actions.
 ACTION_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189))
 
 
@@ -35,7 +35,7 @@ def decision_values(params: dict, obs: np.ndarray) -> dict[str, np.ndarray]:
     "parts" [T, inputs, A]: ``x_i * J_ia``; "rest" [T, A]: the output less its parts
     (biases and saturated units; see the module docstring).
   """
-  from nnrl.explain import layer_responses
+  from nnrl.analysis.explain import layer_responses
   from nnrl.networks import ACTOR_LAYERS, RELU_CAP
   responses = {k: np.asarray(v, np.float64) for k, v in layer_responses(params, obs).items()}
   jacobian = None  # [T, inputs, units] of the layer reached so far
@@ -74,7 +74,7 @@ class ExplanationPanel:
   """The decision of one step, drawn as an image beside the scene (PIL: about 2 ms a frame).
 
   Sections, top to bottom: the title with the step and the return so far; the inputs
-  (bars, 0..1); each hidden layer's response (cells, viridis over 0..2 as nnrl.plots); the
+  (bars, 0..1); each hidden layer's response (cells, viridis over 0..2 as nnrl.analysis.plots); the
   parts of each output per input and the rest (bars per action, one scale for the whole
   video so that frames compare); the outputs. What does not change between frames (names,
   titles, bar tracks) is drawn once.

@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from nnrl.networks import ACTOR_LAYERS, RELU_CAP
-from nnrl.run_folder import save_figure
+from nnrl.training.run_folder import save_figure
 
 _SEQUENTIAL, _DIVERGING = "viridis", "RdBu_r"
 _START_COLOUR, _RESULT_COLOURS = "0.7", ("tab:blue", "tab:orange")

@@ -4,7 +4,7 @@
 from it); :func:`make_plan` validates one and resolves its preset into a :class:`Plan`,
 raising :class:`UsageError` (one line, naming the bad value and what is allowed) for any
 input the run cannot take. Everything here is checked before anything is written; the
-checks that need the physics or the machine's memory are in ``nnrl.runner``.
+checks that need the physics or the machine's memory are in ``nnrl.training.runner``.
 
 This module is the one home of ``UsageError``: the command line, the runner and the run
 folder all raise and catch this class, so ``python -m nnrl.train`` (which loads the
@@ -17,7 +17,7 @@ import os
 from typing import Any
 
 from nnrl.methods import METHODS
-from nnrl.presets import PRESETS
+from nnrl.training.presets import PRESETS
 
 DEFAULT_METHODS = ("asga", "csga-kaiming", "csga-xavier")
 INT32_MAX = 2**31 - 1
@@ -118,7 +118,7 @@ AGENT_OVERRIDES = ("episodes", "num_envs", "rollout_length", "minibatch_size", "
                    "updates_per_chunk", "actor_optimizer", "critic_optimizer", "buffer_size", "learning_starts",
                    "target_update_period", "epsilon_start", "epsilon_end", "epsilon_decay_steps")
 # Upper bounds that keep every count inside the int32 counters of the training state and
-# every loop finite; memory is checked separately, against the machine (nnrl.runner).
+# every loop finite; memory is checked separately, against the machine (nnrl.training.runner).
 COUNT_LIMITS = {"seeds": 100_000, "episodes": 10_000_000, "eval_episodes": 1_000_000, "num_envs": 1_000_000,
                 "rollout_length": 1_000_000, "minibatch_size": INT32_MAX, "update_epochs": 10_000,
                 "updates_per_chunk": INT32_MAX, "checkpoint_every": INT32_MAX, "buffer_size": 100_000_000,
@@ -271,9 +271,9 @@ def resolve(config: TrainConfig) -> tuple[Plan, bool]:
   invocation (progress bar, processes). A run folder that holds no checkpoint yet (a run
   that died while compiling) resumes from the beginning. Without ``--resume`` the output
   folder must be new, empty, or (with ``--overwrite``) provably an nnrl run. The same checks
-  run again under the folder's lock before anything is written (nnrl.runner).
+  run again under the folder's lock before anything is written (nnrl.training.runner).
   """
-  from nnrl import run_folder  # light: no JAX
+  from nnrl.training import run_folder  # light: no JAX
   if config.resume is not None:
     run_dir = config.resume
     run_folder.RunLock(run_dir).check_free()  # another process's folder: refuse at once
@@ -302,7 +302,7 @@ def check_output_folder(out: str, overwrite: bool) -> bool:
   It may when it is empty (but for nnrl's lock), or when it is provably an nnrl run and
   ``overwrite`` is set. Returns whether it holds a run, to be replaced.
   """
-  from nnrl import run_folder  # light: no JAX
+  from nnrl.training import run_folder  # light: no JAX
   entries = set(os.listdir(out)) - {run_folder.LOCK_FILE}
   if run_folder.CONFIG_FILE not in entries:
     if entries:

@@ -1,0 +1,428 @@
+"""Explainability analysis of trained actors: the paper's Figures 2 and 3, and numbers.
+
+:func:`explain_run` (which the trainer and ``python -m nnrl.explain runs/<name>`` call) writes
+under ``runs/<name>/explain/``:
+
+* ``part_based_<method>.png`` (Figure 2) and ``part_based.png`` (the first method): for two
+  constructed states, pole falling to the front (`FALLING_FRONT`) and to the rear
+  (`FALLING_REAR`), the observation, each layer's response, the action probabilities, and
+  the three weight matrices (biases omitted from the figure, as in the paper).
+* ``input_optimisation_<method>.png`` (Figure 3) and ``input_optimisation.png``: the frozen
+  actor's input optimised toward each action, from 0.5 everywhere and two N(0.5, 0.2) starts.
+* ``explain.json`` and ``explain.md``: per method and seed, the minimum actor parameter,
+  the share of exactly-zero actor parameters, the cancellation ratio on greedy-rollout
+  states, and the input the optimisation moves most for each action.
+
+Definitions (also written into explain.md):
+
+* Contributions of layer ``k`` on state ``s`` are the terms ``x_i * W_ij`` [in, out], with
+  ``x`` the observation for the first layer and the ReLU2 response of the layer below after.
+  The cancellation ratio is ``sum |min(term, 0)| / sum |term|`` pooled over states, units
+  and (for the total) layers. Biases are not terms by default (``include_biases=False``):
+  the ratio measures how much of the evidence the weights bring in is cancelled.
+* Input optimisation minimises ``mean((softmax(actor(x)) - one_hot(action))^2)`` over ``x``
+  with ``optax.chain(optax.sgd(lr), nnrl.asga())``: ASGA keeps ``x >= 0`` by reflection at 0
+  (the paper's sign-preserving update); after each step ``x`` is clipped at 1, the top of
+  the environment's observation range. The reflection never lands on 0: an input pushed
+  down settles where ``|x - lr * g| = x``, at ``lr * g / 2``. The default is a fixed
+  `INPUT_STEPS` steps at `INPUT_LR` (the paper: 5 epochs); explain.md reports the loss after
+  5 steps and after all of them, and the figure draws the loss curves.
+
+References:
+  Kirtas et al., "Using Part-based Representations for Explainable Deep Reinforcement
+  Learning", ECML PKDD 2023 (arXiv:2408.11455), Section 5, Figures 2 and 3.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import shutil
+import sys
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from nnrl import policy
+from nnrl.training import run_folder
+from nnrl.networks import ACTOR_LAYERS, Actor, relu2
+from nnrl.optim import asga
+from nnrl.analysis.plots import markdown_report, plot_input_optimisation, plot_part_based
+
+# Constructed states of Figure 2, (cart position, cart velocity, pole angle, pole angular
+# velocity) in [0, 1]: cart centred and still, the pole leaning 0.3 of the range (about
+# 0.14 rad) to one side and turning that way at 0.3 of the range (0.9 rad/s).
+FALLING_FRONT = (0.5, 0.5, 0.8, 0.8)
+FALLING_REAR = (0.5, 0.5, 0.2, 0.2)
+STATE_LABELS = ("pole falling to the front", "pole falling to the rear")
+
+# Figure 3 starts: 0.5 everywhere, then NUM_RANDOM_STARTS draws of N(0.5, 0.2) clipped to [0, 1].
+START_MEAN, START_STD, NUM_RANDOM_STARTS = 0.5, 0.2, 2
+PAPER_EPOCHS = 5  # the paper optimises the input for 5 epochs
+# Input optimisation defaults. Sharp actors (large weights) overshoot at lr 0.1 into a
+# saturated region where the softmax's gradient vanishes; lr 0.01 does not, and 2000 steps
+# leave soft actors time to converge. The loss curve in the figure shows whether they did.
+INPUT_STEPS, INPUT_LR = 2000, 0.01
+CONVERGED_DELTA = 1e-6
+# A mean input change below this (0.1% of the observation range) is not named as "moved".
+MOVED_THRESHOLD = 1e-3
+
+
+def acting_params(saved: dict) -> dict:
+  """The acting network of an agent's saved parameters: a PPO actor, or a DQN's online Q-network
+  (a dueling DQN's advantage stream, whose argmax is the Q-values').
+
+  Both are the same 4 -> 10 -> 10 -> 2 module (``nnrl.networks.Actor``); a Q-network's outputs
+  are values rather than logits, and everything here reads them through the same layers.
+  """
+  return saved["actor"] if "actor" in saved else saved["q"]
+
+
+def observation_and_action_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
+  """The cart-pole's names; imported here so that this module imports without the env."""
+  from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES
+  return OBSERVATION_NAMES, ACTION_NAMES
+
+
+def layer_responses(actor_params: dict, obs: jax.Array) -> dict[str, jax.Array]:
+  """Every layer's response of the actor (same maths as `nnrl.networks.Actor`).
+
+  Args:
+    actor_params: the actor's flax params, layers named by `ACTOR_LAYERS`.
+    obs: observations [..., 4].
+
+  Returns:
+    {"observation": [..., 4], "hidden_0": [..., 10] and "hidden_1": [..., 10] (ReLU2),
+    "output": logits [..., 2], "probabilities": softmax [..., 2]}.
+  """
+  responses = {"observation": obs}
+  x = obs
+  for name in ACTOR_LAYERS:
+    x = x @ actor_params[name]["kernel"] + actor_params[name]["bias"]
+    x = x if name == ACTOR_LAYERS[-1] else relu2(x)
+    responses[name] = x
+  responses["probabilities"] = jax.nn.softmax(x, axis=-1)
+  return responses
+
+
+@functools.partial(jax.jit, static_argnames=("include_biases",))
+def cancellation_ratio(actor_params: dict, states: jax.Array, mask: jax.Array | None = None,
+                       include_biases: bool = False) -> dict[str, jax.Array]:
+  """Share of the actor's weighted evidence that is negative, i.e. cancels other evidence.
+
+  Args:
+    actor_params: the actor's flax params.
+    states: observations [..., 4].
+    mask: optional weights [...] (1 = a state to count, 0 = padding), e.g. rollout liveness.
+    include_biases: whether each bias counts as one more term (input 1) per unit and state.
+
+  Returns:
+    {"total": [], and one [] per layer name}: ``sum |negative terms| / sum |terms|`` pooled
+    over states and units; 0 where there are no non-zero terms.
+  """
+  responses = layer_responses(actor_params, states)
+  weight = jnp.ones(states.shape[:-1]) if mask is None else jnp.asarray(mask, jnp.float32)
+  layer_inputs = ("observation",) + ACTOR_LAYERS[:-1]
+  negative, total, ratios = 0.0, 0.0, {}
+  for name, input_name in zip(ACTOR_LAYERS, layer_inputs):
+    terms = responses[input_name][..., :, None] * actor_params[name]["kernel"]  # [..., in, out]
+    terms = terms.reshape(terms.shape[:-2] + (-1,))
+    if include_biases:
+      bias = actor_params[name]["bias"]
+      bias = jnp.broadcast_to(bias, terms.shape[:-1] + bias.shape)
+      terms = jnp.concatenate([terms, bias], axis=-1)
+    layer_negative = jnp.sum(weight * jnp.sum(jnp.abs(jnp.minimum(terms, 0.0)), -1))
+    layer_total = jnp.sum(weight * jnp.sum(jnp.abs(terms), -1))
+    ratios[name] = jnp.where(layer_total > 0, layer_negative / jnp.maximum(layer_total, 1e-30), 0.0)
+    negative, total = negative + layer_negative, total + layer_total
+  ratios["total"] = jnp.where(total > 0, negative / jnp.maximum(total, 1e-30), 0.0)
+  return ratios
+
+
+def parameter_stats(actor_params: dict) -> dict[str, jax.Array]:
+  """{"min_param": [], "zero_share": []} over all actor kernels and biases."""
+  flat = jnp.concatenate([jnp.ravel(leaf) for leaf in jax.tree.leaves(actor_params)])
+  return {"min_param": jnp.min(flat), "zero_share": jnp.mean(flat == 0.0)}
+
+
+def input_loss(actor_params: dict, obs: jax.Array, target_action: jax.Array) -> jax.Array:
+  """MSE between the policy at obs [4] and the one-hot target action (int []): []."""
+  probabilities = layer_responses(actor_params, obs)["probabilities"]
+  one_hot = jax.nn.one_hot(target_action, probabilities.shape[-1])
+  return jnp.mean((probabilities - one_hot) ** 2)
+
+
+def optimise_input(actor_params: dict, start: jax.Array, target_action: jax.Array,
+                   steps: int = INPUT_STEPS, lr: float = INPUT_LR) -> tuple[jax.Array, jax.Array]:
+  """Optimises one observation toward an action with the actor frozen (jit-able).
+
+  Args:
+    actor_params: the actor's flax params (not changed).
+    start: the initial observation [4] in [0, 1].
+    target_action: int [], the action whose probability is raised.
+    steps: number of SGD steps (static).
+    lr: SGD learning rate.
+
+  Returns:
+    (the optimised observation [4] in [0, 1], the loss before each step and after the
+    last one [steps + 1]).
+  """
+  optimiser = optax.chain(optax.sgd(lr), asga())
+
+  def step(carry, _):
+    obs, state = carry
+    loss, grad = jax.value_and_grad(input_loss, argnums=1)(actor_params, obs, target_action)
+    updates, state = optimiser.update(grad, state, obs)
+    # ASGA already keeps obs >= 0; observations never exceed 1 either, so clip there.
+    obs = jnp.minimum(optax.apply_updates(obs, updates), 1.0)
+    return (obs, state), loss
+
+  (obs, _), losses = jax.lax.scan(step, (start, optimiser.init(start)), length=steps)
+  final_loss = input_loss(actor_params, obs, target_action)
+  return obs, jnp.concatenate([losses, final_loss[None]])
+
+
+@functools.partial(jax.jit, static_argnames=("num_actions", "steps"))
+def input_optimisation(actor_params: dict, starts: jax.Array, num_actions: int = 2,
+                       steps: int = INPUT_STEPS, lr: float = INPUT_LR) -> dict[str, jax.Array]:
+  """Every start optimised toward every action (vmapped; Figure 3).
+
+  Args:
+    actor_params: the actor's flax params.
+    starts: initial observations [R, 4].
+    num_actions: a static int; the number of actions A.
+    steps, lr: as in `optimise_input`.
+
+  Returns:
+    {"starts": [R, 4], "results": [R, A, 4], "losses": [R, A, steps + 1],
+    "start_probabilities" / "result_probabilities": [R, A] of the target action}.
+  """
+  actions = jnp.arange(num_actions)
+  per_action = jax.vmap(optimise_input, in_axes=(None, None, 0, None, None))
+  results, losses = jax.vmap(per_action, in_axes=(None, 0, None, None, None))(
+      actor_params, starts, actions, steps, lr)
+  start_probabilities = layer_responses(actor_params, starts)["probabilities"]  # [R, A]
+  result_probabilities = layer_responses(actor_params, results)["probabilities"]  # [R, A, A]
+  return {"starts": starts, "results": results, "losses": losses,
+          "start_probabilities": start_probabilities,
+          "result_probabilities": jnp.diagonal(result_probabilities, axis1=-2, axis2=-1)}
+
+
+def input_starts(key: jax.Array, num_inputs: int = 4) -> jax.Array:
+  """Figure 3's starts [1 + NUM_RANDOM_STARTS, num_inputs]: 0.5, then clipped N(0.5, 0.2)."""
+  draws = START_MEAN + START_STD * jax.random.normal(key, (NUM_RANDOM_STARTS, num_inputs))
+  return jnp.concatenate([jnp.full((1, num_inputs), START_MEAN), jnp.clip(draws, 0.0, 1.0)])
+
+
+def rollout_settings(config: dict) -> tuple[dict, int]:
+  """(WheeledCartPole kwargs, episode length) of a run's config.json.
+
+  The env comes from ``config["plan"]["env"]`` (what nnrl.train records), else
+  ``config["env"]``, else the trainer's top-level ``env_model`` / ``mjcf`` / ``reset_noise``;
+  keys the env does not take (such as a recorded ``control_dt``) are dropped. The episode
+  length is the recorded env's ``episode_length``, else the top-level one, else the
+  cart-pole's 195.
+  """
+  import inspect
+  from nnrl.envs.wheeled_cartpole import WheeledCartPole
+  plan = config.get("plan") if isinstance(config.get("plan"), dict) else {}
+  source = plan.get("env") if isinstance(plan.get("env"), dict) else config.get("env")
+  if not isinstance(source, dict):
+    source = {"model": config.get("env_model"), "xml_path": config.get("mjcf"),
+              "reset_noise": config.get("reset_noise")}
+  accepted = inspect.signature(WheeledCartPole.__init__).parameters
+  kwargs = {k: v for k, v in source.items() if k in accepted and k != "self" and v is not None}
+  return kwargs, int(source.get("episode_length") or config.get("episode_length") or 195)
+
+
+def greedy_rollout_states(env, actor_params: dict, key: jax.Array, episodes: int = 16,
+                          max_steps: int = 195) -> tuple[jax.Array, jax.Array]:
+  """States the greedy (argmax) actor visits in the unbatched env ``env`` (nnrl.policy.rollout).
+
+  Returns:
+    (observations [episodes, max_steps, 4], alive [episodes, max_steps]: 1 where the
+    observation is one the actor acted on before its episode terminated).
+  """
+  trajectory = policy.rollout(env, Actor(num_actions=env.action_size), actor_params, key, episodes, max_steps)
+  return trajectory.obs, trajectory.alive
+
+
+@functools.partial(jax.jit, static_argnames=("num_actions", "steps"))
+def _method_arrays(actor_params, states, mask, starts, lr, num_actions, steps):
+  """All the arrays of `analyse_method` in one compiled program, vmapped over seeds."""
+  def one_seed(params, seed_states, seed_mask):
+    return {"stats": parameter_stats(params),
+            "ratios": cancellation_ratio(params, seed_states, seed_mask),
+            "ratios_with_biases": cancellation_ratio(params, seed_states, seed_mask, True),
+            "optimised": input_optimisation(params, starts, num_actions, steps, lr)}
+  return jax.vmap(one_seed)(actor_params, states, mask)
+
+
+def _most_moved(mean_abs_change: np.ndarray, observation_names) -> str:
+  """Name of the input with the largest change [4], or "none" if nothing moved visibly."""
+  if np.max(mean_abs_change) < MOVED_THRESHOLD:
+    return "none"  # e.g. a saturated actor: zero gradient, argmax would name input 0
+  return observation_names[int(np.argmax(mean_abs_change))]
+
+
+def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, starts: jax.Array,
+                   steps: int, lr: float, observation_names, action_names) -> dict[str, Any]:
+  """Numbers of one method, every leaf of actor_params with a leading seed axis [S, ...].
+
+  Args:
+    states: [S, ..., 4] states per seed; mask: [S, ...] their weights.
+    starts: [R, 4] input-optimisation starts shared by all seeds.
+
+  Returns:
+    {"per_seed": [one dict per seed], "mean": the seed mean}, and "_optimisation" (the raw
+    arrays of `input_optimisation`, leading seed axis) for the figures.
+  """
+  arrays = jax.tree.map(np.asarray, _method_arrays(actor_params, states, mask, starts, lr,
+                                                   len(action_names), steps))
+  stats, ratios, optimised = arrays["stats"], arrays["ratios"], arrays["optimised"]
+  ratios_with_biases = arrays["ratios_with_biases"]
+  # Mean |change| per input [S, A, 4], averaged over the starts.
+  moved = np.mean(np.abs(optimised["results"] - optimised["starts"][:, :, None]), axis=1)
+  losses = optimised["losses"]
+  deltas = np.abs(np.diff(losses, axis=-1)) >= CONVERGED_DELTA  # [S, R, A, steps]
+  # Last step whose loss change is >= CONVERGED_DELTA: 0 if none, `steps` if still changing.
+  last_big = np.where(deltas.any(-1), deltas.shape[-1] - np.argmax(deltas[..., ::-1], -1), 0)
+  states_used = np.asarray(jnp.sum(mask.reshape(mask.shape[0], -1), -1))
+
+  def seed_numbers(s):
+    return {
+        "seed": s, "min_param": float(stats["min_param"][s]),
+        "zero_share": float(stats["zero_share"][s]),
+        "cancellation_ratio": float(ratios["total"][s]),
+        "cancellation_ratio_per_layer": {k: float(ratios[k][s]) for k in ACTOR_LAYERS},
+        "cancellation_ratio_with_biases": float(ratios_with_biases["total"][s]),
+        "num_states": int(states_used[s]),
+        "input_optimisation": {
+            action: {
+                "most_moved_input": _most_moved(moved[s, a], observation_names),
+                "mean_abs_change": dict(zip(observation_names, moved[s, a].round(6).tolist())),
+                "target_probability_start": float(optimised["start_probabilities"][s, :, a].mean()),
+                "target_probability_result": float(optimised["result_probabilities"][s, :, a].mean()),
+                f"loss_after_{PAPER_EPOCHS}_steps": float(losses[s, :, a, PAPER_EPOCHS].mean()),
+                "loss_final": float(losses[s, :, a, -1].mean()),
+                "converged_by_step": int(last_big[s, :, a].max()),
+            } for a, action in enumerate(action_names)},
+    }
+
+  per_seed = [seed_numbers(s) for s in range(len(states_used))]
+  mean = {key: float(np.mean([n[key] for n in per_seed])) for key in per_seed[0]
+          if isinstance(per_seed[0][key], float)}
+  mean["cancellation_ratio_per_layer"] = {
+      k: float(np.mean([n["cancellation_ratio_per_layer"][k] for n in per_seed])) for k in ACTOR_LAYERS}
+  mean["input_optimisation"] = {}
+  for a, action in enumerate(action_names):
+    seeds = [n["input_optimisation"][action] for n in per_seed]
+    mean["input_optimisation"][action] = {
+        key: float(np.mean([x[key] for x in seeds])) for key in seeds[0]
+        if isinstance(seeds[0][key], float)}
+    mean["input_optimisation"][action]["converged_by_step"] = max(x["converged_by_step"] for x in seeds)
+    mean["input_optimisation"][action]["mean_abs_change"] = dict(
+        zip(observation_names, moved[:, a].mean(0).round(6).tolist()))
+    # Most moved over starts and seeds together, not the mode of the per-seed names.
+    mean["input_optimisation"][action]["most_moved_input"] = _most_moved(
+        moved[:, a].mean(0), observation_names)
+  return {"per_seed": per_seed, "mean": mean, "_optimisation": optimised}
+
+
+def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, states=None,
+                seed: int = 0, episodes: int = 16, steps: int = INPUT_STEPS, lr: float = INPUT_LR,
+                key: int = 0) -> dict:
+  """Writes the explainability figures and numbers of a run (see the module docstring).
+
+  Args:
+    run_dir: the run folder (``config.json``, ``params/<method>/``).
+    out_dir: where to write; default ``<run_dir>/explain``.
+    methods: the methods to analyse; default all of the run's ``config["methods"]``.
+      A method without a params folder is skipped with a warning line on stderr.
+    states: observations [N, 4] on which to measure the cancellation ratio of every actor;
+      None (default) rolls out each actor greedily in the run's env instead.
+    seed: the seed whose actor the figures show.
+    episodes: greedy rollout episodes per actor (each up to the run's episode length).
+    steps, lr: input optimisation steps and learning rate.
+    key: PRNG seed of the rollouts and of the random input-optimisation starts.
+
+  Returns:
+    The content of ``explain.json`` ({} if no method had parameters; nothing is written).
+
+  Raises:
+    FileNotFoundError: ``run_dir`` is not an nnrl run folder.
+  """
+  config = run_folder.load_config(run_dir)
+  methods = list(config.get("methods", [])) if methods is None else list(methods)
+  actors, outputs_of = {}, {}
+  for method in methods:
+    try:
+      saved = run_folder.load_params(run_dir, method)
+      actors[method] = jax.tree.map(jnp.asarray, acting_params(saved))
+      # A dueling DQN's explained network is its advantage stream (nnrl.agents.dqn).
+      outputs_of[method] = "logits" if "actor" in saved else "advantages" if "value" in saved else "Q-values"
+    except FileNotFoundError as error:
+      print(f"nnrl.explain: warning: skipping {method}: {error}", file=sys.stderr)
+  if not actors:
+    print(f"nnrl.explain: warning: no trained actor in {run_dir}; nothing written", file=sys.stderr)
+    return {}
+
+  observation_names, action_names = observation_and_action_names()
+  rollout_key, start_key = jax.random.split(jax.random.key(key))
+  starts = input_starts(start_key, len(observation_names))
+  if states is None:
+    from nnrl.envs.wheeled_cartpole import WheeledCartPole
+    env_kwargs, max_steps = rollout_settings(config)
+    env = WheeledCartPole(**env_kwargs)
+    rollout = jax.jit(jax.vmap(lambda p: greedy_rollout_states(env, p, rollout_key, episodes, max_steps)))
+  out_dir = os.path.join(run_dir, "explain") if out_dir is None else out_dir
+  os.makedirs(out_dir, exist_ok=True)
+
+  results = {"settings": {
+      "states": (f"greedy rollouts of each actor, {episodes} episodes x up to {max_steps} steps"
+                 f" ({env_kwargs or 'default env'})" if states is None else f"{len(states)} given states"),
+      "biases_in_cancellation_ratio": False, "input_optimisation_steps": steps,
+      "input_optimisation_lr": lr, "input_optimisation_starts": np.asarray(starts).round(4).tolist(),
+      "paper_epochs": PAPER_EPOCHS, "figure_seed": seed,
+      "figure_states": {STATE_LABELS[0]: FALLING_FRONT, STATE_LABELS[1]: FALLING_REAR}},
+      "methods": {}}
+  for index, (method, actor_params) in enumerate(actors.items()):
+    num_seeds = jax.tree.leaves(actor_params)[0].shape[0]
+    if states is None:
+      method_states, mask = rollout(actor_params)
+    else:
+      method_states = jnp.broadcast_to(jnp.asarray(states, jnp.float32), (num_seeds,) + np.shape(states))
+      mask = jnp.ones(method_states.shape[:-1])
+    numbers = analyse_method(actor_params, method_states, mask, starts, steps, lr,
+                             observation_names, action_names)
+    optimised = numbers.pop("_optimisation")
+    if states is None:
+      lengths = np.asarray(jnp.sum(mask, -1))  # [S, episodes]: the greedy episode returns
+      for s, per_seed in enumerate(numbers["per_seed"]):
+        per_seed["greedy_return"] = float(lengths[s].mean())
+      numbers["mean"]["greedy_return"] = float(lengths.mean())
+    results["methods"][method] = numbers
+
+    shown = min(seed, num_seeds - 1)
+    seed_params = jax.tree.map(lambda leaf: leaf[shown], actor_params)
+    figure_states = jnp.asarray([FALLING_FRONT, FALLING_REAR])
+    responses = jax.tree.map(np.asarray, layer_responses(seed_params, figure_states))
+    names = {"observation_names": observation_names, "action_names": action_names}
+    title = f"{method}, seed {shown}"
+    paths = [os.path.join(out_dir, f"part_based_{method}.png"),
+             os.path.join(out_dir, f"input_optimisation_{method}.png")]
+    plot_part_based(jax.tree.map(np.asarray, seed_params), responses, STATE_LABELS, paths[0],
+                    outputs=outputs_of[method],
+                    title=title, **names)
+    plot_input_optimisation(jax.tree.map(lambda x: x[shown], optimised), paths[1],
+                            title=title, paper_epochs=PAPER_EPOCHS, **names)
+    if index == 0:
+      for path in paths:
+        shutil.copyfile(path, path.replace(f"_{method}.png", ".png"))
+
+  run_folder.write_json_atomic(os.path.join(out_dir, "explain.json"), results)
+  run_folder.write_atomic(os.path.join(out_dir, "explain.md"), markdown_report(results, action_names))
+  return results
