@@ -12,10 +12,11 @@ agent              what it is                                                   
 =================  ==========================================================  ===============
 """
 
-from nnrl.agents.base import EPISODE_FIELDS, Agent, HParams, RunStatus
+from nnrl.agents.base import Agent, HParams, RunStatus
 from nnrl.agents.dqn import DQN, DQNConfig, make_dqn
 from nnrl.agents.episodic_ppo import EpisodicPPO, EpisodicPPOConfig, make_episodic_ppo
 from nnrl.agents.vectorised_ppo import VectorisedPPO, VectorisedPPOConfig, make_vectorised_ppo
+from nnrl.episode_log import FIELDS as EPISODE_FIELDS
 
 AGENTS = {
     "episodic-ppo": (EpisodicPPOConfig, make_episodic_ppo),

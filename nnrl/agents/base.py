@@ -25,9 +25,6 @@ from typing import Any, NamedTuple, Protocol
 import jax
 import jax.numpy as jnp
 
-# Columns of an episode log row.
-EPISODE_FIELDS = ("return", "length", "chosen_prob", "update")
-
 
 class HParams(NamedTuple):
   """Traced hyperparameters: a sweep vmaps over them without recompiling.
@@ -55,7 +52,7 @@ class RunStatus(Protocol):
     nonfinite_update: the update whose loss or parameters went non-finite (the run then
       stops changing and logs nothing more), or -1 (int32 []).
     episode_log: the first ``config.episodes`` training episodes in the order they ended,
-      [episodes, len(EPISODE_FIELDS)] float32; rows not yet reached are 0.
+      [episodes, len(nnrl.episode_log.FIELDS)] float32; rows not yet reached are 0.
   """
 
   update: jax.Array
@@ -87,24 +84,6 @@ class Agent(Protocol):
 
   def saved_params(self, state: RunStatus) -> dict[str, Any]:
     ...
-
-
-def log_episodes(episode_log: jax.Array, episodes: jax.Array, ended: jax.Array, rows: jax.Array
-                 ) -> tuple[jax.Array, jax.Array]:
-  """Appends the rows of the episodes that ended, in order, to the log.
-
-  Args:
-    episode_log: [E, F] the log so far; episodes: int32 [] its filled rows.
-    ended: bool [N], which of the N candidate rows are finished episodes.
-    rows: [N, F] the candidate rows, in the order the episodes ended.
-
-  Returns:
-    (the log with the new rows written after the filled ones, those past its end dropped;
-    the new episode count).
-  """
-  index = jnp.where(ended, episodes + jnp.cumsum(ended) - 1, episode_log.shape[0])
-  return (episode_log.at[index].set(rows, mode="drop"),
-          episodes + jnp.sum(ended).astype(jnp.int32))
 
 
 def all_finite(*trees) -> jax.Array:

@@ -64,8 +64,9 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
+from nnrl.agents.base import HParams, all_finite, keep_where
 from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
+from nnrl.episode_log import empty_log, log_episodes, log_rows
 from nnrl.methods import Method, init_actor
 from nnrl.networks import Actor, Critic
 
@@ -433,7 +434,7 @@ class DQN:
         env_steps=jnp.int32(0),
         nonfinite_update=jnp.int32(-1),
         hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
-        episode_log=jnp.zeros((self.config.episodes, len(EPISODE_FIELDS)), jnp.float32),
+        episode_log=empty_log(self.config.episodes),
     )
 
   def acting_params(self, state: DQNState):
@@ -467,8 +468,8 @@ class DQN:
         running)
     greedy_steps = state.episode_greedy + (action == greedy)
     length = next_state.info["episode_length"]
-    rows = jnp.stack([next_state.info["episode_return"], length, greedy_steps / jnp.maximum(length, 1.0),
-                      jnp.full(ended.shape, state.update, jnp.float32)], axis=-1)
+    rows = log_rows(next_state.info["episode_return"], length, greedy_steps / jnp.maximum(length, 1.0),
+                             jnp.full(ended.shape, state.update, jnp.float32))
     episode_log, episodes = log_episodes(state.episode_log, state.episodes, (ended > 0) & running, rows)
     moved = state.replace(
         env_state=next_state, episode_greedy=jnp.where(ended > 0, 0.0, greedy_steps),

@@ -37,10 +37,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
+from nnrl.agents.base import HParams, all_finite, keep_where
 from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
+from nnrl.episode_log import empty_log, log_episodes, log_rows
 from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
 
@@ -202,7 +203,7 @@ class EpisodicPPO:
         env_steps=jnp.int32(0),
         nonfinite_update=jnp.int32(-1),
         hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
-        episode_log=jnp.zeros((self.config.episodes, len(EPISODE_FIELDS)), jnp.float32),
+        episode_log=empty_log(self.config.episodes),
     )
 
   def acting_params(self, state: EpisodicState):
@@ -330,9 +331,9 @@ class EpisodicPPO:
 
     valid = jnp.arange(cfg.episode_length) < episode.length
     length = episode.length.astype(jnp.float32)
-    row = jnp.stack([jnp.sum(episode.reward), length,
-                     jnp.sum(jnp.where(valid, jnp.exp(episode.log_prob), 0.0)) / jnp.maximum(length, 1.0),
-                     state.update.astype(jnp.float32)])
+    row = log_rows(jnp.sum(episode.reward), length,
+                            jnp.sum(jnp.where(valid, jnp.exp(episode.log_prob), 0.0)) / jnp.maximum(length, 1.0),
+                            state.update.astype(jnp.float32))
     episode_log, episodes = log_episodes(state.episode_log, state.episodes, live[None], row[None])
     state = state.replace(
         actor_params=actor_params, critic_params=critic_params, actor_opt_state=actor_opt,

@@ -34,10 +34,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
+from nnrl.agents.base import HParams, all_finite, keep_where
 from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
 from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
+from nnrl.episode_log import empty_log, log_episodes, log_rows
 from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
 
@@ -235,7 +236,7 @@ class VectorisedPPO:
         env_steps=jnp.int32(0),
         nonfinite_update=jnp.int32(-1),
         hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
-        episode_log=jnp.zeros((self.config.episodes, len(EPISODE_FIELDS)), jnp.float32),
+        episode_log=empty_log(self.config.episodes),
     )
 
   def acting_params(self, state: TrainState):
@@ -269,8 +270,8 @@ class VectorisedPPO:
     # In (step, env) order: the order episodes ended. A run that went non-finite
     # logs nothing more: its frozen policy's episodes are not training.
     ended = (log.ended.reshape(-1) > 0) & state.active
-    rows = jnp.stack([log.episode_return.reshape(-1), log.episode_length.reshape(-1),
-                      log.chosen_prob.reshape(-1), jnp.full(ended.shape, state.update, jnp.float32)], axis=-1)
+    rows = log_rows(log.episode_return.reshape(-1), log.episode_length.reshape(-1),
+                             log.chosen_prob.reshape(-1), jnp.full(ended.shape, state.update, jnp.float32))
     episode_log, episodes = log_episodes(state.episode_log, state.episodes, ended, rows)
     state = state.replace(
         env_state=env_state, episode_prob_sum=prob_sum, key=key, episodes=episodes,

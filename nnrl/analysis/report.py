@@ -17,7 +17,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from nnrl.analysis import stats
-from nnrl.agents.base import EPISODE_FIELDS
+from nnrl.episode_log import CHOSEN, FIELDS, RETURN
 from nnrl.training.run_folder import save_figure, write_atomic
 
 MOVING_AVERAGE = 100  # the paper's smoothing window
@@ -215,7 +215,7 @@ def write_episode_csv(path: str, episode_logs: Sequence[np.ndarray],
   """
   out = io.StringIO()
   writer = csv.writer(out)
-  writer.writerow(["run", "seed", "actor_lr", "episode", *EPISODE_FIELDS])
+  writer.writerow(["run", "seed", "actor_lr", "episode", *FIELDS])
   for run, (log, (lr, seed)) in enumerate(zip(episode_logs, labels, strict=True)):
     for episode, (ret, length, prob, update) in enumerate(log):
       writer.writerow([run, seed, f"{lr:g}", episode, f"{ret:g}", int(length), f"{prob:.6f}", int(update)])
@@ -238,7 +238,7 @@ def plot_training(path: str, logs: Mapping[str, np.ndarray],
   for method, log in logs.items():
     if log.shape[1] == 0:
       continue
-    for ax, field, label in ((axes[0], 0, "return"), (axes[1], 2, chosen_label)):
+    for ax, field, label in ((axes[0], RETURN, "return"), (axes[1], CHOSEN, chosen_label)):
       curves = np.stack([moving_average(seed_log[:, field]) for seed_log in log])
       episodes = np.arange(1, curves.shape[1] + 1)
       line, = ax.plot(episodes, curves.mean(0), label=method, lw=1.5)

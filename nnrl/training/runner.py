@@ -39,6 +39,7 @@ from nnrl.agents import HParams, make_agent
 from nnrl.training.checkpoint import CheckpointError, Checkpointer
 from nnrl.training.config import Plan, UsageError, check_output_folder, config_to_json
 from nnrl.envs import WheeledCartPole
+from nnrl.episode_log import CHOSEN, RETURN
 from nnrl.methods import METHODS
 
 EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: the shell's 128 + signal
@@ -291,7 +292,7 @@ class Runner:
         "agent": plan.agent,
         "runs": [{"actor_lr": lr, "seed": seed} for lr, seed in plan.run_labels()],
         # A run that went non-finite has no score: its last episodes are not training.
-        "training": [score(i, report.training_score(log[:c, 0]) if c else None)
+        "training": [score(i, report.training_score(log[:c, RETURN]) if c else None)
                      for i, (log, c) in enumerate(zip(outcome.logs, outcome.counts))],
         "evaluation": [score(i, float(r.mean())) for i, r in enumerate(eval_returns)],
         "evaluation_returns": eval_returns.tolist(),
@@ -432,7 +433,7 @@ class _HostView(NamedTuple):
 
   def recent_return(self, target: int) -> float:
     counts = np.minimum(self.episodes, target)
-    recent = [self.episode_log[i, max(0, n - RECENT):n, 0].mean() for i, n in enumerate(counts) if n]
+    recent = [self.episode_log[i, max(0, n - RECENT):n, RETURN].mean() for i, n in enumerate(counts) if n]
     return float(np.mean(recent)) if recent else float("nan")
 
 
@@ -466,8 +467,8 @@ class _ScalarLog:
     for i, folder in enumerate(self.folders):
       log = view.episode_log[i]
       for episode in range(self.logged_episodes[i], episodes[i]):
-        self.points[i].append(("episode/return", episode, log[episode, 0]))
-        self.points[i].append(("episode/chosen_action_probability", episode, log[episode, 2]))
+        self.points[i].append(("episode/return", episode, log[episode, RETURN]))
+        self.points[i].append(("episode/chosen_action_probability", episode, log[episode, CHOSEN]))
       scalar_log.write_points(folder, int(self.first_update[i]), self.points[i])
     self.first_update, self.logged_episodes = view.update.copy(), episodes
     self.points = [[] for _ in self.folders]
