@@ -15,6 +15,7 @@ import sys
 import numpy as np
 
 from nnrl.analysis.explain import INPUT_LR, INPUT_STEPS, explain_run
+from nnrl.analysis.trained_run import EXIT_INTERRUPTED, EXIT_IO, Refused, TrainedRun
 from nnrl.training import run_folder
 
 
@@ -47,57 +48,41 @@ def main(argv=None) -> int:
   parser.add_argument("--steps", type=_positive(int), default=INPUT_STEPS, help="input optimisation SGD steps")
   parser.add_argument("--lr", type=_positive(float), default=INPUT_LR, help="input optimisation learning rate")
   args = parser.parse_args(argv)
-
-  def refuse(message: str, code: int = 2) -> int:
-    print(f"nnrl.explain: error: {message}", file=sys.stderr)
-    return code
-
   try:
-    config = run_folder.load_config(args.run_dir)
-  except (OSError, ValueError) as error:
-    return refuse(str(error))
-  try:
-    run_folder.RunLock(args.run_dir).check_free()  # a run still training there: refuse at once
-  except run_folder.FolderInUse as error:
-    return refuse(str(error), 75)
-  if "methods" not in config:
-    return refuse(f"{args.run_dir!r} is not an nnrl run: config.json has no 'methods'")
-  unknown = sorted(set(args.methods or []) - set(config["methods"]))
-  if unknown:
-    return refuse(f"{args.run_dir!r} has no method {', '.join(unknown)} (it has {', '.join(config['methods'])})")
-  seeds = int(config.get("seeds", 1)) * len(config.get("sweep_actor_lrs", [None]) if config.get("sweep") else [None])
-  if not 0 <= args.seed < seeds:
-    return refuse(f"--seed {args.seed}: the run has seeds 0..{seeds - 1}")
-  methods = args.methods or config["methods"]
-  if not any(os.path.isfile(run_folder.params_path(args.run_dir, m)) for m in methods):
-    return refuse(f"{args.run_dir!r} has no trained parameters (params/<method>.msgpack)")
+    out = _explain(args)
+  except Refused as error:
+    print(f"nnrl.explain: error: {error}", file=sys.stderr)
+    return error.code
+  print(f"nnrl.explain: wrote {out}")
+  return 0
+
+
+def _explain(args) -> str:
+  """Checks the request, then writes the explanations under the run's lock; returns what it wrote."""
+  run = TrainedRun.open(args.run_dir)
+  run.check_free()  # a run still training there: refuse at once
+  methods = run.check_methods(args.methods)
+  if not 0 <= args.seed < run.num_runs:
+    raise Refused(f"--seed {args.seed}: the run has seeds 0..{run.num_runs - 1}")
+  if not any(run.has_params(m) for m in methods):
+    raise Refused(f"{args.run_dir!r} has no trained parameters (params/<method>.msgpack)")
   out = args.out or os.path.join(args.run_dir, "explain")
   if os.path.lexists(out) and not os.path.isdir(out):
-    return refuse(f"--out {out!r} exists and is not a folder")
-  lock = run_folder.RunLock(args.run_dir)
-  try:
-    lock.acquire("nnrl.explain")
-  except run_folder.FolderInUse as error:
-    return refuse(str(error), 75)
-  except OSError as error:
-    return refuse(f"{args.run_dir!r}: cannot write there ({error.strerror})", 74)
-  try:
-    created = run_folder.make_folders(out)
-  except OSError as error:
-    lock.release()
-    return refuse(f"--out {out!r} cannot be created: {error.strerror}")
-  try:
-    results = explain_run(args.run_dir, args.out, methods, seed=args.seed, episodes=args.episodes,
-                          steps=args.steps, lr=args.lr)
-  except KeyboardInterrupt:
-    run_folder.remove_folders(created)
-    return refuse("interrupted; run it again to write the explanations", 130)
-  except OSError as error:
-    return refuse(f"cannot write {error.filename or out}: {error.strerror or error}", 74)
-  finally:
-    lock.release()
-  print(f"nnrl.explain: wrote {len(results['methods'])} method(s) to {out}")
-  return 0
+    raise Refused(f"--out {out!r} exists and is not a folder")
+  with run.locked("nnrl.explain"):
+    try:
+      created = run_folder.make_folders(out)
+    except OSError as error:
+      raise Refused(f"--out {out!r} cannot be created: {error.strerror}") from None
+    try:
+      results = explain_run(args.run_dir, args.out, methods, seed=args.seed, episodes=args.episodes,
+                            steps=args.steps, lr=args.lr)
+    except KeyboardInterrupt:
+      run_folder.remove_folders(created)
+      raise Refused("interrupted; run it again to write the explanations", EXIT_INTERRUPTED) from None
+    except OSError as error:
+      raise Refused(f"cannot write {error.filename or out}: {error.strerror or error}", EXIT_IO) from None
+  return f"{len(results['methods'])} method(s) to {out}"
 
 
 if __name__ == "__main__":

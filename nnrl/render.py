@@ -13,7 +13,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from nnrl.training import run_folder
+from nnrl.analysis.trained_run import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE, Refused, check_free
 from nnrl.video.render import DEFAULT_HEIGHT, DEFAULT_WIDTH, plan_videos, write_videos
 from nnrl.video.scene import one_line
 
@@ -51,41 +51,34 @@ def main(argv: Sequence[str] | None = None) -> int:
   parser.add_argument("--width", type=_whole, default=DEFAULT_WIDTH,
                       help=f"frame width in pixels (default {DEFAULT_WIDTH}); the scene takes the left 3/7")
   args = parser.parse_args(argv)
-
-  def refuse(message: str, code: int = 2) -> int:
-    print(f"nnrl.render: error: {message}", file=sys.stderr)
-    return code
-
-  if os.path.isdir(args.run_dir):
-    try:
-      run_folder.RunLock(args.run_dir).check_free()  # a run still training there: refuse at once
-    except run_folder.FolderInUse as error:
-      return refuse(str(error), 75)
   try:
-    config, videos = plan_videos(args.run_dir, args.methods, args.seed, args.fmt, args.height, args.width,
-                                 args.episodes, args.max_steps)
-  except ValueError as error:
-    return refuse(str(error))
-  lock = run_folder.RunLock(args.run_dir)
-  try:
-    lock.acquire("nnrl.render")
-  except run_folder.FolderInUse as error:
-    return refuse(str(error), 75)
-  except OSError as error:
-    return refuse(f"{args.run_dir!r}: cannot write there ({error.strerror})", 74)
-  try:
-    written = write_videos(args.run_dir, config, videos, fmt=args.fmt, height=args.height, width=args.width,
-                            episodes=args.episodes, max_steps=args.max_steps, env=None, key=0)
-  except KeyboardInterrupt:
-    return refuse("interrupted; the videos written before are complete, the run is otherwise unchanged", 130)
-  except OSError as error:
-    return refuse(f"cannot write {error.filename or args.run_dir}: {one_line(error.strerror or error)}", 74)
-  except Exception as error:  # a rendering failure: the run is intact; say what failed, in one line
-    return refuse(f"rendering failed ({type(error).__name__}: {one_line(error)}); the run is unchanged", 1)
-  finally:
-    lock.release()
+    written = _render(args)
+  except ValueError as error:  # Refused among them, with its own exit code
+    print(f"nnrl.render: error: {error}", file=sys.stderr)
+    return getattr(error, "code", EXIT_USAGE)
   print(f"nnrl.render: wrote {len(written)} video(s) to {os.path.join(args.run_dir, 'videos')}", file=sys.stderr)
   return 0
+
+
+def _render(args) -> list[str]:
+  """Checks the request, then writes the videos under the run's lock; returns their paths."""
+  if os.path.isdir(args.run_dir):
+    check_free(args.run_dir)  # a run still training there: refuse at once
+  run, videos = plan_videos(args.run_dir, args.methods, args.seed, args.fmt, args.height, args.width,
+                            args.episodes, args.max_steps)
+  with run.locked("nnrl.render"):
+    try:
+      return write_videos(run, videos, fmt=args.fmt, height=args.height, width=args.width,
+                          episodes=args.episodes, max_steps=args.max_steps, env=None, key=0)
+    except KeyboardInterrupt:
+      raise Refused("interrupted; the videos written before are complete, the run is otherwise unchanged",
+                    EXIT_INTERRUPTED) from None
+    except OSError as error:
+      raise Refused(f"cannot write {error.filename or args.run_dir}: {one_line(error.strerror or error)}",
+                    EXIT_IO) from None
+    except Exception as error:  # a rendering failure: the run is intact; say what failed, in one line
+      raise Refused(f"rendering failed ({type(error).__name__}: {one_line(error)}); the run is unchanged",
+                    EXIT_FAILED) from None
 
 
 if __name__ == "__main__":

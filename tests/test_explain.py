@@ -13,6 +13,7 @@ import nnrl
 from nnrl import explain as explain_cli
 from nnrl.analysis import explain
 from nnrl.training import run_folder
+from nnrl.analysis.trained_run import TrainedRun
 from nnrl.networks import Actor
 
 OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angular velocity")
@@ -199,15 +200,19 @@ def test_explain_run_rolls_out_the_env(fake_run, tmp_path):
   assert all(0 < s["greedy_return"] <= 30 for s in per_seed)
 
 
-def test_rollout_settings_read_every_config_layout():
-  assert explain.rollout_settings({"env": {}}) == ({}, 195)
-  assert explain.rollout_settings({"env": {"reset_noise": 0.1, "control_dt": 0.032},
+def _env_settings(config):
+  return TrainedRun("run", config).env_settings()
+
+
+def test_env_settings_read_every_config_layout():
+  assert _env_settings({"env": {}}) == ({}, 195)
+  assert _env_settings({"env": {"reset_noise": 0.1, "control_dt": 0.032},
                                    "episode_length": 50}) == ({"reset_noise": 0.1}, 50)
   top_level = {"env_model": "contact", "mjcf": None, "reset_noise": 0.02, "episode_length": 100}
-  assert explain.rollout_settings(top_level) == ({"model": "contact", "reset_noise": 0.02}, 100)
+  assert _env_settings(top_level) == ({"model": "contact", "reset_noise": 0.02}, 100)
   trainer_config = {"env_model": "rolling", "plan": {"env": {"model": "contact", "xml_path": None,
                                                              "reset_noise": 0.03, "episode_length": 60}}}
-  assert explain.rollout_settings(trainer_config) == ({"model": "contact", "reset_noise": 0.03}, 60)
+  assert _env_settings(trainer_config) == ({"model": "contact", "reset_noise": 0.03}, 60)
 
 
 def test_cli_rejects_bad_input_and_writes_nothing(tmp_path, capsys):

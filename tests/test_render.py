@@ -16,6 +16,7 @@ from nnrl import render as render_cli
 from nnrl.training import run_folder
 from nnrl.video import panel, render, scene
 from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES, WheeledCartPole
+from nnrl.analysis.trained_run import TrainedRun
 from nnrl.networks import Actor
 
 SIZE = dict(height=120, width=280)  # the smallest frame: fast to render and to encode
@@ -139,7 +140,7 @@ def test_parts_add_up_to_the_outputs_and_are_gradient_times_input():
     assert (values["parts"].min() >= 0) == non_negative
 
 
-@pytest.mark.parametrize("outputs", ["probabilities", "q_values", "advantages"])
+@pytest.mark.parametrize("outputs", ["logits", "q_values", "advantages"])
 def test_panel_has_the_size_and_shows_the_decision(outputs):
   params = _actor(nnrl.exponential(3.0))
   values = panel.decision_values(params, np.asarray([[0.5, 0.5, 0.8, 0.8], [0.5, 0.5, 0.2, 0.2]]))
@@ -149,17 +150,17 @@ def test_panel_has_the_size_and_shows_the_decision(outputs):
   assert first.shape == (150, 210, 3) and first.dtype == np.uint8
   assert np.any(first != second)
   with pytest.raises(ValueError, match="outputs"):
-    panel.ExplanationPanel(150, 210, OBSERVATION_NAMES, ACTION_NAMES, [10, 10], outputs="logits")
+    panel.ExplanationPanel(150, 210, OBSERVATION_NAMES, ACTION_NAMES, [10, 10], outputs="probabilities")
 
 
 def test_best_seed_skips_failed_runs(tmp_path):
   run_dir = str(tmp_path)
-  assert render.best_seed(run_dir, "asga", 3) == 0  # no results: the first
+  assert TrainedRun(run_dir, {"methods": ["asga"]}).best_seed("asga", 3) == 0  # no results: the first
   os.makedirs(tmp_path / "results")
   (tmp_path / "results" / "asga.json").write_text(json.dumps({"evaluation": [None, 80.0, 120.0, 195.0]}))
-  assert render.best_seed(run_dir, "asga", 3) == 2  # 195 belongs to a run the params do not have
+  assert TrainedRun(run_dir, {"methods": ["asga"]}).best_seed("asga", 3) == 2  # 195 belongs to a run the params do not have
   (tmp_path / "results" / "asga.json").write_text(json.dumps({"evaluation": [None, None]}))
-  assert render.best_seed(run_dir, "asga", 2) == 0
+  assert TrainedRun(run_dir, {"methods": ["asga"]}).best_seed("asga", 2) == 0
 
 
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # reading the mp4 back starts ffmpeg

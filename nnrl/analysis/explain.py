@@ -47,6 +47,7 @@ import numpy as np
 import optax
 
 from nnrl import policy
+from nnrl.analysis.trained_run import TrainedRun
 from nnrl.training import run_folder
 from nnrl.networks import ACTOR_LAYERS, Actor, relu2
 from nnrl.optim import asga
@@ -69,16 +70,6 @@ INPUT_STEPS, INPUT_LR = 2000, 0.01
 CONVERGED_DELTA = 1e-6
 # A mean input change below this (0.1% of the observation range) is not named as "moved".
 MOVED_THRESHOLD = 1e-3
-
-
-def acting_params(saved: dict) -> dict:
-  """The acting network of an agent's saved parameters: a PPO actor, or a DQN's online Q-network
-  (a dueling DQN's advantage stream, whose argmax is the Q-values').
-
-  Both are the same 4 -> 10 -> 10 -> 2 module (``nnrl.networks.Actor``); a Q-network's outputs
-  are values rather than logits, and everything here reads them through the same layers.
-  """
-  return saved["actor"] if "actor" in saved else saved["q"]
 
 
 def observation_and_action_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -217,27 +208,6 @@ def input_starts(key: jax.Array, num_inputs: int = 4) -> jax.Array:
   return jnp.concatenate([jnp.full((1, num_inputs), START_MEAN), jnp.clip(draws, 0.0, 1.0)])
 
 
-def rollout_settings(config: dict) -> tuple[dict, int]:
-  """(WheeledCartPole kwargs, episode length) of a run's config.json.
-
-  The env comes from ``config["plan"]["env"]`` (what nnrl.train records), else
-  ``config["env"]``, else the trainer's top-level ``env_model`` / ``mjcf`` / ``reset_noise``;
-  keys the env does not take (such as a recorded ``control_dt``) are dropped. The episode
-  length is the recorded env's ``episode_length``, else the top-level one, else the
-  cart-pole's 195.
-  """
-  import inspect
-  from nnrl.envs.wheeled_cartpole import WheeledCartPole
-  plan = config.get("plan") if isinstance(config.get("plan"), dict) else {}
-  source = plan.get("env") if isinstance(plan.get("env"), dict) else config.get("env")
-  if not isinstance(source, dict):
-    source = {"model": config.get("env_model"), "xml_path": config.get("mjcf"),
-              "reset_noise": config.get("reset_noise")}
-  accepted = inspect.signature(WheeledCartPole.__init__).parameters
-  kwargs = {k: v for k, v in source.items() if k in accepted and k != "self" and v is not None}
-  return kwargs, int(source.get("episode_length") or config.get("episode_length") or 195)
-
-
 def greedy_rollout_states(env, actor_params: dict, key: jax.Array, episodes: int = 16,
                           max_steps: int = 195) -> tuple[jax.Array, jax.Array]:
   """States the greedy (argmax) actor visits in the unbatched env ``env`` (nnrl.policy.rollout).
@@ -353,17 +323,16 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     The content of ``explain.json`` ({} if no method had parameters; nothing is written).
 
   Raises:
-    FileNotFoundError: ``run_dir`` is not an nnrl run folder.
+    nnrl.analysis.trained_run.Refused: ``run_dir`` is not an nnrl run folder.
   """
-  config = run_folder.load_config(run_dir)
-  methods = list(config.get("methods", [])) if methods is None else list(methods)
+  run = TrainedRun.open(run_dir)
+  methods = list(run.methods) if methods is None else list(methods)
   actors, outputs_of = {}, {}
   for method in methods:
     try:
-      saved = run_folder.load_params(run_dir, method)
-      actors[method] = jax.tree.map(jnp.asarray, acting_params(saved))
       # A dueling DQN's explained network is its advantage stream (nnrl.agents.dqn).
-      outputs_of[method] = "logits" if "actor" in saved else "advantages" if "value" in saved else "Q-values"
+      acting, outputs_of[method] = run.acting_params(method)
+      actors[method] = jax.tree.map(jnp.asarray, acting)
     except FileNotFoundError as error:
       print(f"nnrl.explain: warning: skipping {method}: {error}", file=sys.stderr)
   if not actors:
@@ -374,9 +343,8 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
   rollout_key, start_key = jax.random.split(jax.random.key(key))
   starts = input_starts(start_key, len(observation_names))
   if states is None:
-    from nnrl.envs.wheeled_cartpole import WheeledCartPole
-    env_kwargs, max_steps = rollout_settings(config)
-    env = WheeledCartPole(**env_kwargs)
+    env_kwargs, max_steps = run.env_settings()
+    env = run.make_env()
     rollout = jax.jit(jax.vmap(lambda p: greedy_rollout_states(env, p, rollout_key, episodes, max_steps)))
   out_dir = os.path.join(run_dir, "explain") if out_dir is None else out_dir
   os.makedirs(out_dir, exist_ok=True)

@@ -79,14 +79,17 @@ def plot_part_based(actor_params: dict, responses: dict, state_labels: Sequence[
     path: PNG file to write.
     observation_names, action_names: axis labels.
     title: figure title.
-    outputs: what the last layer computes: "logits" (an actor) or "Q-values" (a DQN).
+    outputs: what the last layer computes, a kind of ``nnrl.analysis.trained_run.OUTPUT_KINDS``:
+      "logits" (an actor), "q_values" (a DQN) or "advantages" (a dueling DQN's stream).
   """
+  from nnrl.analysis.trained_run import OUTPUT_KINDS
+  shown = OUTPUT_KINDS[outputs]
   columns = [  # (response key, panel title, tick labels, colour scale or None = shared range)
       ("observation", "observation (normalised)", _wrap(observation_names), (0.0, 1.0)),
       (ACTOR_LAYERS[0], f"{ACTOR_LAYERS[0]} response (ReLU2)", None, _shared_scale(responses, 0)),
       (ACTOR_LAYERS[1], f"{ACTOR_LAYERS[1]} response (ReLU2)", None, _shared_scale(responses, 1)),
-      (ACTOR_LAYERS[2], f"output ({outputs})", list(action_names), None),
-      ("probabilities", "action probabilities" if outputs == "logits" else f"softmax of the {outputs}",
+      (ACTOR_LAYERS[2], f"output ({shown})", list(action_names), None),
+      ("probabilities", "action probabilities" if outputs == "logits" else f"softmax of the {shown}",
        list(action_names), (0.0, 1.0)),
   ]
   widths = [responses[key].shape[-1] for key, *_ in columns]

@@ -16,8 +16,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-# What the acting network's outputs are, by the panel's ``outputs`` kind.
-OUTPUT_NAMES = {"probabilities": "logit", "q_values": "Q-value", "advantages": "advantage"}
+# One output of the acting network, by its kind (nnrl.analysis.trained_run.OUTPUT_KINDS).
+OUTPUT_NAMES = {"logits": "logit", "q_values": "Q-value", "advantages": "advantage"}
 # tab:blue and tab:orange, as nnrl.analysis.plots; then the rest of tab10 for more actions.
 ACTION_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189))
 
@@ -83,7 +83,8 @@ class ExplanationPanel:
     height, width: the panel's size in pixels; the layout is designed at 360 x 480 and scaled.
     observation_names, action_names: the labels.
     hidden_sizes: the width of each hidden layer.
-    outputs: "probabilities" (an actor: the softmax of its logits, bars 0..1) or
+    outputs: the kind of the outputs (``nnrl.analysis.trained_run.OUTPUT_KINDS``): "logits"
+      (an actor: bars show the softmax of its logits, the probabilities, 0..1), or
       "q_values" (a DQN: the outputs are Q-values, bars over the video's range of them), or
       "advantages" (a dueling DQN's non-negative stream A(s, a): Q = V + A - mean A, so its
       order is the Q-values' order; drawn as Q-values are).
@@ -94,7 +95,7 @@ class ExplanationPanel:
 
   def __init__(self, height: int, width: int, observation_names: Sequence[str],
                action_names: Sequence[str], hidden_sizes: Sequence[int],
-               outputs: str = "probabilities", title: str = ""):
+               outputs: str = "logits", title: str = ""):
     from PIL import Image, ImageDraw
     if outputs not in OUTPUT_NAMES:
       raise ValueError(f"outputs must be one of {', '.join(map(repr, OUTPUT_NAMES))}, got {outputs!r}")
@@ -123,7 +124,7 @@ class ExplanationPanel:
     self._part_y = y
     self._part_rows = [y + 16 + 15 * i for i in range(len(self.observation_names) + 1)]
     y = self._part_rows[-1] + 22
-    self._sections.append((y, "action probabilities (softmax of the logits)" if outputs == "probabilities"
+    self._sections.append((y, "action probabilities (softmax of the logits)" if outputs == "logits"
                            else "advantages (only their difference counts; bars: the video's range)"
                            if outputs == "advantages" else "Q-values (the greedy action has the largest)"))
     self._output_rows = [y + 16 + 18 * a for a in range(len(self.action_names))]
@@ -162,7 +163,7 @@ class ExplanationPanel:
     """Sets the scales from a whole video's `decision_values` (every leaf [T, ...])."""
     parts = np.concatenate([values["parts"].reshape(len(values["parts"]), -1), values["rest"]], axis=1)
     outputs = values["output"]
-    if self.outputs == "probabilities":
+    if self.outputs == "logits":
       low, high = 0.0, 1.0
     elif self.outputs == "advantages":  # their level is free: bars over the video's range show the difference
       low, high = float(outputs.min()), float(outputs.max())
@@ -230,7 +231,7 @@ class ExplanationPanel:
     draw.line(self._box(axis, self._part_rows[0], axis, self._part_rows[-1] + 11), fill=(60, 60, 60))
 
     output = step_values["output"]
-    shown = step_values["probabilities"] if self.outputs == "probabilities" else output
+    shown = step_values["probabilities"] if self.outputs == "logits" else output
     low, high = self._output_range
     for a, (row_y, name) in enumerate(zip(self._output_rows, self.action_names)):
       fraction = float(np.clip((shown[a] - low) / (high - low), 0, 1))
@@ -238,11 +239,11 @@ class ExplanationPanel:
                      fill=ACTION_COLOURS[a % len(ACTION_COLOURS)])
       chosen = a == action
       label = ("> " if chosen else "   ") + name
-      label += f" (logit {output[a]:.2f})" if self.outputs == "probabilities" else ""
+      label += f" (logit {output[a]:.2f})" if self.outputs == "logits" else ""
       draw.text(self._xy(self._label_x, row_y), label, font=self._bold[10] if chosen else self._fonts[10],
                 fill=(0, 0, 0))
-      symbol = {"probabilities": "", "q_values": "Q ", "advantages": "A "}[self.outputs]
-      number = f"{symbol}{shown[a]:.2f}" if self.outputs == "probabilities" else f"{symbol}{shown[a]:.3f}"
+      symbol = {"logits": "", "q_values": "Q ", "advantages": "A "}[self.outputs]
+      number = f"{symbol}{shown[a]:.2f}" if self.outputs == "logits" else f"{symbol}{shown[a]:.3f}"
       draw.text(self._xy(self._value_x, row_y), number, font=self._bold[10] if chosen else self._fonts[10],
                 fill=(0, 0, 0))
     return np.asarray(image)

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import json
 import os
 import sys
 import time
@@ -35,6 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from nnrl.analysis.trained_run import TrainedRun
 from nnrl.training import run_folder
 from nnrl.video.panel import ExplanationPanel, decision_values
 from nnrl.video.scene import exec_child, gl_backend, one_line, scene_frames
@@ -125,28 +125,17 @@ class Video(NamedTuple):
   method: str
   seed: int
   params: dict  # the acting network's params of that seed (numpy, no run axis)
-  outputs: str  # "probabilities" (an actor), "q_values" (a DQN's Q-network), "advantages" (a dueling one's)
+  outputs: str  # its kind, nnrl.analysis.trained_run.OUTPUT_KINDS
   path: str
-
-
-def best_seed(run_dir: str, method: str, num_runs: int) -> int:
-  """The run with the best evaluation score in results/<method>.json; 0 if none has one."""
-  try:
-    with open(run_folder.results_path(run_dir, method)) as f:
-      scores = json.load(f).get("evaluation") or []
-  except (OSError, ValueError, AttributeError):
-    scores = []
-  scored = [(s, i) for i, s in enumerate(scores[:num_runs]) if isinstance(s, (int, float)) and np.isfinite(s)]
-  return max(scored, key=lambda pair: (pair[0], -pair[1]))[1] if scored else 0
 
 
 def plan_videos(run_dir: str, methods: Sequence[str] | None = None, seed: int | None = None,
                 fmt: str = "gif", height: int = DEFAULT_HEIGHT, width: int = DEFAULT_WIDTH,
-                episodes: int = 1, max_steps: int | None = None) -> tuple[dict, list[Video]]:
+                episodes: int = 1, max_steps: int | None = None) -> tuple[TrainedRun, list[Video]]:
   """Checks a request and loads what it needs, writing nothing.
 
   Returns:
-    (the run's config, the videos to write).
+    (the run, the videos to write).
 
   Raises:
     ValueError (one line): not an nnrl run, an unknown method or format, a seed the run
@@ -161,46 +150,29 @@ def plan_videos(run_dir: str, methods: Sequence[str] | None = None, seed: int | 
   problem = _encoder_problem(fmt)
   if problem:
     raise ValueError(problem)
-  try:
-    config = run_folder.load_config(run_dir)
-  except OSError as error:
-    raise ValueError(str(error)) from None
-  if not isinstance(config.get("methods"), list):
-    raise ValueError(f"{run_dir!r} is not an nnrl run: config.json has no 'methods'")
-  unknown = [m for m in (methods or []) if m not in config["methods"]]
-  if unknown:
-    raise ValueError(f"{run_dir!r} has no method {', '.join(unknown)} (it has {', '.join(config['methods'])})")
+  run = TrainedRun.open(run_dir)
+  wanted = run.check_methods(methods)
   if seed is not None and not (isinstance(seed, int) and seed >= 0):
     raise ValueError(f"--seed {seed}: must be a whole number >= 0")
   import jax
-  wanted = list(methods) if methods else list(config["methods"])
   videos = []
   for method in wanted:
-    path = run_folder.params_path(run_dir, method)
-    if not os.path.isfile(path):
+    path = run.params_path(method)
+    if not run.has_params(method):
       if methods:  # asked for by name: an error; among all of the run's: skipped
         raise ValueError(f"{run_dir!r} has no trained parameters for {method} ({path} is missing)")
       print(f"nnrl.render: warning: skipping {method}: no trained parameters ({path})", file=sys.stderr)
       continue
-    try:
-      saved = run_folder.load_params(run_dir, method)
-    except (OSError, ValueError) as error:
-      raise ValueError(f"{path!r} cannot be read ({type(error).__name__}: {error})") from None
-    acting = next((k for k in ("actor", "q") if isinstance(saved, dict) and k in saved), None)
-    if acting is None:
-      raise ValueError(f"{path!r} holds no acting network (no 'actor' or 'q' parameters)")
-    num_runs = int(np.shape(jax.tree.leaves(saved[acting])[0])[0])
+    acting, outputs = run.acting_params(method)
+    num_runs = int(np.shape(jax.tree.leaves(acting)[0])[0])
     if seed is not None and seed >= num_runs:
       raise ValueError(f"--seed {seed}: {method} has seeds 0..{num_runs - 1}")
-    chosen = best_seed(run_dir, method, num_runs) if seed is None else seed
-    params = jax.tree.map(lambda leaf: np.asarray(leaf[chosen]), saved[acting])
-    name = f"{method}_seed{chosen}.{fmt}"
-    outputs = "probabilities" if acting == "actor" else "advantages" if "value" in saved else "q_values"
-    videos.append(Video(method, chosen, params, outputs,
-                        os.path.join(run_dir, "videos", name)))
+    chosen = run.best_seed(method, num_runs) if seed is None else seed
+    params = jax.tree.map(lambda leaf: np.asarray(leaf[chosen]), acting)
+    videos.append(Video(method, chosen, params, outputs, os.path.join(run_dir, "videos", f"{method}_seed{chosen}.{fmt}")))
   if not videos:
     raise ValueError(f"{run_dir!r} has no trained parameters (params/<method>.msgpack)")
-  return config, videos
+  return run, videos
 
 
 @functools.cache
@@ -276,24 +248,21 @@ def render_run(run_dir: str, methods: Sequence[str] | None = None, seed: int | N
   Raises:
     ValueError: a bad request (see `plan_videos`); nothing is written.
   """
-  config, videos = plan_videos(run_dir, methods, seed, fmt, height, width, episodes, max_steps)
-  return write_videos(run_dir, config, videos, fmt=fmt, height=height, width=width, episodes=episodes,
+  run, videos = plan_videos(run_dir, methods, seed, fmt, height, width, episodes, max_steps)
+  return write_videos(run, videos, fmt=fmt, height=height, width=width, episodes=episodes,
                        max_steps=max_steps, env=env, key=key)
 
 
-def write_videos(run_dir: str, config: dict, videos: Sequence[Video], *, fmt: str, height: int,
+def write_videos(run: TrainedRun, videos: Sequence[Video], *, fmt: str, height: int,
                   width: int, episodes: int, max_steps: int | None, env, key: int) -> list[str]:
   """Renders the planned videos (`plan_videos`), one line on stderr each; returns the paths.
 
   A failure leaves the videos written before it, and no videos/ folder if there are none.
   """
   gl_backend()  # first: the env imports mujoco, which an invalid MUJOCO_GL stops at import
-  from nnrl.analysis.explain import rollout_settings
-  env_kwargs, episode_length = rollout_settings(config)
-  if env is None:
-    from nnrl.envs.wheeled_cartpole import WheeledCartPole
-    env = WheeledCartPole(**env_kwargs)
-  created = run_folder.make_folders(os.path.join(run_dir, "videos"))
+  episode_length = run.env_settings()[1]
+  env = run.make_env() if env is None else env
+  created = run_folder.make_folders(os.path.join(run.path, "videos"))
   written = []
   try:
     for video in videos:
