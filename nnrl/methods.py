@@ -35,7 +35,7 @@ from nnrl.optim import asga, csga
 
 @dataclasses.dataclass(frozen=True)
 class Method:
-  """One actor training method.
+  """One training method: how the acting network starts, and what keeps it non-negative.
 
   Attributes:
     name: the name used on the command line and in outputs.
@@ -52,8 +52,9 @@ class Method:
   family: str = "ppo"
 
   @property
-  def non_negative(self) -> bool:
-    return self.projection is not None
+  def network_name(self) -> str:
+    """What the acting network is called in outputs: "actor", or "Q-network" (family "dqn")."""
+    return "Q-network" if self.family == "dqn" else "actor"
 
 
 METHODS: dict[str, Method] = {

@@ -25,7 +25,8 @@ import sys
 
 import tyro
 
-from nnrl.training.config import TrainConfig, UsageError, resolve
+from nnrl.training.config import TrainConfig, UsageError
+from nnrl.training.output import resolve
 
 EXIT_FAILED, EXIT_USAGE, EXIT_IO, EXIT_BUSY = 1, 2, 74, 75
 

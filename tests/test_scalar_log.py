@@ -5,6 +5,7 @@ import os
 import pytest
 
 from nnrl.training import scalar_log
+from tensorboard_points import read_points
 
 
 def test_points_round_trip_and_a_resume_drops_the_intervals_after_its_checkpoint(tmp_path):
@@ -12,13 +13,13 @@ def test_points_round_trip_and_a_resume_drops_the_intervals_after_its_checkpoint
   scalar_log.write_points(folder, 0, [("update/loss", 0, 1.5), ("update/loss", 1, 2.5)])
   scalar_log.write_points(folder, 2, [("update/loss", 2, 3.5), ("episode/return", 0, 10.0)])
   scalar_log.write_points(folder, 4, [("update/loss", 4, 4.5)])
-  assert scalar_log.read_points(folder) == [("update/loss", 0, 1.5), ("update/loss", 1, 2.5),
+  assert read_points(folder) == [("update/loss", 0, 1.5), ("update/loss", 1, 2.5),
                                             ("update/loss", 2, 3.5), ("episode/return", 0, 10.0),
                                             ("update/loss", 4, 4.5)]
   scalar_log.drop_from(folder, 4)  # resuming from the checkpoint taken after update 4
-  assert [p[1] for p in scalar_log.read_points(folder)] == [0, 1, 2, 0]
+  assert [p[1] for p in read_points(folder)] == [0, 1, 2, 0]
   scalar_log.drop_from(folder, 0)
-  assert scalar_log.read_points(folder) == []
+  assert read_points(folder) == []
 
 
 def test_tensorboard_reads_the_files(tmp_path):

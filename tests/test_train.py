@@ -22,8 +22,10 @@ import numpy as np
 import pytest
 import tyro
 
-from nnrl.training import run_folder, scalar_log
-from nnrl.training.config import TrainConfig, resolve
+from nnrl.training import run_folder
+from nnrl.training.config import TrainConfig
+from nnrl.training.output import resolve
+from tensorboard_points import read_points
 from nnrl.train import main
 
 # A run small enough for the test suite: 1 method, 2 seeds, a few seconds of training.
@@ -61,7 +63,7 @@ def _same_results(dir_a, dir_b, method="asga"):
 def _scalars(run_dir, method="asga", run=0):
   """{(tag, step): [values]} of a run's TensorBoard files: one value each when nothing is doubled."""
   points = collections.defaultdict(list)
-  for tag, step, value in scalar_log.read_points(os.path.join(run_dir, "tensorboard", method, f"run_{run}")):
+  for tag, step, value in read_points(os.path.join(run_dir, "tensorboard", method, f"run_{run}")):
     points[(tag, step)].append(value)
   return points
 

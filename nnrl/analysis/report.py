@@ -145,11 +145,12 @@ def _estimate(row: Mapping, key: str) -> str:
 
 
 def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), preset: str | None = None,
-                   proposed: str = "asga") -> str:
-  """The rows as the paper's Table 1 (mean +- variance), with std, seeds and the comparisons of ``proposed``."""
+                   proposed: str = "asga", network: str = "actor") -> str:
+  """The rows as the paper's Table 1 (mean +- variance), with std, seeds and the comparisons of ``proposed``.
+
+  ``network`` names the acting network in the minimum-parameter column: "actor", or "Q-network".
+  """
   out = io.StringIO()
-  # The acting network's name: every DQN method's name starts with "dqn" (nnrl.methods).
-  network = "Q-network" if rows and all(r["method"].startswith("dqn") for r in rows) else "actor"
   out.write("| method | training | evaluation | training (paper) | evaluation (paper) | training std | "
             f"evaluation std | min {network} param |\n")
   out.write("| --- | --- | --- | --- | --- | --- | --- | --- |\n")
@@ -185,12 +186,16 @@ def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), prese
   return out.getvalue()
 
 
-def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None = None) -> str:
-  """Writes ``table.md`` and ``table.csv`` (one row per method, the comparisons as columns)."""
+def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None = None,
+                network: str = "actor") -> str:
+  """Writes ``table.md`` and ``table.csv`` (one row per method, the comparisons as columns).
+
+  ``network``: the acting network's name in the table, "actor" or "Q-network".
+  """
   rows = table_rows(results)
   comparisons = comparison_rows(results)
   proposed = proposed_method(results) or "asga"
-  markdown = table_markdown(rows, comparisons, preset, proposed)
+  markdown = table_markdown(rows, comparisons, preset, proposed, network)
   write_atomic(os.path.join(run_dir, "table.md"), markdown)
   by_baseline = {c["baseline"]: c for c in comparisons}
   csv_rows = [dict(r, **{f"{proposed}_minus_this_{k}": v for k, v in by_baseline.get(r["method"], {}).items()

@@ -3,8 +3,10 @@
 ``TrainConfig`` is every setting of ``python -m nnrl.train`` (the command line is generated
 from it); :func:`make_plan` validates one and resolves its preset into a :class:`Plan`,
 raising :class:`UsageError` (one line, naming the bad value and what is allowed) for any
-input the run cannot take. Everything here is checked before anything is written; the
-checks that need the physics or the machine's memory are in ``nnrl.training.runner``.
+input the run cannot take. Everything here is checked before anything is written; which
+folder a run may take is ``nnrl.training.output``'s to say, and the checks that need the
+physics or the machine's memory are made when the runner is built (``nnrl.training.runner``,
+``nnrl.training.memory``).
 
 This module is the one home of ``UsageError``: the command line, the runner and the run
 folder all raise and catch this class, so ``python -m nnrl.train`` (which loads the
@@ -262,56 +264,3 @@ def config_from_json(data: dict) -> TrainConfig:
     return TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in data.items() if k in fields})
   except TypeError as error:
     raise UsageError(f"config.json is malformed: {error}") from None
-
-
-def resolve(config: TrainConfig) -> tuple[Plan, bool]:
-  """The plan of a command line, and whether it resumes a run; checks the folder first.
-
-  With ``--resume`` the run's own config.json wins, except for what belongs to this
-  invocation (progress bar, processes). A run folder that holds no checkpoint yet (a run
-  that died while compiling) resumes from the beginning. Without ``--resume`` the output
-  folder must be new, empty, or (with ``--overwrite``) provably an nnrl run. The same checks
-  run again under the folder's lock before anything is written (nnrl.training.runner).
-  """
-  from nnrl.training import run_folder  # light: no JAX
-  if config.resume is not None:
-    run_dir = config.resume
-    run_folder.RunLock(run_dir).check_free()  # another process's folder: refuse at once
-    try:
-      saved = run_folder.load_config(run_dir)
-    except (OSError, ValueError) as error:
-      raise UsageError(f"--resume {run_dir!r}: {error}") from None
-    resumed = dataclasses.replace(config_from_json(saved), out=run_dir, resume=run_dir, progress=config.progress,
-                                  coordinator=config.coordinator, num_processes=config.num_processes,
-                                  process_id=config.process_id)
-    return make_plan(resumed), True
-  plan = make_plan(config)
-  if config.process_id > 0:
-    return plan, False  # the folder is process 0's to check and write
-  if os.path.lexists(plan.out) and not os.path.isdir(plan.out):
-    raise UsageError(f"--out {plan.out!r} exists and is not a folder")
-  if os.path.isdir(plan.out):
-    run_folder.RunLock(plan.out).check_free()
-    check_output_folder(plan.out, config.overwrite)
-  return plan, False
-
-
-def check_output_folder(out: str, overwrite: bool) -> bool:
-  """Raises UsageError unless the existing folder ``out`` may take a new run.
-
-  It may when it is empty (but for nnrl's lock), or when it is provably an nnrl run and
-  ``overwrite`` is set. Returns whether it holds a run, to be replaced.
-  """
-  from nnrl.training import run_folder  # light: no JAX
-  entries = set(os.listdir(out)) - {run_folder.LOCK_FILE}
-  if run_folder.CONFIG_FILE not in entries:
-    if entries:
-      raise UsageError(f"--out {out!r} is a non-empty folder that is not an nnrl run: choose another --out")
-    return False
-  problem = run_folder.nnrl_run_problem(out)
-  if problem is not None:
-    raise UsageError(f"--out {out!r} is not an nnrl run ({problem}): nnrl will not replace it; choose another --out")
-  if not overwrite:
-    raise UsageError(f"--out {out!r} already holds a run: pass --resume {out} to continue it, "
-                     "--overwrite to replace it, or another --out")
-  return True

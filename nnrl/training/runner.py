@@ -1,10 +1,13 @@
 """Runs a validated training plan: methods one after another, chunk by chunk, any agent.
 
 The host loop here runs each method's jitted, vmapped chunk program (``agent.run_chunk``,
-``nnrl.agents``), and between chunks only reports progress, collects TensorBoard points,
-writes checkpoints, and honours Ctrl-C / SIGTERM. It knows an agent only through
-``nnrl.agents.base.Agent``. A finished method leaves its results (``results/<method>.json``),
-per-episode metrics and parameters, so a resumed run skips it.
+``nnrl.agents``), and between chunks only reports progress, collects TensorBoard points
+(``nnrl.training.scalar_log.PointBuffer``), writes checkpoints, and honours Ctrl-C / SIGTERM.
+It calls an agent only through ``nnrl.agents.base.Agent`` and reads its state only through
+``RunStatus``; it builds one with ``nnrl.agents.make_agent`` from the plan's agent config. A
+finished method leaves its results (``results/<method>.json``, ``nnrl.training.outcome``),
+per-episode metrics and parameters, so a resumed run skips it; then the finishing sequence
+(``nnrl.training.finish``) writes the table, the figure, the explanations and the videos.
 
 Failure modes and what they leave:
 
@@ -14,13 +17,13 @@ Failure modes and what they leave:
 * a write that fails (disk full, file too large, read-only, permission): the ``OSError``
   propagates at once; every checkpoint already committed is intact, and ``--resume``
   continues from the last one;
-* a signal: a checkpoint at the next chunk boundary, then an exit code (``EXIT_INTERRUPTED``);
+* a signal: a checkpoint at the next chunk boundary, then an exit code
+  (``nnrl.training.finish.EXIT_INTERRUPTED``);
   in the finishing phase (report, explanations) it stops at once, keeping what is written.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import os
@@ -33,18 +36,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from nnrl import policy
-from nnrl.analysis import report
-from nnrl.training import devices, run_folder, scalar_log
 from nnrl.agents import HParams, make_agent
-from nnrl.training.checkpoint import CheckpointError, Checkpointer
-from nnrl.training.config import Plan, UsageError, check_output_folder, config_to_json
+from nnrl.analysis import report
 from nnrl.envs import WheeledCartPole
-from nnrl.episode_log import CHOSEN, RETURN
+from nnrl.episode_log import RETURN
 from nnrl.methods import METHODS
+from nnrl.training import devices, output, run_folder
+from nnrl.training.checkpoint import CheckpointError, Checkpointer
+from nnrl.training.config import Plan, UsageError
+from nnrl.training.finish import EXIT_INTERRUPTED, finish
+from nnrl.training.memory import check_memory
+from nnrl.training.outcome import MethodOutcome, method_results
+from nnrl.training.scalar_log import PointBuffer
 
-EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: the shell's 128 + signal
 RECENT = 100  # episodes in the progress bar's recent mean
-MEMORY_HEADROOM = 0.8  # share of the available memory a run may plan to use
 
 
 class Runner:
@@ -54,10 +59,9 @@ class Runner:
   and raises UsageError; it writes nothing. :meth:`run` takes the folder's lock and trains.
   """
 
-  def __init__(self, plan: Plan, resuming: bool, command: str = "nnrl.train"):
+  def __init__(self, plan: Plan, resuming: bool):
     self.plan = plan
     self.resuming = resuming
-    self.command = command
     cfg = plan.config
     try:
       self.env = WheeledCartPole(model=cfg.env_model, xml_path=cfg.mjcf, reset_noise=cfg.reset_noise)
@@ -70,7 +74,8 @@ class Runner:
         critic_lr=jnp.full((plan.num_runs,), plan.critic_lr, jnp.float32),
         exponential_rate=jnp.full((plan.num_runs,), plan.exponential_rate, jnp.float32))
     self.layout = devices.run_layout(plan.num_runs)
-    self._check_memory()
+    check_memory(next(iter(self.agents.values())), self.env, self.keys[0],
+                 jax.tree.map(lambda x: x[0], self.hparams), self.layout.padded_runs, plan)
     # On several hosts every process runs the same program; only the first writes files.
     self.primary = jax.process_index() == 0
     # One evaluation program for every method (their acting networks share a structure).
@@ -79,30 +84,6 @@ class Runner:
     self._evaluate = jax.jit(jax.vmap(
         lambda params, key: policy.evaluate(self.env, network, params, key, cfg.eval_episodes, episode_length)),
         compiler_options=devices.compiler_options())
-
-  # -- checks ------------------------------------------------------------------------
-  def _check_memory(self) -> None:
-    """Refuses a run whose arrays would not fit in the memory this machine has free."""
-    agent = next(iter(self.agents.values()))
-    runs = self.layout.padded_runs
-    size = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))
-    state_bytes = runs * size(jax.eval_shape(agent.init, self.keys[0], jax.tree.map(lambda x: x[0], self.hparams)))
-    cfg = self.plan.agent_config
-    env_bytes = size(jax.eval_shape(self.env.reset, self.keys[0]))
-    # The chunk's outputs, the rollout buffers of a vectorised agent, and the evaluation's
-    # parallel episodes; the state itself lives about four times (device, donated copy,
-    # host copy, checkpoint buffer).
-    chunk_bytes = runs * cfg.updates_per_chunk * 8 * 4
-    rollout_bytes = runs * getattr(cfg, "batch_size", cfg.episode_length) * 32 * 4 * 3
-    eval_bytes = runs * self.plan.config.eval_episodes * (env_bytes * 3 + cfg.episode_length * 40)
-    needed = 4 * state_bytes + chunk_bytes + rollout_bytes + eval_bytes
-    available = _available_memory()
-    if available is not None and needed > MEMORY_HEADROOM * available:
-      gib = lambda b: f"{b / 2**30:.1f} GiB"
-      raise UsageError(
-          f"this run needs about {gib(needed)} of memory ({self.plan.num_runs} runs x {cfg.episodes:,} episodes, "
-          f"{self.plan.config.eval_episodes:,} evaluation episodes), more than the {gib(available)} available: "
-          "lower --seeds, --episodes, --eval-episodes or the batch sizes")
 
   # -- helpers ------------------------------------------------------------------------
   def _checkpointer(self, method: str) -> Checkpointer:
@@ -127,36 +108,8 @@ class Runner:
 
   # -- the folder ------------------------------------------------------------------------
   def _open_folder(self) -> run_folder.RunLock | None:
-    """Creates (or checks) the run folder and takes its lock; writes config.json for a new run."""
-    plan = self.plan
-    if not self.primary:
-      return None
-    created = [] if self.resuming else _make_folders(plan.out)
-    lock = run_folder.RunLock(plan.out)
-    try:
-      lock.acquire(self.command)
-    except run_folder.FolderInUse:
-      run_folder.remove_folders(created)
-      raise
-    except OSError as error:
-      run_folder.remove_folders(created)
-      raise UsageError(f"--out {plan.out!r}: cannot write there ({error.strerror})") from None
-    try:
-      if not self.resuming:
-        # Checked again under the lock: another process may have written it meanwhile.
-        if check_output_folder(plan.out, plan.config.overwrite):
-          run_folder.clear_run(plan.out)
-        config_file = os.path.join(plan.out, run_folder.CONFIG_FILE)
-        run_folder.write_json_atomic(config_file, dict(config_to_json(plan.config), format=run_folder.FORMAT,
-                                                       plan=self._plan_summary()))
-    except BaseException:
-      lock.release()
-      if not os.path.exists(os.path.join(plan.out, run_folder.CONFIG_FILE)):
-        with contextlib.suppress(OSError):
-          os.remove(lock.path)
-        run_folder.remove_folders(created)
-      raise
-    return lock
+    """The run folder, locked (nnrl.training.output.open_folder); None in a process that does not write."""
+    return output.open_folder(self.plan, self.resuming, self._plan_summary()) if self.primary else None
 
   def _plan_summary(self) -> dict:
     plan = self.plan
@@ -231,7 +184,8 @@ class Runner:
     compile_s = time.perf_counter() - start
 
     view = self.layout.to_host(_HostView.of(state))
-    log = _ScalarLog(self, method, view)
+    log = PointBuffer([self._tensorboard_dir(method, i) for i in range(plan.num_runs)], self.primary,
+                      view.update, view.episodes, cfg.episodes)
     bar = _progress(method, plan.num_runs * cfg.episodes, plan.config.progress)
     reported_bad: set[int] = set()
     run_s, steps_before = 0.0, view.env_steps.sum()
@@ -262,11 +216,11 @@ class Runner:
     steps = int(view.env_steps.sum() - steps_before)
     return self._finish_method(method, state, compile_s, run_s, steps)
 
-  def _checkpoint(self, checkpointer: Checkpointer, step: int, state, log: "_ScalarLog", view) -> None:
+  def _checkpoint(self, checkpointer: Checkpointer, step: int, state, log: PointBuffer, view) -> None:
     """The TensorBoard points of the interval, then the checkpoint that ends it (nnrl.training.scalar_log)."""
     host_state = self.layout.to_host(state)  # every process takes part in the gather
     if self.primary:
-      log.flush(view)
+      log.flush(view.update, view.episodes, view.episode_log)
       checkpointer.save(step, host_state)
 
   def _report_nonfinite(self, method, nonfinite_update: np.ndarray, already: set[int]) -> set[int]:
@@ -283,39 +237,17 @@ class Runner:
     eval_returns = self.layout.to_host(self._evaluate(agent.acting_params(state), eval_keys))
     state = self.layout.to_host(state)
     outcome = MethodOutcome.of(state, plan.agent_config.episodes)
-    acting = agent.acting_params(state)
-    min_param = np.stack([x.reshape(x.shape[0], -1).min(axis=1) for x in jax.tree.leaves(acting)]).min(0)
-    failed = [i for i, u in enumerate(state.nonfinite_update) if u >= 0]
-    score = lambda i, value: None if i in failed else value
-    results = {
-        "method": method,
-        "agent": plan.agent,
-        "runs": [{"actor_lr": lr, "seed": seed} for lr, seed in plan.run_labels()],
-        # A run that went non-finite has no score: its last episodes are not training.
-        "training": [score(i, report.training_score(log[:c, RETURN]) if c else None)
-                     for i, (log, c) in enumerate(zip(outcome.logs, outcome.counts))],
-        "evaluation": [score(i, float(r.mean())) for i, r in enumerate(eval_returns)],
-        "evaluation_returns": eval_returns.tolist(),
-        "episodes": outcome.counts.tolist(),
-        "env_steps": state.env_steps.tolist(),
-        "min_actor_param_per_run": min_param.tolist(),
-        "min_actor_param": float(min_param.min()),
-        "failed_runs": [{"seed": plan.run_labels()[i][1], "actor_lr": plan.run_labels()[i][0],
-                         "update": int(state.nonfinite_update[i])} for i in failed],
-        "nonfinite_update": state.nonfinite_update.tolist(),
-        "compile_s": compile_s,
-        "train_s": run_s,
-        "steps_per_s": steps / run_s if run_s else None,
-    }
+    results = method_results(plan, method, state, agent.acting_params(state), outcome, eval_returns,
+                             compile_s, run_s, steps)
     if self.primary:
       run_folder.save_params(plan.out, method, agent.saved_params(state))
       os.makedirs(os.path.join(plan.out, "metrics"), exist_ok=True)
-      report.write_episode_csv(os.path.join(plan.out, "metrics", f"{method}.csv"),
-                               [log[:c] for log, c in zip(outcome.logs, outcome.counts)], plan.run_labels())
+      report.write_episode_csv(os.path.join(plan.out, "metrics", f"{method}.csv"), outcome.run_logs(),
+                               plan.run_labels())
       run_folder.write_json_atomic(run_folder.results_path(plan.out, method), results)
     rate = f"{results['steps_per_s']:,.0f} env steps/s" if run_s else "no training left"
     print(f"{method}: compile {compile_s:.1f} s, train {run_s:.1f} s, {rate}, "
-          f"min {'Q-network' if plan.agent == 'dqn' else 'actor'} param {results['min_actor_param']:.3g}",
+          f"min {METHODS[method].network_name} param {results['min_actor_param']:.3g}",
           file=sys.stderr)
     return dataclasses.replace(outcome, results=results)
 
@@ -329,90 +261,8 @@ class Runner:
     return dataclasses.replace(MethodOutcome.of(state, self.plan.agent_config.episodes), results=results)
 
   def finish(self, outcomes: dict[str, MethodOutcome], stop) -> int:
-    """Writes the table and figure for every method, then the explanations."""
-    plan = self.plan
-    if not self.primary:
-      return 0
-    stop.finishing = True
-    redo = f"python -m nnrl.train --resume {plan.out}"
-    try:
-      if plan.config.sweep:
-        table_results, curves = {}, {}
-        for method, outcome in outcomes.items():
-          for lr in plan.actor_lrs:
-            idx = [i for i, (l, _) in enumerate(plan.run_labels()) if l == lr]
-            key = f"{method} (actor lr {lr:g})"
-            table_results[key] = report.select_runs(outcome.results, idx)
-            curves[key] = outcome.curves(idx)
-      else:
-        table_results = {m: o.results for m, o in outcomes.items()}
-        curves = {m: o.curves() for m, o in outcomes.items()}
-      markdown = report.write_table(plan.out, table_results, preset=plan.config.preset)
-      # A DQN logs the share of its greedy actions where PPO logs the chosen action's probability.
-      chosen = "share of greedy actions" if plan.agent == "dqn" else "probability of the chosen action"
-      report.plot_training(os.path.join(plan.out, "training.png"), curves, chosen_label=chosen)
-      # The explanations, then the videos: each can be redone on its own afterwards, so from
-      # here on an interruption names those commands (their modules load inside the steps).
-      def explain():
-        from nnrl.analysis.explain import explain_run
-        explain_run(plan.out, methods=list(outcomes))
-
-      def render():
-        from nnrl.video.render import render_run
-        render_run(plan.out, methods=list(outcomes), env=self.env)
-
-      finishing = [(name, work) for name, work, wanted in (("explain", explain, plan.config.explain),
-                                                           ("render", render, plan.config.render))
-                   if wanted and not plan.config.sweep]
-      redo_from = lambda step: " && ".join(f"python -m nnrl.{later} {plan.out}" for later, _ in finishing[step:])
-      redo = redo_from(0) or redo
-      print("\n" + markdown)
-      for step, (name, work) in enumerate(finishing):
-        redo = redo_from(step)
-        try:
-          work()
-        except (KeyboardInterrupt, OSError):
-          raise
-        except Exception as error:  # training outputs are written: keep them, say what failed
-          print(f"nnrl.train: {name} failed ({type(error).__name__}: {error}); the training outputs are "
-                f"complete, redo what is left with: {redo}", file=sys.stderr)
-          return 1
-        if stop.signal is not None and step + 1 < len(finishing):
-          # A signal arrived but its KeyboardInterrupt was lost (raised inside a finaliser,
-          # which Python only reports): stop before what is left, as it asked.
-          redo = redo_from(step + 1)
-          raise KeyboardInterrupt
-    except KeyboardInterrupt:
-      print(f"\ninterrupted while writing the report; the training outputs are kept. Finish with:\n  {redo}",
-            file=sys.stderr)
-      return EXIT_INTERRUPTED.get(stop.signal or 2, 130)
-    print(f"outputs in {plan.out}/", file=sys.stderr)
-    return 0
-
-
-@dataclasses.dataclass(frozen=True)
-class MethodOutcome:
-  """A trained method, in memory: its per-episode logs and its results.
-
-  Attributes:
-    logs: [R, E, 4] episode logs (rows past a run's count are 0).
-    counts: [R] logged episodes per run.
-    results: what ``results/<method>.json`` holds.
-  """
-
-  logs: np.ndarray
-  counts: np.ndarray
-  results: dict | None = None
-
-  @classmethod
-  def of(cls, state, episodes: int) -> "MethodOutcome":
-    return cls(np.asarray(state.episode_log), np.minimum(np.asarray(state.episodes), episodes))
-
-  def curves(self, runs: list[int] | None = None) -> np.ndarray:
-    """[R, E, 4] the logs of ``runs`` (default all), cut to the fewest episodes among them."""
-    runs = list(range(len(self.counts))) if runs is None else runs
-    shortest = int(min(self.counts[i] for i in runs))
-    return self.logs[runs, :shortest]
+    """The finishing sequence (nnrl.training.finish), in the process that writes."""
+    return finish(self.plan, outcomes, stop, self.env) if self.primary else 0
 
 
 class _HostView(NamedTuple):
@@ -435,63 +285,6 @@ class _HostView(NamedTuple):
     counts = np.minimum(self.episodes, target)
     recent = [self.episode_log[i, max(0, n - RECENT):n, RETURN].mean() for i, n in enumerate(counts) if n]
     return float(np.mean(recent)) if recent else float("nan")
-
-
-class _ScalarLog:
-  """TensorBoard points of one method, written at each checkpoint (nnrl.training.scalar_log)."""
-
-  def __init__(self, runner: Runner, method: str, view: _HostView):
-    self.folders = [runner._tensorboard_dir(method, i) for i in range(runner.plan.num_runs)]
-    self.enabled = runner.primary
-    self.first_update = view.update.copy()
-    self.logged_episodes = np.minimum(view.episodes, runner.plan.agent_config.episodes)
-    self.points: list[list] = [[] for _ in self.folders]
-    if self.enabled:  # points past the checkpoint being resumed belong to no checkpoint
-      for folder, update in zip(self.folders, self.first_update):
-        scalar_log.drop_from(folder, int(update))
-
-  def add_updates(self, last_update: np.ndarray, metrics) -> None:
-    """A chunk's applied updates (metrics leaves [R, U])."""
-    names = [n for n in metrics._fields if n != "applied"]
-    for i, points in enumerate(self.points):
-      count = len(metrics.applied[i])
-      for j, update in enumerate(last_update[i] - count + np.arange(count)):
-        if metrics.applied[i, j]:
-          points.extend((f"update/{n}", int(update), float(getattr(metrics, n)[i, j])) for n in names)
-
-  def flush(self, view: _HostView) -> None:
-    """Writes the points since the last flush, the episodes' too; call before a checkpoint."""
-    if not self.enabled:
-      return
-    episodes = np.minimum(view.episodes, view.episode_log.shape[1])
-    for i, folder in enumerate(self.folders):
-      log = view.episode_log[i]
-      for episode in range(self.logged_episodes[i], episodes[i]):
-        self.points[i].append(("episode/return", episode, log[episode, RETURN]))
-        self.points[i].append(("episode/chosen_action_probability", episode, log[episode, CHOSEN]))
-      scalar_log.write_points(folder, int(self.first_update[i]), self.points[i])
-    self.first_update, self.logged_episodes = view.update.copy(), episodes
-    self.points = [[] for _ in self.folders]
-
-
-def _available_memory() -> int | None:
-  """Bytes of memory available to a new allocation (Linux MemAvailable), or None if unknown."""
-  try:
-    with open("/proc/meminfo") as f:
-      for line in f:
-        if line.startswith("MemAvailable:"):
-          return int(line.split()[1]) * 1024
-  except OSError:
-    pass
-  return None
-
-
-def _make_folders(path: str) -> list[str]:
-  try:
-    return run_folder.make_folders(path)
-  except OSError as error:
-    raise UsageError(f"--out {path!r} cannot be created: {error.strerror}"
-                     + (f" ({error.filename})" if error.filename and error.filename != path else "")) from None
 
 
 class _NoBar:

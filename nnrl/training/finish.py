@@ -1,0 +1,88 @@
+"""The finishing sequence of a training run: table, Figure 1, explanations, videos.
+
+After every method is trained, :func:`finish` writes the paper's Table 1 (``table.md``,
+``table.csv``) and Figure 1 (``training.png``), then runs the explanations
+(``nnrl.analysis.explain``) and the videos (``nnrl.video.render``). Each of the last two can
+be redone on its own afterwards, so from there on an interruption or a failure names the
+commands that finish the job, and keeps the training outputs.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+from nnrl.analysis import report
+from nnrl.methods import METHODS
+
+EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: the shell's 128 + signal
+# What a method's episode log holds in its CHOSEN column (nnrl.episode_log), by family.
+CHOSEN_LABELS = {"ppo": "probability of the chosen action", "dqn": "share of greedy actions"}
+
+
+def finish(plan, outcomes: dict, stop, env) -> int:
+  """Writes the table and figure for every method, then the explanations and videos.
+
+  Args:
+    plan: the run's ``nnrl.training.config.Plan``.
+    outcomes: ``{method: nnrl.training.outcome.MethodOutcome}``, results included.
+    stop: the signal flag (``nnrl.training.runner.Runner.run``); ``finishing`` is set here.
+    env: the unbatched env the run trained in (the videos reuse it).
+
+  Returns:
+    The exit code: 0, 1 (the explanations or the videos failed), or 130 / 143 (a signal).
+  """
+  stop.finishing = True
+  redo = f"python -m nnrl.train --resume {plan.out}"
+  method = METHODS[plan.config.methods[0]]  # every method of a run has the same family
+  try:
+    if plan.config.sweep:
+      table_results, curves = {}, {}
+      for name, outcome in outcomes.items():
+        for lr in plan.actor_lrs:
+          idx = [i for i, (l, _) in enumerate(plan.run_labels()) if l == lr]
+          key = f"{name} (actor lr {lr:g})"
+          table_results[key] = report.select_runs(outcome.results, idx)
+          curves[key] = outcome.curves(idx)
+    else:
+      table_results = {m: o.results for m, o in outcomes.items()}
+      curves = {m: o.curves() for m, o in outcomes.items()}
+    markdown = report.write_table(plan.out, table_results, preset=plan.config.preset, network=method.network_name)
+    report.plot_training(os.path.join(plan.out, "training.png"), curves, chosen_label=CHOSEN_LABELS[method.family])
+
+    # The explanations, then the videos (their modules load inside the steps).
+    def explain():
+      from nnrl.analysis.explain import explain_run
+      explain_run(plan.out, methods=list(outcomes))
+
+    def render():
+      from nnrl.video.render import render_run
+      render_run(plan.out, methods=list(outcomes), env=env)
+
+    finishing = [(name, work) for name, work, wanted in (("explain", explain, plan.config.explain),
+                                                         ("render", render, plan.config.render))
+                 if wanted and not plan.config.sweep]
+    redo_from = lambda step: " && ".join(f"python -m nnrl.{later} {plan.out}" for later, _ in finishing[step:])
+    redo = redo_from(0) or redo
+    print("\n" + markdown)
+    for step, (name, work) in enumerate(finishing):
+      redo = redo_from(step)
+      try:
+        work()
+      except (KeyboardInterrupt, OSError):
+        raise
+      except Exception as error:  # training outputs are written: keep them, say what failed
+        print(f"nnrl.train: {name} failed ({type(error).__name__}: {error}); the training outputs are "
+              f"complete, redo what is left with: {redo}", file=sys.stderr)
+        return 1
+      if stop.signal is not None and step + 1 < len(finishing):
+        # A signal arrived but its KeyboardInterrupt was lost (raised inside a finaliser,
+        # which Python only reports): stop before what is left, as it asked.
+        redo = redo_from(step + 1)
+        raise KeyboardInterrupt
+  except KeyboardInterrupt:
+    print(f"\ninterrupted while writing the report; the training outputs are kept. Finish with:\n  {redo}",
+          file=sys.stderr)
+    return EXIT_INTERRUPTED.get(stop.signal or 2, 130)
+  print(f"outputs in {plan.out}/", file=sys.stderr)
+  return 0

@@ -1,0 +1,112 @@
+"""Which folder a run may take, and taking it: a new run, a resumed one, an overwritten one.
+
+:func:`resolve` turns a command line into a plan and checks its folder before anything is
+written; :func:`open_folder` checks again under the folder's lock (another process may have
+written there meanwhile), then writes ``config.json``. ``--overwrite`` replaces only a folder
+that is provably an nnrl run (``nnrl.training.run_folder.nnrl_run_problem``).
+"""
+
+import contextlib
+import dataclasses
+import os
+
+from nnrl.training import run_folder
+from nnrl.training.config import Plan, TrainConfig, UsageError, config_from_json, config_to_json, make_plan
+
+
+def resolve(config: TrainConfig) -> tuple[Plan, bool]:
+  """The plan of a command line, and whether it resumes a run; checks the folder first.
+
+  With ``--resume`` the run's own config.json wins, except for what belongs to this
+  invocation (progress bar, processes). A run folder that holds no checkpoint yet (a run
+  that died while compiling) resumes from the beginning. Without ``--resume`` the output
+  folder must be new, empty, or (with ``--overwrite``) provably an nnrl run. The same checks
+  run again under the folder's lock before anything is written (nnrl.training.runner).
+  """
+  if config.resume is not None:
+    run_dir = config.resume
+    run_folder.RunLock(run_dir).check_free()  # another process's folder: refuse at once
+    try:
+      saved = run_folder.load_config(run_dir)
+    except (OSError, ValueError) as error:
+      raise UsageError(f"--resume {run_dir!r}: {error}") from None
+    resumed = dataclasses.replace(config_from_json(saved), out=run_dir, resume=run_dir, progress=config.progress,
+                                  coordinator=config.coordinator, num_processes=config.num_processes,
+                                  process_id=config.process_id)
+    return make_plan(resumed), True
+  plan = make_plan(config)
+  if config.process_id > 0:
+    return plan, False  # the folder is process 0's to check and write
+  if os.path.lexists(plan.out) and not os.path.isdir(plan.out):
+    raise UsageError(f"--out {plan.out!r} exists and is not a folder")
+  if os.path.isdir(plan.out):
+    run_folder.RunLock(plan.out).check_free()
+    check_output_folder(plan.out, config.overwrite)
+  return plan, False
+
+
+def check_output_folder(out: str, overwrite: bool) -> bool:
+  """Raises UsageError unless the existing folder ``out`` may take a new run.
+
+  It may when it is empty (but for nnrl's lock), or when it is provably an nnrl run and
+  ``overwrite`` is set. Returns whether it holds a run, to be replaced.
+  """
+  entries = set(os.listdir(out)) - {run_folder.LOCK_FILE}
+  if run_folder.CONFIG_FILE not in entries:
+    if entries:
+      raise UsageError(f"--out {out!r} is a non-empty folder that is not an nnrl run: choose another --out")
+    return False
+  problem = run_folder.nnrl_run_problem(out)
+  if problem is not None:
+    raise UsageError(f"--out {out!r} is not an nnrl run ({problem}): nnrl will not replace it; choose another --out")
+  if not overwrite:
+    raise UsageError(f"--out {out!r} already holds a run: pass --resume {out} to continue it, "
+                     "--overwrite to replace it, or another --out")
+  return True
+
+
+def open_folder(plan: Plan, resuming: bool, summary: dict) -> run_folder.RunLock:
+  """Creates (or checks) the run folder and takes its lock; writes config.json for a new run.
+
+  Args:
+    plan: the run's plan.
+    resuming: whether the folder holds the run being resumed.
+    summary: the derived plan to record in config.json under "plan".
+
+  Returns:
+    The lock, held; the caller releases it. On failure nothing this call created is left.
+  """
+  created = [] if resuming else _make_folders(plan.out)
+  lock = run_folder.RunLock(plan.out)
+  try:
+    lock.acquire("nnrl.train")
+  except run_folder.FolderInUse:
+    run_folder.remove_folders(created)
+    raise
+  except OSError as error:
+    run_folder.remove_folders(created)
+    raise UsageError(f"--out {plan.out!r}: cannot write there ({error.strerror})") from None
+  try:
+    if not resuming:
+      # Checked again under the lock: another process may have written it meanwhile.
+      if check_output_folder(plan.out, plan.config.overwrite):
+        run_folder.clear_run(plan.out)
+      config_file = os.path.join(plan.out, run_folder.CONFIG_FILE)
+      run_folder.write_json_atomic(config_file, dict(config_to_json(plan.config), format=run_folder.FORMAT,
+                                                     plan=summary))
+  except BaseException:
+    lock.release()
+    if not os.path.exists(os.path.join(plan.out, run_folder.CONFIG_FILE)):
+      with contextlib.suppress(OSError):
+        os.remove(lock.path)
+      run_folder.remove_folders(created)
+    raise
+  return lock
+
+
+def _make_folders(path: str) -> list[str]:
+  try:
+    return run_folder.make_folders(path)
+  except OSError as error:
+    raise UsageError(f"--out {path!r} cannot be created: {error.strerror}"
+                     + (f" ({error.filename})" if error.filename and error.filename != path else "")) from None
