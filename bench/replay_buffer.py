@@ -32,7 +32,7 @@ import jax.numpy as jnp
 
 from _common import load_average, machine, publish  # (bench/ is on sys.path)
 
-from nnrl.agents.dqn import Replay, Transitions
+from nnrl.agents.replay import Replay, ReplayBatch
 from nnrl.training.presets import PRESETS
 
 
@@ -60,7 +60,7 @@ def main() -> None:
 
   cfg = PRESETS["dqn"].config
   size, count = cfg.buffer_size, cfg.num_envs
-  batch = Transitions(jnp.ones((count, 4)), jnp.ones((count,), jnp.int32), jnp.ones((count,)), jnp.ones((count, 4)),
+  batch = ReplayBatch(jnp.ones((count, 4)), jnp.ones((count,), jnp.int32), jnp.ones((count,)), jnp.ones((count, 4)),
                       jnp.ones((count,)))
   item = jax.tree.map(lambda x: x[0], batch)._asdict()
   buffer = flashbax.make_item_buffer(max_length=size, min_length=1, sample_batch_size=cfg.minibatch_size,

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 
 from nnrl.agents import DQNConfig, HParams, make_dqn
-from nnrl.agents.dqn import Replay, Transitions, dueling_q, td_targets
+from nnrl.agents.dqn_losses import dueling_q, td_targets
+from nnrl.agents.replay import Replay, ReplayBatch
 from nnrl.envs import WheeledCartPole, wheeled_cartpole
 from nnrl.methods import METHODS
 from nnrl.training.presets import PRESETS
@@ -65,7 +66,7 @@ def test_dueling_q_by_hand():
 
 def _batch(values):
   values = jnp.asarray(values, jnp.float32)
-  return Transitions(jnp.stack([values] * 4, -1), values.astype(jnp.int32), values, values[:, None] + jnp.zeros(4),
+  return ReplayBatch(jnp.stack([values] * 4, -1), values.astype(jnp.int32), values, values[:, None] + jnp.zeros(4),
                      jnp.zeros_like(values))
 
 

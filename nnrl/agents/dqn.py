@@ -40,7 +40,7 @@ greedy decision reads "these parts made forward worth more than backward"; what 
 is worth as a whole is the value stream's, not the parts'.
 
 ``DQN`` is an agent (``nnrl.agents.base.Agent``) with pure functions of one run's
-:class:`DQNState`: ``init(key, hparams)``, ``run_chunk(state) -> (state, ChunkMetrics)``
+:class:`DQNState`: ``init(key, hparams)``, ``run_chunk(state) -> (state, DQNMetrics)``
 (``config.updates_per_chunk`` updates in one ``lax.scan``) and ``train(key, hparams)`` (the
 whole run). A run that has its ``config.episodes`` or whose update went non-finite stops
 changing (parameters, buffer, envs and counters are masked, not branched) and logs nothing
@@ -65,7 +65,9 @@ import jax.numpy as jnp
 import optax
 
 from nnrl.agents.base import HParams, all_finite, keep_where
+from nnrl.agents.dqn_losses import dueling_q, q_loss
 from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
+from nnrl.agents.replay import Replay, ReplayBatch
 from nnrl.episode_log import empty_log, log_episodes, log_rows
 from nnrl.methods import Method, init_actor
 from nnrl.networks import Actor, Critic
@@ -179,134 +181,6 @@ class DQNConfig:
         raise ValueError(f"{flag(name)} must be > 0, got {getattr(self, name)}")
 
 
-@flax.struct.dataclass
-class Replay:
-  """A ring buffer of transitions, fixed arrays [buffer_size, ...] kept in the state.
-
-  Deliberately not flashbax's item buffer, although flashbax 0.1.3 installs with the pinned
-  jax and works under jit and vmap: a finished run must not write (it stops changing), and
-  flashbax's ``add`` can be skipped per run only by selecting the whole buffer afterwards.
-  Measured (``python bench/replay_buffer.py``: 5 runs vmapped, 50,000 slots, 16 transitions
-  per update): 952 us per update that way, 6.3 us for flashbax's unmasked add and 8.0 us for
-  this masked scatter. The buffer is also two dependencies (chex, toolz) lighter.
-
-  Attributes:
-    obs: [N, obs] the observation acted on.
-    action: int32 [N] the action taken.
-    reward: [N] the reward of the step (times ``reward_scale``).
-    next_obs: [N, obs] the state the step reached, before any auto-reset
-      (``info['last_obs']``): a time-limit end bootstraps from it.
-    terminated: [N] 1 where the episode ended by failure (no bootstrap).
-    index: int32 [] the slot the next transition goes to.
-    filled: int32 [] slots holding a transition (at most N).
-  """
-
-  obs: jax.Array
-  action: jax.Array
-  reward: jax.Array
-  next_obs: jax.Array
-  terminated: jax.Array
-  index: jax.Array
-  filled: jax.Array
-
-  @classmethod
-  def empty(cls, size: int, observation_size: int) -> "Replay":
-    return cls(jnp.zeros((size, observation_size)), jnp.zeros((size,), jnp.int32), jnp.zeros((size,)),
-               jnp.zeros((size, observation_size)), jnp.zeros((size,)), jnp.int32(0), jnp.int32(0))
-
-  @property
-  def size(self) -> int:
-    return self.action.shape[0]
-
-  def add(self, batch: "Transitions", write: jax.Array) -> "Replay":
-    """Writes the B transitions of ``batch`` after the last ones, wrapping around.
-
-    Args:
-      batch: [B] leaves, B at most the buffer size.
-      write: bool []; where False the buffer is returned unchanged (a finished run).
-    """
-    count = batch.action.shape[0]
-    # An index past the end drops the write: cheaper than selecting the whole buffer.
-    slots = jnp.where(write, (self.index + jnp.arange(count)) % self.size, self.size)
-    put = lambda table, rows: table.at[slots].set(rows, mode="drop")
-    return self.replace(
-        obs=put(self.obs, batch.obs), action=put(self.action, batch.action), reward=put(self.reward, batch.reward),
-        next_obs=put(self.next_obs, batch.next_obs), terminated=put(self.terminated, batch.terminated),
-        index=jnp.where(write, (self.index + count) % self.size, self.index),
-        filled=jnp.where(write, jnp.minimum(self.filled + count, self.size), self.filled))
-
-  def sample(self, key: jax.Array, count: int) -> "Transitions":
-    """``count`` transitions drawn uniformly, with replacement, from the filled slots."""
-    slots = jax.random.randint(key, (count,), 0, jnp.maximum(self.filled, 1))
-    return Transitions(self.obs[slots], self.action[slots], self.reward[slots], self.next_obs[slots],
-                       self.terminated[slots])
-
-
-class Transitions(NamedTuple):
-  """A batch of transitions ([B] leaves), as the buffer stores them."""
-
-  obs: jax.Array  # [B, obs]
-  action: jax.Array  # [B] int32
-  reward: jax.Array  # [B]
-  next_obs: jax.Array  # [B, obs] the state reached, before auto-reset
-  terminated: jax.Array  # [B] 1 where the episode ended by failure
-
-
-def td_targets(reward: jax.Array, terminated: jax.Array, next_q_online: jax.Array, next_q_target: jax.Array,
-               gamma: float, double_dqn: bool = True) -> jax.Array:
-  """One-step TD targets ``r + gamma * (1 - terminated) * Q_target(s', a')`` [B].
-
-  Args:
-    reward, terminated: [B]; a time-limit end is not terminated: it bootstraps (from the
-      state it reached, the transition's ``next_obs``).
-    next_q_online, next_q_target: [B, A] the online and target networks' values of s'.
-    gamma: discount.
-    double_dqn: ``a'`` is the online argmax (double DQN); the target's own argmax otherwise.
-  """
-  chooser = next_q_online if double_dqn else next_q_target
-  next_action = jnp.argmax(chooser, axis=-1)
-  next_value = jnp.take_along_axis(next_q_target, next_action[:, None], axis=-1)[:, 0]
-  return reward + gamma * (1.0 - terminated) * next_value
-
-
-def huber(error: jax.Array, delta: float) -> jax.Array:
-  """Huber loss of a TD error: ``error^2 / 2`` within ``delta``, ``delta * (|error| - delta / 2)`` beyond."""
-  return optax.losses.huber_loss(error, delta=delta)
-
-
-def dueling_q(advantages: jax.Array, value: jax.Array) -> jax.Array:
-  """Q-values ``V(s) + A(s, a) - mean_a A(s, a)`` [..., A] from advantages [..., A] and a value [...].
-
-  The advantage stream's level is free (only its differences reach Q), as a policy's logits
-  are: a non-negative advantage network then needs only to order the actions, while the
-  unconstrained value network carries the state's value.
-  """
-  return value[..., None] + advantages - jnp.mean(advantages, axis=-1, keepdims=True)
-
-
-def q_loss(q_values, online, target, batch: Transitions, gamma: float, huber_delta: float,
-           double_dqn: bool) -> tuple[jax.Array, jax.Array]:
-  """Mean Huber loss of the online Q-values of ``batch`` against fixed (double-)DQN targets.
-
-  Args:
-    q_values: ``q_values(params, obs [B, obs]) -> [B, A]``.
-    online, target: the online and target parameters (whatever ``q_values`` takes).
-    batch: sampled transitions ([B] leaves).
-    gamma, huber_delta, double_dqn: as in :class:`DQNConfig`.
-
-  Returns:
-    (loss [], mean online Q-value of the actions taken []).
-  """
-  q = q_values(online, batch.obs)
-  taken = jnp.take_along_axis(q, batch.action[:, None], axis=-1)[:, 0]
-  next_q_target = q_values(target, batch.next_obs)
-  # Without double DQN the online values of s' go unused and XLA drops them.
-  next_q_online = q_values(online, batch.next_obs)
-  target_q = jax.lax.stop_gradient(
-      td_targets(batch.reward, batch.terminated, next_q_online, next_q_target, gamma, double_dqn))
-  return jnp.mean(huber(taken - target_q, huber_delta)), jnp.mean(taken)
-
-
 def epsilon_at(config: DQNConfig, env_steps: jax.Array) -> jax.Array:
   """The exploration rate after ``env_steps`` steps of the run (linear decay, then flat)."""
   progress = jnp.minimum(env_steps / config.epsilon_decay_steps, 1.0)
@@ -360,7 +234,7 @@ class DQNState:
     return self.nonfinite_update < 0
 
 
-class ChunkMetrics(NamedTuple):
+class DQNMetrics(NamedTuple):
   """What one chunk reports: leaves [U] for its U updates."""
 
   loss: jax.Array  # [U] mean Huber loss over the update's gradient steps
@@ -464,7 +338,7 @@ class DQN:
     ended = next_state.done
     failed = ended * (1.0 - next_state.info["truncation"])
     replay = state.replay.add(
-        Transitions(obs, action, self.config.reward_scale * next_state.reward, next_state.info["last_obs"], failed),
+        ReplayBatch(obs, action, self.config.reward_scale * next_state.reward, next_state.info["last_obs"], failed),
         running)
     greedy_steps = state.episode_greedy + (action == greedy)
     length = next_state.info["episode_length"]
@@ -482,7 +356,7 @@ class DQN:
     return state, epsilon
 
   # -- one update ---------------------------------------------------------------------
-  def update(self, state: DQNState, _=None) -> tuple[DQNState, ChunkMetrics]:
+  def update(self, state: DQNState, _=None) -> tuple[DQNState, DQNMetrics]:
     """One env step of every env, then ``gradient_steps`` minibatch steps (once learning starts)."""
     cfg = self.config
     key, act_key, learn_key = jax.random.split(state.key, 3)
@@ -529,14 +403,14 @@ class DQN:
         opt_state=opts[0], value_opt_state=opts[1],
         key=jnp.where(running, key, state.key), update=state.update + 1,
         nonfinite_update=jnp.where(went_bad, state.update, state.nonfinite_update))
-    return state, ChunkMetrics(loss, q_mean, epsilon, applied)
+    return state, DQNMetrics(loss, q_mean, epsilon, applied)
 
   # -- chunks and the whole run ----------------------------------------------------
-  def run_chunk(self, state: DQNState) -> tuple[DQNState, ChunkMetrics]:
+  def run_chunk(self, state: DQNState) -> tuple[DQNState, DQNMetrics]:
     """``config.updates_per_chunk`` updates in one ``lax.scan``."""
     return jax.lax.scan(self.update, state, length=self.config.updates_per_chunk)
 
-  def train(self, key: jax.Array, hparams: HParams) -> tuple[DQNState, ChunkMetrics]:
+  def train(self, key: jax.Array, hparams: HParams) -> tuple[DQNState, DQNMetrics]:
     """The whole run as one program: ``config.max_chunks`` chunks (metrics leaves [C, U])."""
     state = self.init(key, hparams)
     return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)

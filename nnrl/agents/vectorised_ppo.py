@@ -10,9 +10,9 @@ It is a fast stand-in for the paper's protocol, not the protocol itself (that is
 :class:`TrainState`:
 
 - ``init(key, hparams) -> TrainState``;
-- ``run_chunk(state) -> (state, ChunkMetrics)``: ``config.updates_per_chunk`` PPO updates
+- ``run_chunk(state) -> (state, PPOMetrics)``: ``config.updates_per_chunk`` PPO updates
   (rollout, GAE, epochs of shuffled minibatches) in one ``lax.scan``;
-- ``train(key, hparams) -> (state, ChunkMetrics)``: the whole run (every chunk).
+- ``train(key, hparams) -> (state, PPOMetrics)``: the whole run (every chunk).
 
 Run length follows the paper: ``config.episodes`` training episodes per seed.
 A seed that has completed them (or whose update went non-finite) stops
@@ -162,7 +162,7 @@ class TrainState:
     return self.nonfinite_update < 0
 
 
-class Transition(NamedTuple):
+class RolloutStep(NamedTuple):
   """One control step of every env, as the update needs it ([num_envs] leaves)."""
 
   obs: jax.Array  # [B, obs]
@@ -183,7 +183,7 @@ class EpisodeLog(NamedTuple):
   chosen_prob: jax.Array  # mean probability of the chosen action over the episode
 
 
-class ChunkMetrics(NamedTuple):
+class PPOMetrics(NamedTuple):
   """What one chunk reports: leaves [U] for its U updates."""
 
   actor_loss: jax.Array  # [U]
@@ -246,7 +246,7 @@ class VectorisedPPO:
     return {"actor": state.actor_params, "critic": state.critic_params}
 
   # -- rollout ----------------------------------------------------------------
-  def _rollout(self, state: TrainState) -> tuple[TrainState, Transition]:
+  def _rollout(self, state: TrainState) -> tuple[TrainState, RolloutStep]:
     def env_step(carry, _):
       env_state, prob_sum, key = carry
       key, action_key = jax.random.split(key)
@@ -260,7 +260,7 @@ class VectorisedPPO:
       prob_sum = prob_sum + jnp.exp(log_prob)
       length = next_state.info["episode_length"]
       log = EpisodeLog(ended, next_state.info["episode_return"], length, prob_sum / jnp.maximum(length, 1.0))
-      transition = Transition(obs, action, log_prob, next_state.reward, ended * (1.0 - truncated), ended,
+      transition = RolloutStep(obs, action, log_prob, next_state.reward, ended * (1.0 - truncated), ended,
                               next_state.info["last_obs"])
       prob_sum = jnp.where(ended > 0, 0.0, prob_sum)
       return (next_state, prob_sum, key), (transition, log)
@@ -279,7 +279,7 @@ class VectorisedPPO:
     return state, transitions
 
   # -- one update ------------------------------------------------------------------
-  def update(self, state: TrainState, _=None) -> tuple[TrainState, ChunkMetrics]:
+  def update(self, state: TrainState, _=None) -> tuple[TrainState, PPOMetrics]:
     """One PPO update: a rollout, GAE, then epochs of shuffled minibatches."""
     cfg = self.config
     episodes_before = state.episodes
@@ -335,14 +335,14 @@ class VectorisedPPO:
         actor_params=actor_params, critic_params=critic_params, actor_opt_state=actor_opt,
         critic_opt_state=critic_opt, key=key, update=state.update + 1,
         nonfinite_update=jnp.where(went_bad, state.update, state.nonfinite_update))
-    return state, ChunkMetrics(a_loss, c_loss, entropy, kl, applied)
+    return state, PPOMetrics(a_loss, c_loss, entropy, kl, applied)
 
   # -- chunks and the whole run ----------------------------------------------------
-  def run_chunk(self, state: TrainState) -> tuple[TrainState, ChunkMetrics]:
+  def run_chunk(self, state: TrainState) -> tuple[TrainState, PPOMetrics]:
     """``config.updates_per_chunk`` updates (learning rates live in the optimiser states)."""
     return jax.lax.scan(self.update, state, length=self.config.updates_per_chunk)
 
-  def train(self, key: jax.Array, hparams: HParams) -> tuple[TrainState, ChunkMetrics]:
+  def train(self, key: jax.Array, hparams: HParams) -> tuple[TrainState, PPOMetrics]:
     """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
     state = self.init(key, hparams)
     return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)

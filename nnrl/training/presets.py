@@ -52,7 +52,7 @@ class Preset:
     return HParams.create(self.actor_lr, self.critic_lr, self.exponential_rate)
 
 
-PAPER = Preset(
+PAPER_PRESET = Preset(
     name="paper",
     description="the paper's Algorithm 1: one env, after each episode 5 epochs of minibatches of 8, "
                 "actor SGD 0.1, critic SGD 0.003, 10^4 episodes",
@@ -79,7 +79,7 @@ PAPER = Preset(
     exponential_rate=100.0,
 )
 
-VECTORISED = Preset(
+VECTORISED_PRESET = Preset(
     name="vectorised",
     description="the paper's hyperparameters on 64 envs x 32 steps per update (a fast stand-in, "
                 "not Algorithm 1)",
@@ -109,7 +109,7 @@ VECTORISED = Preset(
     exponential_rate=100.0,
 )
 
-TUNED = Preset(
+TUNED_PRESET = Preset(
     name="tuned",
     description="tuned on the paper's task: Adam inside ASGA, larger minibatches, annealed learning rates",
     config=VectorisedPPOConfig(
@@ -145,7 +145,7 @@ TUNED = Preset(
     exponential_rate=10.0,
 )
 
-DQN = Preset(
+DQN_PRESET = Preset(
     name="dqn",
     description="non-negative dueling double DQN: 16 envs, replay 50,000, Adam 3e-4 inside the projection, "
                 "3000 episodes",
@@ -180,4 +180,4 @@ DQN = Preset(
     exponential_rate=30.0,  # initial weights of mean 1/30; 100 (the paper's) barely learned, 10 and 30 alike
 )
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER, VECTORISED, TUNED, DQN)}
+PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER_PRESET, VECTORISED_PRESET, TUNED_PRESET, DQN_PRESET)}
