@@ -28,7 +28,7 @@ import tyro
 from nnrl.training.config import TrainConfig, UsageError
 from nnrl.training.output import resolve
 
-EXIT_FAILED, EXIT_USAGE, EXIT_IO, EXIT_BUSY = 1, 2, 74, 75
+EXIT_USAGE, EXIT_IO, EXIT_BUSY = 2, 74, 75  # and 1 (finishing failed) and 130 / 143 from the runner
 
 
 class StopRequest:
@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     plan, resuming = resolve(config)
     _join_processes(plan.config)
     _use_cpu_devices(plan.config.cpu_devices)
-    from nnrl.training.runner import Runner  # jax and the physics load only for valid input
+    from nnrl.training.runner import Runner  # the physics (MuJoCo, MJX) loads only for valid input
     runner = Runner(plan, resuming)  # builds the env, checks the machine: may raise UsageError
     stop.install()
     return runner.run(stop)

@@ -37,10 +37,10 @@ def test_pad_runs_repeats_the_last_run():
   np.testing.assert_array_equal(padded["x"], [[1, 2], [3, 4], [3, 4], [3, 4]])
 
 
-def test_compiler_options_turn_off_library_fusions_on_cpu():
+def test_xla_accepts_the_compiler_options():
+  # An option this jaxlib does not know fails the compile: the name must be XLA's. What the
+  # options are for is tested below (a run does not depend on the runs beside it).
   options = devices.compiler_options()
-  assert options == ({"xla_cpu_experimental_ynn_fusion_type": ""} if jax.default_backend() == "cpu" else {})
-  # XLA accepts them (an unknown option fails the compile).
   assert jax.jit(lambda x: x.sum(), compiler_options=options)(jnp.ones(3)) == 3.0
 
 

@@ -168,23 +168,27 @@ def test_dqn_asga_learns(asga_run):
   assert log[:, -100:, 0].mean() > 1.5 * random_return, (random_return, log[:, -100:, 0].mean(axis=1))
 
 
-def test_chunked_run_equals_the_whole_run_program_and_nonfinite_stops_alone(env):
-  # A 30-step time limit keeps the whole-run program short: 15 x 30 updates in 5 chunks.
+def test_a_finished_run_stops_changing_and_nonfinite_stops_alone(env):
+  # A 30-step time limit keeps the run short: 15 x 30 updates in 5 chunks.
   config = dataclasses.replace(SHORT, episodes=60, num_envs=4, episode_length=30, buffer_size=2000,
                                minibatch_size=32, learning_starts=64, updates_per_chunk=90, epsilon_decay_steps=2000)
   agent = make_dqn(config, env, METHODS["dqn-asga"])
   # Run 1's learning rate is inf: its first gradient step goes non-finite.
   hparams = HParams(jnp.array([3e-4, jnp.inf], jnp.float32), jnp.full((2,), 1e-3, jnp.float32),
                     jnp.full((2,), 30.0, jnp.float32))
-  whole, _ = _train(agent, hparams=hparams)
   keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(2))
   state = jax.jit(jax.vmap(agent.init))(keys, hparams)
   chunk = jax.jit(jax.vmap(agent.run_chunk))
   for _ in range(agent.max_chunks):
     state, _ = chunk(state)
-  for a, b in zip(jax.tree.leaves(whole), jax.tree.leaves(state), strict=True):
-    np.testing.assert_array_equal(a, b)
+  # max_chunks is enough, and a run that has its episodes (or went non-finite) stops
+  # changing: another chunk moves nothing but the update counter, and applies no update.
   assert int(state.nonfinite_update[0]) == -1 and int(state.episodes[0]) >= config.episodes
+  after, metrics = chunk(state)
+  assert not np.asarray(metrics.applied).any()
+  np.testing.assert_array_equal(after.update, state.update + config.updates_per_chunk)
+  for a, b in zip(jax.tree.leaves(after.replace(update=state.update)), jax.tree.leaves(state), strict=True):
+    np.testing.assert_array_equal(a, b)
   bad = int(state.nonfinite_update[1])
   assert bad >= 0
   # The failed run kept its last finite parameters and logged no episode after it failed.

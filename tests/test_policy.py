@@ -43,13 +43,23 @@ def test_always_forward_drives_off_the_track_and_stops_counting(env):
   np.testing.assert_allclose(obs[:length, 2], np.clip(0.5 + qpos[:length, 1] * 0.5 / 0.23, 0, 1), atol=1e-6)
 
 
-def test_evaluate_is_the_rollouts_returns(env):
+def test_evaluate_returns_what_an_episode_by_hand_returns(env):
+  # Each episode played step by step on the host, the actor's argmax chosen there: its
+  # return is the steps until the env says done (or the step limit).
   actor = Actor()
   params = actor.init(jax.random.PRNGKey(1), jnp.zeros(4))["params"]
-  key = jax.random.PRNGKey(2)
-  returns = policy.evaluate(env, actor, params, key, 4, 50)
-  trajectory = policy.rollout(env, actor, params, key, 4, 50)
-  np.testing.assert_array_equal(returns, trajectory.returns)
-  assert returns.shape == (4,) and np.all((np.asarray(returns) >= 1) & (np.asarray(returns) <= 50))
-  greedy = policy.greedy(actor, params)(trajectory.obs)
-  np.testing.assert_array_equal(greedy, trajectory.action)
+  key, episodes, limit = jax.random.PRNGKey(2), 4, 50
+  returns = np.asarray(policy.evaluate(env, actor, params, key, episodes, limit))
+  reset, step = jax.jit(env.reset), jax.jit(env.step)
+  logits = jax.jit(lambda obs: actor.apply({"params": params}, obs))
+  by_hand = []
+  for start in jax.random.split(key, episodes):
+    state, total = reset(start), 0.0
+    for _ in range(limit):
+      state = step(state, int(np.argmax(np.asarray(logits(state.obs)))))
+      total += float(state.reward)
+      if float(state.done):
+        break
+    by_hand.append(total)
+  np.testing.assert_allclose(returns, by_hand)
+  assert returns.shape == (episodes,) and np.all((returns >= 1) & (returns <= limit))

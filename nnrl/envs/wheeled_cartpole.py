@@ -231,7 +231,7 @@ class WheeledCartPole(Env):
     Each state's qpos is copied into a host ``mujoco.MjData``, ``mj_forward`` places the
     bodies, and ``mujoco.Renderer`` draws the scene with the track limits marked (see
     `add_scenery`). An OpenGL backend must work in this process (``MUJOCO_GL``;
-    `nnrl.render.gl_backend` chooses one headless).
+    `nnrl.video.scene.gl_backend` chooses one headless).
 
     Args:
       trajectory: qpos [T, nq], e.g. one episode of `nnrl.policy.Trajectory.qpos`.

@@ -37,11 +37,12 @@ class TrainConfig:
   """Methods to train, in order: asga, csga-kaiming, csga-xavier, unconstrained (PPO presets);
   dqn-asga, dqn-csga-kaiming, dqn-csga-xavier, dqn (the dqn preset)."""
   preset: str = "paper"
-  """Training recipe: paper (Algorithm 1, the default), vectorised (fast stand-in), tuned."""
+  """Training recipe: paper (Algorithm 1, the default), vectorised (fast stand-in), tuned (every
+  method balances), dqn (the non-negative DQN)."""
   seeds: int = 5
   """Independent runs per method (vmapped: one compile for all); seeds are 0..N-1."""
   episodes: int | None = None
-  """Training episodes per seed (default: the preset's, 10^4)."""
+  """Training episodes per seed (default: the preset's: 10^4, or 3000 for dqn)."""
   out: str | None = None
   """Run folder (default: runs/<preset>)."""
   resume: str | None = None

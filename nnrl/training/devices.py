@@ -19,10 +19,12 @@ break that, and both are avoided here:
   dimensions), which fuses and reduces differently. :func:`run_layout` therefore
   gives every device at least two runs, padding with copies of the last run.
 
-Two more causes live in the agents and are avoided there (nnrl.agents): loss
-metrics are summed in the minibatch loop instead of reduced afterwards, and
-gradient clipping is one multiplication by a per-run scale
-(nnrl.agents.optimizers.clip_by_global_norm).
+Three more causes live in the agents and are avoided there (nnrl.agents): loss
+metrics are summed in the minibatch loop instead of reduced afterwards; gradient
+clipping is one multiplication by a per-run scale
+(nnrl.agents.optimizers.clip_by_global_norm); and Adam's bias corrections are
+per-run multiplications too (nnrl.agents.optimizers.adam), where optax divides by
+a per-run scalar that XLA rewrites differently in a sharded program.
 
 On one machine this holds bit for bit (tested on virtual CPU devices and with two
 processes). Other backends (GPU) get no compiler options and are not checked

@@ -10,7 +10,8 @@ A run folder ``runs/<name>/`` holds only what nnrl writes::
   table.md, table.csv      the paper's Table 1 for this run, beside the paper's values
   training.png             the paper's Figure 1 for this run
   params/<method>.msgpack  trained parameters (flax msgpack), every leaf with a leading
-                           run axis [R, ...]: {"actor": ..., "critic": ...}
+                           run axis [R, ...]: {"actor", "critic"} for PPO; {"q", "target"}
+                           and, when dueling, {"value", "target_value"} for a DQN
   results/<method>.json    per-run scores; written last, so it marks a finished method
   checkpoints/<method>/    the full training state, for --resume (nnrl.training.checkpoint)
   explain/                 figures and numbers written by nnrl.explain
@@ -221,7 +222,10 @@ def params_path(run_dir: str, method: str) -> str:
 
 
 def save_params(run_dir: str, method: str, params: dict[str, Any]) -> None:
-  """Saves ``{"actor": ..., "critic": ...}`` (nested dicts of arrays, leading run axis).
+  """Saves an agent's ``saved_params`` (nested dicts of arrays, leading run axis).
+
+  PPO saves ``{"actor", "critic"}``; a DQN ``{"q", "target"}``, with ``{"value",
+  "target_value"}`` when dueling (``nnrl.agents.base.Agent.saved_params``).
 
   The file is ``flax.serialization`` msgpack of host (numpy) copies, so a run trained
   sharded over several devices loads anywhere, with or without nnrl:
