@@ -179,7 +179,7 @@ def test_a_finished_run_stops_changing_and_nonfinite_stops_alone(env):
   keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(2))
   state = jax.jit(jax.vmap(agent.init))(keys, hparams)
   chunk = jax.jit(jax.vmap(agent.run_chunk))
-  for _ in range(agent.max_chunks):
+  for _ in range(agent.config.max_chunks):
     state, _ = chunk(state)
   # max_chunks is enough, and a run that has its episodes (or went non-finite) stops
   # changing: another chunk moves nothing but the update counter, and applies no update.

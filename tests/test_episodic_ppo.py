@@ -170,7 +170,7 @@ def _train(agent, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):
   state = jax.jit(jax.vmap(agent.init))(keys, hparams)
   chunk = jax.jit(jax.vmap(agent.run_chunk))
   metrics = []
-  for _ in range(agent.max_chunks if chunks is None else chunks):
+  for _ in range(agent.config.max_chunks if chunks is None else chunks):
     state, m = chunk(state)
     metrics.append(m)
   return state, metrics, chunk

@@ -7,7 +7,8 @@ functions are pure and act on one run's state, and the runner adds the run axis 
 kept to a :class:`Agent` protocol and a plain dict of agents (``nnrl.agents.AGENTS``):
 
 * ``init(key, hparams) -> state`` and ``run_chunk(state) -> (state, metrics)``, where a chunk
-  is ``config.updates_per_chunk`` updates in one ``lax.scan``;
+  is ``config.updates_per_chunk`` updates in one ``lax.scan``, and ``config.max_chunks``
+  chunks certainly complete ``config.episodes`` episodes (:func:`chunks_needed`);
 * ``acting_params(state)``: the parameters of ``network``, the module whose argmax over its
   outputs is the greedy action (``nnrl.policy``: evaluation, explanation, rendering);
 * ``saved_params(state)``: what ``params/<method>/`` keeps, e.g. ``{"actor", "critic"}``.
@@ -16,14 +17,20 @@ Every agent's state carries the fields of :class:`RunStatus`, which is all the h
 between chunks, and ``metrics`` is a NamedTuple of per-update scalars [U] with an ``applied``
 flag; the runner logs every other field to TensorBoard as ``update/<name>``.
 
-Shared here, not the algorithms (PPO epochs and DQN replay stay apart): the traced
-hyperparameters, the episode log, and the non-finite guard.
+Shared here, not the algorithms (PPO epochs and DQN replay stay apart), as plain functions:
+the traced hyperparameters, the run-status counters of a fresh state (:func:`initial_status`),
+the chunk count, the whole run as one program (:func:`whole_run`), the settings checks every
+config makes, and the non-finite guard; the episode log is ``nnrl.episode_log``.
 """
 
+import math
+from collections.abc import Iterable
 from typing import Any, NamedTuple, Protocol
 
 import jax
 import jax.numpy as jnp
+
+from nnrl.episode_log import empty_log
 
 
 class HParams(NamedTuple):
@@ -69,10 +76,6 @@ class Agent(Protocol):
   method: Any
   network: Any
 
-  @property
-  def max_chunks(self) -> int:
-    """Chunks that certainly complete ``config.episodes`` episodes."""
-
   def init(self, key: jax.Array, hparams: HParams) -> RunStatus:
     ...
 
@@ -98,3 +101,36 @@ def keep_where(applied: jax.Array, new, old):
   select keeps the runs beside it bitwise untouched.
   """
   return jax.tree.map(lambda n, o: jnp.where(applied, n, o), new, old)
+
+
+def initial_status(hparams: HParams, episodes: int) -> dict[str, Any]:
+  """The ``RunStatus`` fields of a fresh state, and its hyperparameters (as float32 arrays)."""
+  return dict(update=jnp.int32(0), episodes=jnp.int32(0), env_steps=jnp.int32(0), nonfinite_update=jnp.int32(-1),
+              hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)), episode_log=empty_log(episodes))
+
+
+def chunks_needed(config) -> int:
+  """Chunks of ``config.updates_per_chunk`` updates that hold ``config.max_updates``."""
+  return math.ceil(config.max_updates / config.updates_per_chunk)
+
+
+def whole_run(agent, key: jax.Array, hparams: HParams):
+  """The whole run as one program: ``config.max_chunks`` chunks (metrics leaves [C, U, ...])."""
+  state = agent.init(key, hparams)
+  return jax.lax.scan(lambda s, _: agent.run_chunk(s), state, length=agent.config.max_chunks)
+
+
+def check_positive(config, names: Iterable[str]) -> None:
+  """ValueError naming the first of ``names`` that is not a positive integer (flag spelling)."""
+  for name in names:
+    value = getattr(config, name)
+    if not isinstance(value, int) or value <= 0:
+      raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {value}")
+
+
+def check_choice(config, names: Iterable[str], choices: Iterable[str]) -> None:
+  """ValueError naming the first of ``names`` whose value is not one of ``choices``."""
+  choices = tuple(choices)
+  for name in names:
+    if getattr(config, name) not in choices:
+      raise ValueError(f"{name.replace('_', '-')} {getattr(config, name)!r} is not one of {', '.join(choices)}")

@@ -64,11 +64,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import HParams, all_finite, keep_where
+from nnrl.agents.base import HParams, all_finite, check_choice, check_positive, chunks_needed, initial_status, keep_where, whole_run
 from nnrl.agents.dqn_losses import dueling_q, q_loss
-from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
+from nnrl.agents.optimizers import OPTIMIZERS, anneal_learning_rates, init_with_rate, make_optimizer
 from nnrl.agents.replay import Replay, ReplayBatch
-from nnrl.episode_log import empty_log, log_episodes, log_rows
+from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method, init_actor
 from nnrl.networks import Actor, Critic
 
@@ -148,16 +148,13 @@ class DQNConfig:
 
   @property
   def max_chunks(self) -> int:
-    return math.ceil(self.max_updates / self.updates_per_chunk)
+    return chunks_needed(self)
 
   def validate(self) -> None:
     """Raises ValueError naming the first bad setting, in command-line spelling."""
     flag = lambda name: name.replace("_", "-")
-    for name in ("num_envs", "episodes", "episode_length", "updates_per_chunk", "buffer_size", "minibatch_size",
-                 "gradient_steps", "target_update_period", "epsilon_decay_steps"):
-      value = getattr(self, name)
-      if not isinstance(value, int) or value <= 0:
-        raise ValueError(f"{flag(name)} must be a positive integer, got {value}")
+    check_positive(self, ("num_envs", "episodes", "episode_length", "updates_per_chunk", "buffer_size",
+                          "minibatch_size", "gradient_steps", "target_update_period", "epsilon_decay_steps"))
     if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
       raise ValueError(f"learning-starts must be a non-negative integer, got {self.learning_starts}")
     if self.buffer_size < self.minibatch_size:
@@ -174,8 +171,7 @@ class DQNConfig:
         raise ValueError(f"{flag(name)} must be in [0, 1], got {getattr(self, name)}")
     if not 0 < self.gamma <= 1:
       raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
-    if self.optimizer not in OPTIMIZERS:
-      raise ValueError(f"optimizer {self.optimizer!r} is not one of {', '.join(OPTIMIZERS)}")
+    check_choice(self, ("optimizer",), OPTIMIZERS)
     for name in ("huber_delta", "max_grad_norm", "reward_scale"):
       if not getattr(self, name) > 0:
         raise ValueError(f"{flag(name)} must be > 0, got {getattr(self, name)}")
@@ -264,10 +260,6 @@ class DQN:
 
   # -- set-up ---------------------------------------------------------------
   @property
-  def max_chunks(self) -> int:
-    return self.config.max_chunks
-
-  @property
   def tx(self) -> optax.GradientTransformation:
     return make_optimizer(self.config.optimizer, self.config.max_grad_norm, self.method.projection)
 
@@ -289,13 +281,11 @@ class DQN:
     value_params = value_opt_state = None
     if self.critic is not None:
       value_params = self.critic.init(value_key, jnp.zeros((observation_size,)))["params"]
-      value_opt_state = set_learning_rate(self.value_tx.init(value_params), jnp.asarray(hparams.critic_lr, jnp.float32))
+      value_opt_state = init_with_rate(self.value_tx, value_params, hparams.critic_lr)
     return DQNState(
         q_params=q_params,
         target_params=q_params,
-        # asarray(float32) drops a weak type, so a jitted chunk's output state has exactly
-        # its input's types and never retraces.
-        opt_state=set_learning_rate(self.tx.init(q_params), jnp.asarray(hparams.actor_lr, jnp.float32)),
+        opt_state=init_with_rate(self.tx, q_params, hparams.actor_lr),
         value_params=value_params,
         target_value_params=value_params,
         value_opt_state=value_opt_state,
@@ -303,12 +293,7 @@ class DQN:
         replay=Replay.empty(self.config.buffer_size, observation_size),
         episode_greedy=jnp.zeros((self.config.num_envs,)),
         key=key,
-        update=jnp.int32(0),
-        episodes=jnp.int32(0),
-        env_steps=jnp.int32(0),
-        nonfinite_update=jnp.int32(-1),
-        hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
-        episode_log=empty_log(self.config.episodes),
+        **initial_status(hparams, self.config.episodes),
     )
 
   def acting_params(self, state: DQNState):
@@ -366,9 +351,7 @@ class DQN:
 
     opts = (state.opt_state, state.value_opt_state)
     if cfg.anneal_lr:
-      remaining = jnp.clip(1.0 - episodes_before / cfg.episodes, 0.0, 1.0)
-      opts = (set_learning_rate(opts[0], state.hparams.actor_lr * remaining),
-              None if opts[1] is None else set_learning_rate(opts[1], state.hparams.critic_lr * remaining))
+      opts = anneal_learning_rates(opts, (state.hparams.actor_lr, state.hparams.critic_lr), episodes_before, cfg.episodes)
     target = (state.target_params, state.target_value_params)
 
     def gradient_step(carry, step_key):
@@ -412,8 +395,7 @@ class DQN:
 
   def train(self, key: jax.Array, hparams: HParams) -> tuple[DQNState, DQNMetrics]:
     """The whole run as one program: ``config.max_chunks`` chunks (metrics leaves [C, U])."""
-    state = self.init(key, hparams)
-    return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)
+    return whole_run(self, key, hparams)
 
 
 def make_dqn(config: DQNConfig, env, method: Method) -> DQN:

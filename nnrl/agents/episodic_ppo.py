@@ -37,11 +37,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import HParams, all_finite, keep_where
+from nnrl.agents.base import HParams, all_finite, check_choice, check_positive, chunks_needed, initial_status, keep_where, whole_run
 from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
-from nnrl.episode_log import empty_log, log_episodes, log_rows
+from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
 
@@ -89,19 +89,15 @@ class EpisodicPPOConfig:
 
   @property
   def max_chunks(self) -> int:
-    return math.ceil(self.episodes / self.updates_per_chunk)
+    return chunks_needed(self)
 
   def validate(self) -> None:
     """Raises ValueError naming the first bad setting."""
-    for name in ("minibatch_size", "update_epochs", "episodes", "episode_length", "updates_per_chunk"):
-      if getattr(self, name) <= 0:
-        raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {getattr(self, name)}")
+    check_positive(self, ("minibatch_size", "update_epochs", "episodes", "episode_length", "updates_per_chunk"))
     if self.minibatch_size > self.episode_length:
       raise ValueError(f"minibatch-size {self.minibatch_size} is larger than an episode can be "
                        f"(at most {self.episode_length} steps)")
-    for name in ("actor_optimizer", "critic_optimizer"):
-      if getattr(self, name) not in OPTIMIZERS:
-        raise ValueError(f"{name.replace('_', '-')} {getattr(self, name)!r} is not one of {', '.join(OPTIMIZERS)}")
+    check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
     if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
       raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
     if self.clip_eps <= 0 or self.max_grad_norm <= 0:
@@ -182,10 +178,6 @@ class EpisodicPPO:
   critic: Critic
 
   @property
-  def max_chunks(self) -> int:
-    return self.config.max_chunks
-
-  @property
   def actor_tx(self) -> optax.GradientTransformation:
     return make_optimizer(self.config.actor_optimizer, self.config.max_grad_norm, self.method.projection)
 
@@ -198,12 +190,7 @@ class EpisodicPPO:
     return EpisodicState(
         **init_actor_critic(self, actor_key, critic_key, hparams)._asdict(),
         key=key,
-        update=jnp.int32(0),
-        episodes=jnp.int32(0),
-        env_steps=jnp.int32(0),
-        nonfinite_update=jnp.int32(-1),
-        hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
-        episode_log=empty_log(self.config.episodes),
+        **initial_status(hparams, self.config.episodes),
     )
 
   def acting_params(self, state: EpisodicState):
@@ -349,8 +336,7 @@ class EpisodicPPO:
 
   def train(self, key: jax.Array, hparams: HParams) -> tuple[EpisodicState, UpdateMetrics]:
     """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
-    state = self.init(key, hparams)
-    return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)
+    return whole_run(self, key, hparams)
 
 
 def make_episodic_ppo(config: EpisodicPPOConfig, env, method: Method) -> EpisodicPPO:

@@ -12,6 +12,8 @@ spread over, and optax's forms of both divide by a per-run scalar, which XLA rew
 differently in a sharded and in a single-device program.
 """
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import optax
@@ -89,3 +91,22 @@ def set_learning_rate(opt_state, lr: jax.Array):
   inner = opt_state[1]
   hyperparams = dict(inner.hyperparams, learning_rate=lr)
   return (opt_state[0], inner._replace(hyperparams=hyperparams), *opt_state[2:])
+
+
+def init_with_rate(tx: optax.GradientTransformation, params, lr) -> Any:
+  """``tx.init(params)`` with the learning rate ``lr`` written in (float32, not weakly typed).
+
+  The exact dtype matters: a jitted chunk's output state then has exactly its input's types
+  and never retraces.
+  """
+  return set_learning_rate(tx.init(params), jnp.asarray(lr, jnp.float32))
+
+
+def anneal_learning_rates(opt_states: tuple, rates: tuple, episodes_done: jax.Array, episodes: int) -> tuple:
+  """Each optimiser state (or None) with its rate scaled by the share of the run's episodes left.
+
+  ``rate * clip(1 - episodes_done / episodes, 0, 1)``: linear decay to 0 over the run.
+  """
+  remaining = jnp.clip(1.0 - episodes_done / episodes, 0.0, 1.0)
+  return tuple(None if state is None else set_learning_rate(state, rate * remaining)
+               for state, rate in zip(opt_states, rates))

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from nnrl.agents.base import HParams
-from nnrl.agents.optimizers import set_learning_rate
+from nnrl.agents.optimizers import init_with_rate
 from nnrl.methods import init_actor
 
 
@@ -47,8 +47,8 @@ def init_actor_critic(agent, actor_key: jax.Array, critic_key: jax.Array, hparam
   # types and a jitted chunk never retraces.
   return ActorCritic(
       actor_params, critic_params,
-      set_learning_rate(agent.actor_tx.init(actor_params), jnp.asarray(hparams.actor_lr, jnp.float32)),
-      set_learning_rate(agent.critic_tx.init(critic_params), jnp.asarray(hparams.critic_lr, jnp.float32)))
+      init_with_rate(agent.actor_tx, actor_params, hparams.actor_lr),
+      init_with_rate(agent.critic_tx, critic_params, hparams.critic_lr))
 
 
 def gae(values: jax.Array, next_values: jax.Array, rewards: jax.Array, terminated: jax.Array,

@@ -34,11 +34,11 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import HParams, all_finite, keep_where
-from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
+from nnrl.agents.base import HParams, all_finite, check_choice, check_positive, chunks_needed, initial_status, keep_where, whole_run
+from nnrl.agents.optimizers import OPTIMIZERS, anneal_learning_rates, make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
-from nnrl.episode_log import empty_log, log_episodes, log_rows
+from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
 
@@ -99,21 +99,17 @@ class VectorisedPPOConfig:
 
   @property
   def max_chunks(self) -> int:
-    return math.ceil(self.max_updates / self.updates_per_chunk)
+    return chunks_needed(self)
 
   def validate(self) -> None:
     """Raises ValueError naming the first bad setting."""
-    for name in ("num_envs", "rollout_length", "minibatch_size", "update_epochs", "episodes",
-                 "episode_length", "updates_per_chunk"):
-      if getattr(self, name) <= 0:
-        raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {getattr(self, name)}")
+    check_positive(self, ("num_envs", "rollout_length", "minibatch_size", "update_epochs", "episodes",
+                          "episode_length", "updates_per_chunk"))
     if self.batch_size % self.minibatch_size:
       raise ValueError(
           f"minibatch-size {self.minibatch_size} does not divide the batch "
           f"num-envs x rollout-length = {self.batch_size}")
-    for name in ("actor_optimizer", "critic_optimizer"):
-      if getattr(self, name) not in OPTIMIZERS:
-        raise ValueError(f"{name.replace('_', '-')} {getattr(self, name)!r} is not one of {', '.join(OPTIMIZERS)}")
+    check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
     if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
       raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
     if self.clip_eps <= 0 or self.max_grad_norm <= 0:
@@ -212,10 +208,6 @@ class VectorisedPPO:
 
   # -- set-up ---------------------------------------------------------------
   @property
-  def max_chunks(self) -> int:
-    return self.config.max_chunks
-
-  @property
   def actor_tx(self) -> optax.GradientTransformation:
     return make_optimizer(self.config.actor_optimizer, self.config.max_grad_norm, self.method.projection)
 
@@ -231,12 +223,7 @@ class VectorisedPPO:
         env_state=env_state,
         episode_prob_sum=jnp.zeros((self.config.num_envs,)),
         key=key,
-        update=jnp.int32(0),
-        episodes=jnp.int32(0),
-        env_steps=jnp.int32(0),
-        nonfinite_update=jnp.int32(-1),
-        hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
-        episode_log=empty_log(self.config.episodes),
+        **initial_status(hparams, self.config.episodes),
     )
 
   def acting_params(self, state: TrainState):
@@ -319,9 +306,8 @@ class VectorisedPPO:
     key, epoch_key = jax.random.split(state.key)
     actor_opt, critic_opt = state.actor_opt_state, state.critic_opt_state
     if cfg.anneal_lr:
-      remaining = jnp.clip(1.0 - episodes_before / cfg.episodes, 0.0, 1.0)
-      actor_opt = set_learning_rate(actor_opt, state.hparams.actor_lr * remaining)
-      critic_opt = set_learning_rate(critic_opt, state.hparams.critic_lr * remaining)
+      actor_opt, critic_opt = anneal_learning_rates((actor_opt, critic_opt), (state.hparams.actor_lr, state.hparams.critic_lr),
+                                                    episodes_before, cfg.episodes)
     carry = (state.actor_params, state.critic_params, actor_opt, critic_opt, (jnp.float32(0),) * 4)
     *new, sums = jax.lax.scan(epoch, carry, jax.random.split(epoch_key, cfg.update_epochs))[0]
     a_loss, c_loss, entropy, kl = (x / (cfg.update_epochs * cfg.num_minibatches) for x in sums)
@@ -344,8 +330,7 @@ class VectorisedPPO:
 
   def train(self, key: jax.Array, hparams: HParams) -> tuple[TrainState, PPOMetrics]:
     """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
-    state = self.init(key, hparams)
-    return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)
+    return whole_run(self, key, hparams)
 
 
 def make_vectorised_ppo(config: VectorisedPPOConfig, env, method: Method) -> VectorisedPPO:

@@ -189,7 +189,7 @@ class Runner:
     bar = _progress(method, plan.num_runs * cfg.episodes, plan.config.progress)
     reported_bad: set[int] = set()
     run_s, steps_before = 0.0, view.env_steps.sum()
-    while not view.finished(cfg.episodes) and chunks_done < agent.max_chunks:
+    while not view.finished(cfg.episodes) and chunks_done < agent.config.max_chunks:
       if stop.signal is not None:
         if saved != chunks_done:
           self._checkpoint(checkpointer, chunks_done, state, log, view)
