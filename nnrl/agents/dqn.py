@@ -57,7 +57,7 @@ References:
 
 import dataclasses
 import math
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import flax.struct
 import jax
@@ -110,6 +110,8 @@ class DQNConfig:
       the method's network alone gives the Q-values otherwise (plain DQN, which a
       non-negative network cannot learn here: see the module docstring).
   """
+
+  family: ClassVar[str] = "dqn"  # the methods it trains (nnrl.methods.Method.family): a DQN's Q-network
 
   num_envs: int = 16
   episodes: int = 3_000

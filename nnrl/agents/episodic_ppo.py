@@ -30,7 +30,7 @@ References:
 
 import dataclasses
 import math
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import flax.struct
 import jax
@@ -63,6 +63,8 @@ class EpisodicPPOConfig:
     episode_length: time limit in control steps (at most this many per episode).
     updates_per_chunk: episodes (one update each) per jitted chunk: progress granularity.
   """
+
+  family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
 
   minibatch_size: int = 8
   update_epochs: int = 5

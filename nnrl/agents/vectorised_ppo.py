@@ -27,7 +27,7 @@ References:
 
 import dataclasses
 import math
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import flax.struct
 import jax
@@ -66,6 +66,8 @@ class VectorisedPPOConfig:
     episode_length: time limit (truncation) in control steps.
     updates_per_chunk: PPO updates per jitted chunk (progress granularity).
   """
+
+  family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
 
   num_envs: int = 64
   rollout_length: int = 32

@@ -45,8 +45,8 @@ class Preset:
 
   @property
   def family(self) -> str:
-    """The methods it trains (``nnrl.methods.Method.family``): "ppo" or "dqn"."""
-    return "dqn" if self.agent == "dqn" else "ppo"
+    """The methods it trains (``nnrl.methods.Method.family``): "ppo" or "dqn", as its agent's config says."""
+    return self.config.family
 
   def hparams(self) -> HParams:
     return HParams.create(self.actor_lr, self.critic_lr, self.exponential_rate)
