@@ -7,7 +7,7 @@ with confidence intervals (``table.md``/``table.csv``) and Figure 1 (``training.
 trained parameters, checkpoints, and the explainability analysis (``explain/``).
 See ``--help``.
 
-This module is only the command line: parsing (tyro, from ``nnrl.config.TrainConfig``),
+This module is only the command line: parsing (tyro, from ``nnrl.training.config.TrainConfig``),
 signals, and exit codes. Nothing imports it.
 
 Exit codes: 0 done; 1 the explanation or the videos failed after training (the training
@@ -27,9 +27,10 @@ import time
 
 import tyro
 
-from nnrl.config import TrainConfig, UsageError, resolve
+from nnrl.training.config import TrainConfig, UsageError
+from nnrl.training.output import resolve
 
-EXIT_FAILED, EXIT_USAGE, EXIT_IO, EXIT_BUSY = 1, 2, 74, 75
+EXIT_USAGE, EXIT_IO, EXIT_BUSY = 2, 74, 75  # and 1 (finishing failed) and 130 / 143 from the runner
 
 
 class StopRequest:
@@ -67,7 +68,7 @@ class StopRequest:
 def _join_processes(config: TrainConfig) -> None:
   """Connects this process to the others of a --coordinator run (before JAX's backend starts).
 
-  Afterwards ``jax.devices()`` lists every process's devices and nnrl.devices
+  Afterwards ``jax.devices()`` lists every process's devices and nnrl.training.devices
   shards the runs over all of them. XLA's client aborts the whole process (a C++ check
   failure and a stack trace, exit 134) when it cannot reach the coordinator, so the address is
   probed here first: process 0 must be able to listen on the port, the others to connect to it
@@ -153,14 +154,14 @@ def _say(message: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-  from nnrl.run_folder import FolderInUse
+  from nnrl.training.run_folder import FolderInUse
   stop, plan = StopRequest(), None
   try:
     config = parse_args(argv)
     plan, resuming = resolve(config)
     _join_processes(plan.config)
     _use_cpu_devices(plan.config.cpu_devices)
-    from nnrl.runner import Runner  # jax and the physics load only for valid input
+    from nnrl.training.runner import Runner  # the physics (MuJoCo, MJX) loads only for valid input
     runner = Runner(plan, resuming)  # builds the env, checks the machine: may raise UsageError
     stop.install()
     return runner.run(stop)

@@ -1,6 +1,6 @@
 """A run's configuration, checked the same way from the command line and from config.json.
 
-* the typed loader of config.json (``nnrl.config.config_from_json``): every wrong JSON type,
+* the typed loader of config.json (``nnrl.training.config.config_from_json``): every wrong JSON type,
   unknown or missing key and null is one line naming the file, the key, the value and what is
   allowed;
 * ``--resume`` of a folder whose config.json was edited, through the real command line: one
@@ -25,8 +25,9 @@ import hypothesis
 import hypothesis.strategies as st
 import pytest
 
-from nnrl import run_folder
-from nnrl.config import INVOCATION_SETTINGS, TrainConfig, UsageError, config_from_json, make_plan, resolve
+from nnrl.training import run_folder
+from nnrl.training.config import INVOCATION_SETTINGS, TrainConfig, UsageError, config_from_json, make_plan
+from nnrl.training.output import resolve
 
 TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
         "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",
@@ -51,7 +52,7 @@ def _cli(args, cwd):
 
 def _valid_json() -> dict:
   """What a new run writes (the plan aside): every setting, in JSON types."""
-  from nnrl.config import config_to_json
+  from nnrl.training.config import config_to_json
   return dict(config_to_json(TrainConfig()), format=run_folder.FORMAT, plan={})
 
 

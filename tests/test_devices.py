@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nnrl import devices
+from nnrl.training import devices
 
 
 @pytest.mark.parametrize("num_runs, num_devices, num_processes, expected", [
@@ -37,10 +37,10 @@ def test_pad_runs_repeats_the_last_run():
   np.testing.assert_array_equal(padded["x"], [[1, 2], [3, 4], [3, 4], [3, 4]])
 
 
-def test_compiler_options_turn_off_library_fusions_on_cpu():
+def test_xla_accepts_the_compiler_options():
+  # An option this jaxlib does not know fails the compile: the name must be XLA's. What the
+  # options are for is tested below (a run does not depend on the runs beside it).
   options = devices.compiler_options()
-  assert options == ({"xla_cpu_experimental_ynn_fusion_type": ""} if jax.default_backend() == "cpu" else {})
-  # XLA accepts them (an unknown option fails the compile).
   assert jax.jit(lambda x: x.sum(), compiler_options=options)(jnp.ones(3)) == 3.0
 
 
@@ -64,7 +64,7 @@ def _chunk_results(options, num_runs):
 def test_a_run_does_not_depend_on_the_runs_beside_it():
   # What makes a sharded run equal a 1-device run: each run's numbers are the
   # same whether 3 or 5 runs share the device (5 seeds on one device or on two);
-  # XLA's default options fail this (module docstring of nnrl.devices).
+  # XLA's default options fail this (module docstring of nnrl.training.devices).
   three, five = (_chunk_results(devices.compiler_options(), n) for n in (3, 5))
   for a, b in zip(jax.tree.leaves(three), jax.tree.leaves(five), strict=True):
     np.testing.assert_array_equal(a, b[:3])

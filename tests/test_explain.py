@@ -1,4 +1,4 @@
-"""Tests for the explainability analysis (nnrl.explain, nnrl.plots)."""
+"""Tests for the explainability analysis (nnrl.explain, nnrl.analysis.plots)."""
 
 import json
 import os
@@ -10,7 +10,10 @@ import numpy as np
 import pytest
 
 import nnrl
-from nnrl import explain, run_folder
+from nnrl import explain as explain_cli
+from nnrl.analysis import explain
+from nnrl.training import run_folder
+from nnrl.analysis.trained_run import TrainedRun
 from nnrl.networks import Actor
 
 OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angular velocity")
@@ -197,30 +200,34 @@ def test_explain_run_rolls_out_the_env(fake_run, tmp_path):
   assert all(0 < s["greedy_return"] <= 30 for s in per_seed)
 
 
-def test_rollout_settings_read_every_config_layout():
-  assert explain.rollout_settings({"env": {}}) == ({}, 195)
-  assert explain.rollout_settings({"env": {"reset_noise": 0.1, "control_dt": 0.032},
+def _env_settings(config):
+  return TrainedRun("run", config).env_settings()
+
+
+def test_env_settings_read_every_config_layout():
+  assert _env_settings({"env": {}}) == ({}, 195)
+  assert _env_settings({"env": {"reset_noise": 0.1, "control_dt": 0.032},
                                    "episode_length": 50}) == ({"reset_noise": 0.1}, 50)
   top_level = {"env_model": "contact", "mjcf": None, "reset_noise": 0.02, "episode_length": 100}
-  assert explain.rollout_settings(top_level) == ({"model": "contact", "reset_noise": 0.02}, 100)
+  assert _env_settings(top_level) == ({"model": "contact", "reset_noise": 0.02}, 100)
   trainer_config = {"env_model": "rolling", "plan": {"env": {"model": "contact", "xml_path": None,
                                                              "reset_noise": 0.03, "episode_length": 60}}}
-  assert explain.rollout_settings(trainer_config) == ({"model": "contact", "reset_noise": 0.03}, 60)
+  assert _env_settings(trainer_config) == ({"model": "contact", "reset_noise": 0.03}, 60)
 
 
 def test_cli_rejects_bad_input_and_writes_nothing(tmp_path, capsys):
   empty = tmp_path / "not_a_run"
   empty.mkdir()
-  assert explain.main([str(empty)]) == 2
+  assert explain_cli.main([str(empty)]) == 2
   err = capsys.readouterr().err.strip()
   assert err.startswith("nnrl.explain: error:") and "\n" not in err
-  assert explain.main([str(tmp_path / "missing")]) == 2
+  assert explain_cli.main([str(tmp_path / "missing")]) == 2
   (empty / "config.json").write_text(json.dumps({"methods": ["asga"], "seeds": 1}))
-  assert explain.main([str(empty)]) == 2  # no nnrl format marker
+  assert explain_cli.main([str(empty)]) == 2  # no nnrl format marker
   (empty / "config.json").write_text(json.dumps({"format": run_folder.FORMAT, "methods": ["asga"], "seeds": 1}))
-  assert explain.main([str(empty)]) == 2  # no params folder
-  assert explain.main([str(empty), "--methods", "nope"]) == 2
+  assert explain_cli.main([str(empty)]) == 2  # no params folder
+  assert explain_cli.main([str(empty), "--methods", "nope"]) == 2
   assert sorted(os.listdir(empty)) == ["config.json"]
   with pytest.raises(SystemExit) as exit_info:
-    explain.main(["--help"])
+    explain_cli.main(["--help"])
   assert exit_info.value.code == 0

@@ -12,8 +12,11 @@ import numpy as np
 import pytest
 
 import nnrl
-from nnrl import panel, render, run_folder, scene
+from nnrl import render as render_cli
+from nnrl.training import run_folder
+from nnrl.video import panel, render, scene
 from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES, WheeledCartPole
+from nnrl.analysis.trained_run import TrainedRun
 from nnrl.networks import Actor
 
 SIZE = dict(height=120, width=280)  # the smallest frame: fast to render and to encode
@@ -137,7 +140,7 @@ def test_parts_add_up_to_the_outputs_and_are_gradient_times_input():
     assert (values["parts"].min() >= 0) == non_negative
 
 
-@pytest.mark.parametrize("outputs", ["probabilities", "q_values", "advantages"])
+@pytest.mark.parametrize("outputs", ["logits", "q_values", "advantages"])
 def test_panel_has_the_size_and_shows_the_decision(outputs):
   params = _actor(nnrl.exponential(3.0))
   values = panel.decision_values(params, np.asarray([[0.5, 0.5, 0.8, 0.8], [0.5, 0.5, 0.2, 0.2]]))
@@ -147,17 +150,17 @@ def test_panel_has_the_size_and_shows_the_decision(outputs):
   assert first.shape == (150, 210, 3) and first.dtype == np.uint8
   assert np.any(first != second)
   with pytest.raises(ValueError, match="outputs"):
-    panel.ExplanationPanel(150, 210, OBSERVATION_NAMES, ACTION_NAMES, [10, 10], outputs="logits")
+    panel.ExplanationPanel(150, 210, OBSERVATION_NAMES, ACTION_NAMES, [10, 10], outputs="probabilities")
 
 
 def test_best_seed_skips_failed_runs(tmp_path):
   run_dir = str(tmp_path)
-  assert render.best_seed(run_dir, "asga", 3) == 0  # no results: the first
+  assert TrainedRun(run_dir, {"methods": ["asga"]}).best_seed("asga", 3) == 0  # no results: the first
   os.makedirs(tmp_path / "results")
   (tmp_path / "results" / "asga.json").write_text(json.dumps({"evaluation": [None, 80.0, 120.0, 195.0]}))
-  assert render.best_seed(run_dir, "asga", 3) == 2  # 195 belongs to a run the params do not have
+  assert TrainedRun(run_dir, {"methods": ["asga"]}).best_seed("asga", 3) == 2  # 195 belongs to a run the params do not have
   (tmp_path / "results" / "asga.json").write_text(json.dumps({"evaluation": [None, None]}))
-  assert render.best_seed(run_dir, "asga", 2) == 0
+  assert TrainedRun(run_dir, {"methods": ["asga"]}).best_seed("asga", 2) == 0
 
 
 @pytest.mark.filterwarnings("ignore:os.fork:RuntimeWarning")  # reading the mp4 back starts ffmpeg
@@ -245,12 +248,12 @@ def test_cli_rejects_bad_input_and_writes_nothing(fake_run, tmp_path, args, mess
 
 def test_cli_rejects_more_bad_input_in_process(fake_run, tmp_path, capsys):
   before = _snapshot(fake_run)
-  assert render.main([str(tmp_path / "missing")]) == 2
-  assert render.main([fake_run, "--episodes", "0"]) == 2
-  assert render.main([fake_run, "--max-steps", "-1"]) == 2
-  assert render.main([fake_run, "--height", "100000"]) == 2
+  assert render_cli.main([str(tmp_path / "missing")]) == 2
+  assert render_cli.main([fake_run, "--episodes", "0"]) == 2
+  assert render_cli.main([fake_run, "--max-steps", "-1"]) == 2
+  assert render_cli.main([fake_run, "--height", "100000"]) == 2
   with pytest.raises(SystemExit) as exit_info:
-    render.main([fake_run, "--height", "tall"])
+    render_cli.main([fake_run, "--height", "tall"])
   assert exit_info.value.code == 2
   lines = capsys.readouterr().err.strip().splitlines()
   assert len(lines) == 5 and all(line.startswith("nnrl.render: error:") for line in lines)
@@ -261,7 +264,7 @@ def test_cli_rejects_more_bad_input_in_process(fake_run, tmp_path, capsys):
 def test_cli_refuses_a_folder_in_use(fake_run, capsys):
   lock = run_folder.RunLock(fake_run).acquire("a test")
   try:
-    assert render.main([fake_run]) == 75
+    assert render_cli.main([fake_run]) == 75
   finally:
     lock.release()
   assert "in use" in capsys.readouterr().err
@@ -278,7 +281,7 @@ def test_cli_rendering_failure_leaves_the_run_intact(tmp_path, fake_run, monkeyp
   def fail(*args, **kwargs):
     raise RuntimeError("the GL context was lost\nand a second line")
   monkeypatch.setattr(render, "render_video", fail)
-  assert render.main([run_dir]) == 1
+  assert render_cli.main([run_dir]) == 1
   err = capsys.readouterr().err.strip().splitlines()
   assert err[-1] == ("nnrl.render: error: rendering failed (RuntimeError: the GL context was lost); "
                      "the run is unchanged")

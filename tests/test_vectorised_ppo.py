@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nnrl import devices
+from nnrl.training import devices
 from nnrl.agents import HParams, VectorisedPPOConfig, make_vectorised_ppo
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
@@ -29,7 +29,7 @@ _COMPILED = {}
 
 def _programs(env, method):
   """One trainer and one compile per method for the whole module (two runs each), with the
-  compiler options the trainer's own chunk program uses (nnrl.runner)."""
+  compiler options the trainer's own chunk program uses (nnrl.training.runner)."""
   if method not in _COMPILED:
     trainer = make_vectorised_ppo(SMALL, env, METHODS[method])
     _COMPILED[method] = (jax.jit(jax.vmap(trainer.init)),

@@ -19,7 +19,7 @@ the episode's end, and the update a ``lax.while_loop`` over ``update_epochs * ce
 minibatch_size)`` minibatch steps whose samples past ``n`` are masked out of every mean. So a
 10-step episode costs 10 env steps and 10 minibatch steps, not 195 and 125. Under ``vmap``
 (seeds) a loop runs until the longest run of its device is done, the others masked;
-``nnrl.devices`` gives every device its own loops. Padding changes nothing: tested against a
+``nnrl.training.devices`` gives every device its own loops. Padding changes nothing: tested against a
 plain Python loop over the same minibatches (tests/test_episodic_ppo.py).
 
 References:
@@ -30,17 +30,18 @@ References:
 
 import dataclasses
 import math
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
+from nnrl.agents.base import HParams, all_finite, check_choice, check_positive, chunks_needed, initial_status, keep_where, whole_run
 from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
+from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
 
@@ -62,6 +63,8 @@ class EpisodicPPOConfig:
     episode_length: time limit in control steps (at most this many per episode).
     updates_per_chunk: episodes (one update each) per jitted chunk: progress granularity.
   """
+
+  family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
 
   minibatch_size: int = 8
   update_epochs: int = 5
@@ -88,19 +91,15 @@ class EpisodicPPOConfig:
 
   @property
   def max_chunks(self) -> int:
-    return math.ceil(self.episodes / self.updates_per_chunk)
+    return chunks_needed(self)
 
   def validate(self) -> None:
     """Raises ValueError naming the first bad setting."""
-    for name in ("minibatch_size", "update_epochs", "episodes", "episode_length", "updates_per_chunk"):
-      if getattr(self, name) <= 0:
-        raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {getattr(self, name)}")
+    check_positive(self, ("minibatch_size", "update_epochs", "episodes", "episode_length", "updates_per_chunk"))
     if self.minibatch_size > self.episode_length:
       raise ValueError(f"minibatch-size {self.minibatch_size} is larger than an episode can be "
                        f"(at most {self.episode_length} steps)")
-    for name in ("actor_optimizer", "critic_optimizer"):
-      if getattr(self, name) not in OPTIMIZERS:
-        raise ValueError(f"{name.replace('_', '-')} {getattr(self, name)!r} is not one of {', '.join(OPTIMIZERS)}")
+    check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
     if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
       raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
     if self.clip_eps <= 0 or self.max_grad_norm <= 0:
@@ -181,10 +180,6 @@ class EpisodicPPO:
   critic: Critic
 
   @property
-  def max_chunks(self) -> int:
-    return self.config.max_chunks
-
-  @property
   def actor_tx(self) -> optax.GradientTransformation:
     return make_optimizer(self.config.actor_optimizer, self.config.max_grad_norm, self.method.projection)
 
@@ -197,12 +192,7 @@ class EpisodicPPO:
     return EpisodicState(
         **init_actor_critic(self, actor_key, critic_key, hparams)._asdict(),
         key=key,
-        update=jnp.int32(0),
-        episodes=jnp.int32(0),
-        env_steps=jnp.int32(0),
-        nonfinite_update=jnp.int32(-1),
-        hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
-        episode_log=jnp.zeros((self.config.episodes, len(EPISODE_FIELDS)), jnp.float32),
+        **initial_status(hparams, self.config.episodes),
     )
 
   def acting_params(self, state: EpisodicState):
@@ -304,7 +294,7 @@ class EpisodicPPO:
           self.critic, critic_params, obs, returns[index], mask)
       critic_updates, critic_opt = self.critic_tx.update(critic_grads, critic_opt, critic_params)
       critic_params = optax.apply_updates(critic_params, critic_updates)
-      # Summed one step at a time, not reduced afterwards (see nnrl.devices).
+      # Summed one step at a time, not reduced afterwards (see nnrl.training.devices).
       sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, entropy, kl))
       return j + 1, actor_params, critic_params, actor_opt, critic_opt, sums
 
@@ -330,9 +320,9 @@ class EpisodicPPO:
 
     valid = jnp.arange(cfg.episode_length) < episode.length
     length = episode.length.astype(jnp.float32)
-    row = jnp.stack([jnp.sum(episode.reward), length,
-                     jnp.sum(jnp.where(valid, jnp.exp(episode.log_prob), 0.0)) / jnp.maximum(length, 1.0),
-                     state.update.astype(jnp.float32)])
+    row = log_rows(jnp.sum(episode.reward), length,
+                            jnp.sum(jnp.where(valid, jnp.exp(episode.log_prob), 0.0)) / jnp.maximum(length, 1.0),
+                            state.update.astype(jnp.float32))
     episode_log, episodes = log_episodes(state.episode_log, state.episodes, live[None], row[None])
     state = state.replace(
         actor_params=actor_params, critic_params=critic_params, actor_opt_state=actor_opt,
@@ -348,8 +338,7 @@ class EpisodicPPO:
 
   def train(self, key: jax.Array, hparams: HParams) -> tuple[EpisodicState, UpdateMetrics]:
     """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
-    state = self.init(key, hparams)
-    return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)
+    return whole_run(self, key, hparams)
 
 
 def make_episodic_ppo(config: EpisodicPPOConfig, env, method: Method) -> EpisodicPPO:

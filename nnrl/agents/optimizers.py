@@ -7,10 +7,12 @@ inject_hyperparams(sgd | adam)(learning_rate), projection)``, the projection (AS
 it between updates without recompiling.
 
 Clipping and Adam's moment scaling are written here rather than taken from optax, for one
-reason (nnrl.devices): a run's numbers must not depend on how many devices the runs are
+reason (nnrl.training.devices): a run's numbers must not depend on how many devices the runs are
 spread over, and optax's forms of both divide by a per-run scalar, which XLA rewrites
 differently in a sharded and in a single-device program.
 """
+
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +27,7 @@ def clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
   Deliberately not optax's own, which computes ``(t / norm) * max_norm``: XLA's
   algebraic simplifier rewrites that pair of roundings differently in a
   sharded and in a single-device program, so a run trained on two devices
-  would drift from the same run on one (nnrl.devices). Here each element is
+  would drift from the same run on one (nnrl.training.devices). Here each element is
   ``t * scale`` with one scale per run, which leaves nothing to reorder. Clips
   when the norm is at least ``max_norm``, as optax does.
   """
@@ -89,3 +91,22 @@ def set_learning_rate(opt_state, lr: jax.Array):
   inner = opt_state[1]
   hyperparams = dict(inner.hyperparams, learning_rate=lr)
   return (opt_state[0], inner._replace(hyperparams=hyperparams), *opt_state[2:])
+
+
+def init_with_rate(tx: optax.GradientTransformation, params, lr) -> Any:
+  """``tx.init(params)`` with the learning rate ``lr`` written in (float32, not weakly typed).
+
+  The exact dtype matters: a jitted chunk's output state then has exactly its input's types
+  and never retraces.
+  """
+  return set_learning_rate(tx.init(params), jnp.asarray(lr, jnp.float32))
+
+
+def anneal_learning_rates(opt_states: tuple, rates: tuple, episodes_done: jax.Array, episodes: int) -> tuple:
+  """Each optimiser state (or None) with its rate scaled by the share of the run's episodes left.
+
+  ``rate * clip(1 - episodes_done / episodes, 0, 1)``: linear decay to 0 over the run.
+  """
+  remaining = jnp.clip(1.0 - episodes_done / episodes, 0.0, 1.0)
+  return tuple(None if state is None else set_learning_rate(state, rate * remaining)
+               for state, rate in zip(opt_states, rates))

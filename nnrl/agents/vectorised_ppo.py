@@ -10,9 +10,9 @@ It is a fast stand-in for the paper's protocol, not the protocol itself (that is
 :class:`TrainState`:
 
 - ``init(key, hparams) -> TrainState``;
-- ``run_chunk(state) -> (state, ChunkMetrics)``: ``config.updates_per_chunk`` PPO updates
+- ``run_chunk(state) -> (state, PPOMetrics)``: ``config.updates_per_chunk`` PPO updates
   (rollout, GAE, epochs of shuffled minibatches) in one ``lax.scan``;
-- ``train(key, hparams) -> (state, ChunkMetrics)``: the whole run (every chunk).
+- ``train(key, hparams) -> (state, PPOMetrics)``: the whole run (every chunk).
 
 Run length follows the paper: ``config.episodes`` training episodes per seed.
 A seed that has completed them (or whose update went non-finite) stops
@@ -27,17 +27,18 @@ References:
 
 import dataclasses
 import math
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import EPISODE_FIELDS, HParams, all_finite, keep_where, log_episodes
-from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer, set_learning_rate
+from nnrl.agents.base import HParams, all_finite, check_choice, check_positive, chunks_needed, initial_status, keep_where, whole_run
+from nnrl.agents.optimizers import OPTIMIZERS, anneal_learning_rates, make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
+from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
 
@@ -65,6 +66,8 @@ class VectorisedPPOConfig:
     episode_length: time limit (truncation) in control steps.
     updates_per_chunk: PPO updates per jitted chunk (progress granularity).
   """
+
+  family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
 
   num_envs: int = 64
   rollout_length: int = 32
@@ -98,21 +101,17 @@ class VectorisedPPOConfig:
 
   @property
   def max_chunks(self) -> int:
-    return math.ceil(self.max_updates / self.updates_per_chunk)
+    return chunks_needed(self)
 
   def validate(self) -> None:
     """Raises ValueError naming the first bad setting."""
-    for name in ("num_envs", "rollout_length", "minibatch_size", "update_epochs", "episodes",
-                 "episode_length", "updates_per_chunk"):
-      if getattr(self, name) <= 0:
-        raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {getattr(self, name)}")
+    check_positive(self, ("num_envs", "rollout_length", "minibatch_size", "update_epochs", "episodes",
+                          "episode_length", "updates_per_chunk"))
     if self.batch_size % self.minibatch_size:
       raise ValueError(
           f"minibatch-size {self.minibatch_size} does not divide the batch "
           f"num-envs x rollout-length = {self.batch_size}")
-    for name in ("actor_optimizer", "critic_optimizer"):
-      if getattr(self, name) not in OPTIMIZERS:
-        raise ValueError(f"{name.replace('_', '-')} {getattr(self, name)!r} is not one of {', '.join(OPTIMIZERS)}")
+    check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
     if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
       raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
     if self.clip_eps <= 0 or self.max_grad_norm <= 0:
@@ -161,7 +160,7 @@ class TrainState:
     return self.nonfinite_update < 0
 
 
-class Transition(NamedTuple):
+class RolloutStep(NamedTuple):
   """One control step of every env, as the update needs it ([num_envs] leaves)."""
 
   obs: jax.Array  # [B, obs]
@@ -182,7 +181,7 @@ class EpisodeLog(NamedTuple):
   chosen_prob: jax.Array  # mean probability of the chosen action over the episode
 
 
-class ChunkMetrics(NamedTuple):
+class PPOMetrics(NamedTuple):
   """What one chunk reports: leaves [U] for its U updates."""
 
   actor_loss: jax.Array  # [U]
@@ -211,10 +210,6 @@ class VectorisedPPO:
 
   # -- set-up ---------------------------------------------------------------
   @property
-  def max_chunks(self) -> int:
-    return self.config.max_chunks
-
-  @property
   def actor_tx(self) -> optax.GradientTransformation:
     return make_optimizer(self.config.actor_optimizer, self.config.max_grad_norm, self.method.projection)
 
@@ -230,12 +225,7 @@ class VectorisedPPO:
         env_state=env_state,
         episode_prob_sum=jnp.zeros((self.config.num_envs,)),
         key=key,
-        update=jnp.int32(0),
-        episodes=jnp.int32(0),
-        env_steps=jnp.int32(0),
-        nonfinite_update=jnp.int32(-1),
-        hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)),
-        episode_log=jnp.zeros((self.config.episodes, len(EPISODE_FIELDS)), jnp.float32),
+        **initial_status(hparams, self.config.episodes),
     )
 
   def acting_params(self, state: TrainState):
@@ -245,7 +235,7 @@ class VectorisedPPO:
     return {"actor": state.actor_params, "critic": state.critic_params}
 
   # -- rollout ----------------------------------------------------------------
-  def _rollout(self, state: TrainState) -> tuple[TrainState, Transition]:
+  def _rollout(self, state: TrainState) -> tuple[TrainState, RolloutStep]:
     def env_step(carry, _):
       env_state, prob_sum, key = carry
       key, action_key = jax.random.split(key)
@@ -259,7 +249,7 @@ class VectorisedPPO:
       prob_sum = prob_sum + jnp.exp(log_prob)
       length = next_state.info["episode_length"]
       log = EpisodeLog(ended, next_state.info["episode_return"], length, prob_sum / jnp.maximum(length, 1.0))
-      transition = Transition(obs, action, log_prob, next_state.reward, ended * (1.0 - truncated), ended,
+      transition = RolloutStep(obs, action, log_prob, next_state.reward, ended * (1.0 - truncated), ended,
                               next_state.info["last_obs"])
       prob_sum = jnp.where(ended > 0, 0.0, prob_sum)
       return (next_state, prob_sum, key), (transition, log)
@@ -269,8 +259,8 @@ class VectorisedPPO:
     # In (step, env) order: the order episodes ended. A run that went non-finite
     # logs nothing more: its frozen policy's episodes are not training.
     ended = (log.ended.reshape(-1) > 0) & state.active
-    rows = jnp.stack([log.episode_return.reshape(-1), log.episode_length.reshape(-1),
-                      log.chosen_prob.reshape(-1), jnp.full(ended.shape, state.update, jnp.float32)], axis=-1)
+    rows = log_rows(log.episode_return.reshape(-1), log.episode_length.reshape(-1),
+                             log.chosen_prob.reshape(-1), jnp.full(ended.shape, state.update, jnp.float32))
     episode_log, episodes = log_episodes(state.episode_log, state.episodes, ended, rows)
     state = state.replace(
         env_state=env_state, episode_prob_sum=prob_sum, key=key, episodes=episodes,
@@ -278,7 +268,7 @@ class VectorisedPPO:
     return state, transitions
 
   # -- one update ------------------------------------------------------------------
-  def update(self, state: TrainState, _=None) -> tuple[TrainState, ChunkMetrics]:
+  def update(self, state: TrainState, _=None) -> tuple[TrainState, PPOMetrics]:
     """One PPO update: a rollout, GAE, then epochs of shuffled minibatches."""
     cfg = self.config
     episodes_before = state.episodes
@@ -304,7 +294,7 @@ class VectorisedPPO:
       # The metrics are summed here, one addition per step, rather than averaged
       # afterwards by a reduce: XLA:CPU orders a reduce's additions by the shape
       # of the whole vmapped batch, so a run's metrics would depend on the runs
-      # beside it (see nnrl.devices).
+      # beside it (see nnrl.training.devices).
       sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, entropy, kl))
       return (optax.apply_updates(actor_params, actor_updates), optax.apply_updates(critic_params, critic_updates),
               actor_opt, critic_opt, sums), None
@@ -318,9 +308,8 @@ class VectorisedPPO:
     key, epoch_key = jax.random.split(state.key)
     actor_opt, critic_opt = state.actor_opt_state, state.critic_opt_state
     if cfg.anneal_lr:
-      remaining = jnp.clip(1.0 - episodes_before / cfg.episodes, 0.0, 1.0)
-      actor_opt = set_learning_rate(actor_opt, state.hparams.actor_lr * remaining)
-      critic_opt = set_learning_rate(critic_opt, state.hparams.critic_lr * remaining)
+      actor_opt, critic_opt = anneal_learning_rates((actor_opt, critic_opt), (state.hparams.actor_lr, state.hparams.critic_lr),
+                                                    episodes_before, cfg.episodes)
     carry = (state.actor_params, state.critic_params, actor_opt, critic_opt, (jnp.float32(0),) * 4)
     *new, sums = jax.lax.scan(epoch, carry, jax.random.split(epoch_key, cfg.update_epochs))[0]
     a_loss, c_loss, entropy, kl = (x / (cfg.update_epochs * cfg.num_minibatches) for x in sums)
@@ -334,17 +323,16 @@ class VectorisedPPO:
         actor_params=actor_params, critic_params=critic_params, actor_opt_state=actor_opt,
         critic_opt_state=critic_opt, key=key, update=state.update + 1,
         nonfinite_update=jnp.where(went_bad, state.update, state.nonfinite_update))
-    return state, ChunkMetrics(a_loss, c_loss, entropy, kl, applied)
+    return state, PPOMetrics(a_loss, c_loss, entropy, kl, applied)
 
   # -- chunks and the whole run ----------------------------------------------------
-  def run_chunk(self, state: TrainState) -> tuple[TrainState, ChunkMetrics]:
+  def run_chunk(self, state: TrainState) -> tuple[TrainState, PPOMetrics]:
     """``config.updates_per_chunk`` updates (learning rates live in the optimiser states)."""
     return jax.lax.scan(self.update, state, length=self.config.updates_per_chunk)
 
-  def train(self, key: jax.Array, hparams: HParams) -> tuple[TrainState, ChunkMetrics]:
+  def train(self, key: jax.Array, hparams: HParams) -> tuple[TrainState, PPOMetrics]:
     """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
-    state = self.init(key, hparams)
-    return jax.lax.scan(lambda s, _: self.run_chunk(s), state, length=self.config.max_chunks)
+    return whole_run(self, key, hparams)
 
 
 def make_vectorised_ppo(config: VectorisedPPOConfig, env, method: Method) -> VectorisedPPO:

@@ -6,7 +6,7 @@ variance over seeds (population variance, ddof=0: the paper's "mean +- variance"
 standard deviation, and the paper's reported values beside them, marked as the paper's.
 Below it, for every baseline, the difference ASGA - baseline with a 95% bootstrap interval,
 the probability of improvement P(ASGA > baseline) and a one-sided Mann-Whitney p-value
-(``nnrl.stats``). A run that went non-finite has no score: it is named, and left out.
+(``nnrl.analysis.stats``). A run that went non-finite has no score: it is named, and left out.
 """
 
 import csv
@@ -16,9 +16,9 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from nnrl import stats
-from nnrl.agents.base import EPISODE_FIELDS
-from nnrl.run_folder import save_figure, write_atomic
+from nnrl.analysis import stats
+from nnrl.episode_log import CHOSEN, FIELDS, RETURN
+from nnrl.training.run_folder import save_figure, write_atomic
 
 MOVING_AVERAGE = 100  # the paper's smoothing window
 TRAINING_WINDOW = 100  # episodes averaged for the "training" column
@@ -145,11 +145,12 @@ def _estimate(row: Mapping, key: str) -> str:
 
 
 def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), preset: str | None = None,
-                   proposed: str = "asga") -> str:
-  """The rows as the paper's Table 1 (mean +- variance), with std, seeds and the comparisons of ``proposed``."""
+                   proposed: str = "asga", network: str = "actor") -> str:
+  """The rows as the paper's Table 1 (mean +- variance), with std, seeds and the comparisons of ``proposed``.
+
+  ``network`` names the acting network in the minimum-parameter column: "actor", or "Q-network".
+  """
   out = io.StringIO()
-  # The acting network's name: every DQN method's name starts with "dqn" (nnrl.methods).
-  network = "Q-network" if rows and all(r["method"].startswith("dqn") for r in rows) else "actor"
   out.write("| method | training | evaluation | training (paper) | evaluation (paper) | training std | "
             f"evaluation std | min {network} param |\n")
   out.write("| --- | --- | --- | --- | --- | --- | --- | --- |\n")
@@ -185,12 +186,16 @@ def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), prese
   return out.getvalue()
 
 
-def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None = None) -> str:
-  """Writes ``table.md`` and ``table.csv`` (one row per method, the comparisons as columns)."""
+def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None = None,
+                network: str = "actor") -> str:
+  """Writes ``table.md`` and ``table.csv`` (one row per method, the comparisons as columns).
+
+  ``network``: the acting network's name in the table, "actor" or "Q-network".
+  """
   rows = table_rows(results)
   comparisons = comparison_rows(results)
   proposed = proposed_method(results) or "asga"
-  markdown = table_markdown(rows, comparisons, preset, proposed)
+  markdown = table_markdown(rows, comparisons, preset, proposed, network)
   write_atomic(os.path.join(run_dir, "table.md"), markdown)
   by_baseline = {c["baseline"]: c for c in comparisons}
   csv_rows = [dict(r, **{f"{proposed}_minus_this_{k}": v for k, v in by_baseline.get(r["method"], {}).items()
@@ -215,7 +220,7 @@ def write_episode_csv(path: str, episode_logs: Sequence[np.ndarray],
   """
   out = io.StringIO()
   writer = csv.writer(out)
-  writer.writerow(["run", "seed", "actor_lr", "episode", *EPISODE_FIELDS])
+  writer.writerow(["run", "seed", "actor_lr", "episode", *FIELDS])
   for run, (log, (lr, seed)) in enumerate(zip(episode_logs, labels, strict=True)):
     for episode, (ret, length, prob, update) in enumerate(log):
       writer.writerow([run, seed, f"{lr:g}", episode, f"{ret:g}", int(length), f"{prob:.6f}", int(update)])
@@ -238,7 +243,7 @@ def plot_training(path: str, logs: Mapping[str, np.ndarray],
   for method, log in logs.items():
     if log.shape[1] == 0:
       continue
-    for ax, field, label in ((axes[0], 0, "return"), (axes[1], 2, chosen_label)):
+    for ax, field, label in ((axes[0], RETURN, "return"), (axes[1], CHOSEN, chosen_label)):
       curves = np.stack([moving_average(seed_log[:, field]) for seed_log in log])
       episodes = np.arange(1, curves.shape[1] + 1)
       line, = ax.plot(episodes, curves.mean(0), label=method, lw=1.5)

@@ -2,7 +2,7 @@
 
 A run folder ``runs/<name>/`` holds only what nnrl writes::
 
-  config.json              the settings (nnrl.config.TrainConfig), the plan, and the
+  config.json              the settings (nnrl.training.config.TrainConfig), the plan, and the
                            format marker FORMAT that makes the folder provably nnrl's
   .lock                    the lock of the one process working in the folder (its PID)
   metrics/<method>.csv     one row per training episode and seed
@@ -10,9 +10,10 @@ A run folder ``runs/<name>/`` holds only what nnrl writes::
   table.md, table.csv      the paper's Table 1 for this run, beside the paper's values
   training.png             the paper's Figure 1 for this run
   params/<method>.msgpack  trained parameters (flax msgpack), every leaf with a leading
-                           run axis [R, ...]: {"actor": ..., "critic": ...}
+                           run axis [R, ...]: {"actor", "critic"} for PPO; {"q", "target"}
+                           and, when dueling, {"value", "target_value"} for a DQN
   results/<method>.json    per-run scores; written last, so it marks a finished method
-  checkpoints/<method>/    the full training state, for --resume (nnrl.checkpoint)
+  checkpoints/<method>/    the full training state, for --resume (nnrl.training.checkpoint)
   explain/                 figures and numbers written by nnrl.explain
   videos/                  videos written by nnrl.render
 
@@ -221,7 +222,10 @@ def params_path(run_dir: str, method: str) -> str:
 
 
 def save_params(run_dir: str, method: str, params: dict[str, Any]) -> None:
-  """Saves ``{"actor": ..., "critic": ...}`` (nested dicts of arrays, leading run axis).
+  """Saves an agent's ``saved_params`` (nested dicts of arrays, leading run axis).
+
+  PPO saves ``{"actor", "critic"}``; a DQN ``{"q", "target"}``, with ``{"value",
+  "target_value"}`` when dueling (``nnrl.agents.base.Agent.saved_params``).
 
   The file is ``flax.serialization`` msgpack of host (numpy) copies, so a run trained
   sharded over several devices loads anywhere, with or without nnrl:

@@ -3,8 +3,10 @@
 ``TrainConfig`` is every setting of ``python -m nnrl.train`` (the command line is generated
 from it); :func:`make_plan` validates one and resolves its preset into a :class:`Plan`,
 raising :class:`UsageError` (one line, naming the bad value and what is allowed) for any
-input the run cannot take. Everything here is checked before anything is written; the
-checks that need the physics or the machine's memory are in ``nnrl.runner``.
+input the run cannot take. Everything here is checked before anything is written; which
+folder a run may take is ``nnrl.training.output``'s to say, and the checks that need the
+physics or the machine's memory are made when the runner is built (``nnrl.training.runner``,
+``nnrl.training.memory``).
 
 This module is the one home of ``UsageError``: the command line, the runner and the run
 folder all raise and catch this class, so ``python -m nnrl.train`` (which loads the
@@ -19,7 +21,7 @@ import typing
 from typing import Any
 
 from nnrl.methods import METHODS
-from nnrl.presets import PRESETS
+from nnrl.training.presets import PRESETS
 
 DEFAULT_METHODS = ("asga", "csga-kaiming", "csga-xavier")
 INT32_MAX = 2**31 - 1
@@ -37,11 +39,12 @@ class TrainConfig:
   """Methods to train, in order: asga, csga-kaiming, csga-xavier, unconstrained (PPO presets);
   dqn-asga, dqn-csga-kaiming, dqn-csga-xavier, dqn (the dqn preset)."""
   preset: str = "paper"
-  """Training recipe: paper (Algorithm 1, the default), vectorised (fast stand-in), tuned."""
+  """Training recipe: paper (Algorithm 1, the default), vectorised (fast stand-in), tuned (every
+  method balances), dqn (the non-negative DQN)."""
   seeds: int = 5
   """Independent runs per method (vmapped: one compile for all); seeds are 0..N-1."""
   episodes: int | None = None
-  """Training episodes per seed (default: the preset's, 10^4)."""
+  """Training episodes per seed (default: the preset's: 10^4, or 3000 for dqn)."""
   out: str | None = None
   """Run folder (default: runs/<preset>)."""
   resume: str | None = None
@@ -123,7 +126,7 @@ AGENT_OVERRIDES = ("episodes", "num_envs", "rollout_length", "minibatch_size", "
                    "updates_per_chunk", "actor_optimizer", "critic_optimizer", "buffer_size", "learning_starts",
                    "target_update_period", "epsilon_start", "epsilon_end", "epsilon_decay_steps")
 # Upper bounds that keep every count inside the int32 counters of the training state and
-# every loop finite; memory is checked separately, against the machine (nnrl.runner).
+# every loop finite; memory is checked separately, against the machine (nnrl.training.runner).
 COUNT_LIMITS = {"seeds": 100_000, "episodes": 10_000_000, "eval_episodes": 1_000_000, "num_envs": 1_000_000,
                 "rollout_length": 1_000_000, "minibatch_size": INT32_MAX, "update_epochs": 10_000,
                 "updates_per_chunk": INT32_MAX, "checkpoint_every": INT32_MAX, "buffer_size": 100_000_000,
@@ -328,6 +331,15 @@ def config_from_json(data, source: str = "config.json") -> TrainConfig:
   Deliberately a few lines over the dataclass's own annotations rather than a validation
   library (pydantic, typeguard): the types are five, and the messages name what a person wrote.
   """
+  return TrainConfig(**json_settings(data, source))
+
+
+def json_settings(data, source: str = "config.json", require_all: bool = True) -> dict[str, Any]:
+  """The settings of a config.json object, each as its TrainConfig type (see config_from_json).
+
+  With ``require_all`` False a missing key is no error (a reader of a finished run, which
+  defaults what it does not find); a wrong type or an unknown key still is.
+  """
   if not isinstance(data, dict):
     raise UsageError(f"{source}: holds {type(data).__name__}, expected an object of settings")
   hints = typing.get_type_hints(TrainConfig)
@@ -336,7 +348,7 @@ def config_from_json(data, source: str = "config.json") -> TrainConfig:
     raise UsageError(f"{source}: unknown key {unknown[0]!r}: the keys are the settings of "
                      "python -m nnrl.train --help, with _ for -")
   missing = [k for k in hints if k not in data and k not in INVOCATION_SETTINGS]
-  if missing:
+  if missing and require_all:
     raise UsageError(f"{source}: key {missing[0]!r} is missing")
   values = {}
   for key, annotation in hints.items():
@@ -348,92 +360,4 @@ def config_from_json(data, source: str = "config.json") -> TrainConfig:
       shown = json.dumps(data[key], ensure_ascii=False)
       shown = shown if len(shown) <= 60 else shown[:57] + "..."
       raise UsageError(f"{source}: {key!r} is {shown}, expected {_describe(annotation)}") from None
-  return TrainConfig(**values)
-
-
-def resolve(config: TrainConfig) -> tuple[Plan, bool]:
-  """The plan of a command line, and whether it resumes a run; checks the folder first.
-
-  With ``--resume`` the run's own config.json wins, except for what belongs to this
-  invocation (progress bar, processes). A run folder that holds no checkpoint yet (a run
-  that died while compiling) resumes from the beginning. Without ``--resume`` the output
-  folder must be new, empty, or (with ``--overwrite``) provably an nnrl run. The same checks
-  run again under the folder's lock before anything is written (nnrl.runner).
-  """
-  from nnrl import run_folder  # light: no JAX
-  if config.resume is not None:
-    run_dir = config.resume
-    run_folder.RunLock(run_dir).check_free()  # another process's folder: refuse at once
-    try:
-      saved = run_folder.load_config(run_dir)
-    except (OSError, ValueError) as error:
-      raise UsageError(f"--resume {run_dir!r}: {error}") from None
-    source = os.path.join(run_dir, run_folder.CONFIG_FILE)
-    invocation = {k: getattr(config, k) for k in INVOCATION_SETTINGS if k not in ("out", "resume")}
-    resumed = dataclasses.replace(config_from_json(saved, source), out=run_dir, resume=run_dir, **invocation)
-    try:
-      plan = make_plan(resumed)
-    except UsageError as error:
-      raise UsageError(f"{source}: {error}") from None
-    _check_agrees_with_record(plan, saved.get("plan"), source)
-    return plan, True
-  plan = make_plan(config)
-  if config.process_id > 0:
-    return plan, False  # the folder is process 0's to check and write
-  if os.path.lexists(plan.out) and not os.path.isdir(plan.out):
-    raise UsageError(f"--out {plan.out!r} exists and is not a folder")
-  if os.path.isdir(plan.out):
-    run_folder.RunLock(plan.out).check_free()
-    check_output_folder(plan.out, config.overwrite)
-  return plan, False
-
-
-def plan_record(plan: Plan) -> dict:
-  """What decides a run's training state, as config.json's ``plan`` records it (JSON types)."""
-  return {"agent": plan.agent, "agent_config": dataclasses.asdict(plan.agent_config), "runs": plan.num_runs,
-          "actor_lrs": list(plan.actor_lrs), "critic_lr": plan.critic_lr, "exponential_rate": plan.exponential_rate}
-
-
-def _check_agrees_with_record(plan: Plan, record, source: str) -> None:
-  """Refuses a resumed config.json whose settings no longer give the run its checkpoints hold.
-
-  The ``plan`` that nnrl wrote beside the settings when the run started is the record of
-  what was trained; a setting edited since (seeds, episodes, a learning rate, the preset, an
-  override) would mix two runs in one folder. Settings that only say how to finish (evaluation
-  episodes, explanations, videos, checkpoint interval, devices) may change.
-  """
-  if not isinstance(record, dict):
-    raise UsageError(f"{source}: key 'plan' is missing or not an object: it records what the run trained")
-  env = record.get("env") if isinstance(record.get("env"), dict) else {}
-  was_config = record.get("agent_config") if isinstance(record.get("agent_config"), dict) else {}
-  now = json.loads(json.dumps(plan_record(plan)))
-  pairs = [(f"agent_config.{k}", v, was_config.get(k)) for k, v in now.pop("agent_config").items()]
-  pairs += [(k, v, record.get(k)) for k, v in now.items() if k != "runs" or "runs" in record]
-  # ("runs" is absent from runs started before it was recorded: the checkpoints' shapes still are checked.)
-  pairs += [("env.model", plan.config.env_model, env.get("model")),
-            ("env.reset_noise", plan.config.reset_noise, env.get("reset_noise"))]
-  for name, value, was in pairs:
-    if value != was:
-      raise UsageError(f"{source}: its settings give {name} = {json.dumps(value)}, but the run was started with "
-                       f"{json.dumps(was)}: a resumed run keeps what it trains; start a new run with --out")
-
-
-def check_output_folder(out: str, overwrite: bool) -> bool:
-  """Raises UsageError unless the existing folder ``out`` may take a new run.
-
-  It may when it is empty (but for nnrl's lock), or when it is provably an nnrl run and
-  ``overwrite`` is set. Returns whether it holds a run, to be replaced.
-  """
-  from nnrl import run_folder  # light: no JAX
-  entries = set(os.listdir(out)) - {run_folder.LOCK_FILE}
-  if run_folder.CONFIG_FILE not in entries:
-    if entries:
-      raise UsageError(f"--out {out!r} is a non-empty folder that is not an nnrl run: choose another --out")
-    return False
-  problem = run_folder.nnrl_run_problem(out)
-  if problem is not None:
-    raise UsageError(f"--out {out!r} is not an nnrl run ({problem}): nnrl will not replace it; choose another --out")
-  if not overwrite:
-    raise UsageError(f"--out {out!r} already holds a run: pass --resume {out} to continue it, "
-                     "--overwrite to replace it, or another --out")
-  return True
+  return values
