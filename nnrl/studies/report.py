@@ -1,0 +1,249 @@
+"""A finished study's statistics: ``study.md``, ``study.csv`` and the figures.
+
+Per cell and method, over seeds (one rliable "task" per cell), for three scores:
+
+* ``training``: the mean return of the last 100 training episodes (``results/<method>.json``);
+* ``training-all``: the mean return of every training episode (``metrics/<method>.csv``),
+  what the authors' training utilities average (issue 21);
+* ``evaluation``: the mean greedy evaluation return (``results/<method>.json``);
+
+the IQM and the mean with stratified-bootstrap 95% intervals, and for each other method
+P(proposed > method) and ``mean(proposed) - mean(method)`` with theirs (nnrl.studies.aggregate).
+A run that went non-finite has no score and is left out. Figures: performance profiles per
+score (``profiles-<score>.png``), learning curves (``curves.png``: the IQM over seeds of the
+return's moving average of 100 episodes) and the proposed method minus each baseline per
+cell (``differences-<score>.png``), every one with 95% bands.
+"""
+
+import csv
+import io
+import json
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+from nnrl import run_folder
+from nnrl.studies import aggregate as ag
+from nnrl.studies.spec import Cell, Spec, cell_dir
+
+SCORES = {
+    "training": "training (mean return of the last 100 training episodes)",
+    "training-all": "training, all episodes (mean return of every training episode)",
+    "evaluation": "evaluation (mean return of the greedy evaluation episodes)",
+}
+MOVING_AVERAGE = 100
+CURVE_POINTS = 100
+CURVE_RESAMPLES = 2000
+TAUS = np.linspace(0.0, 200.0, 81)
+CSV_FIELDS = ("cell", "method", "score", "runs", "iqm", "iqm_low", "iqm_high", "mean", "mean_low", "mean_high",
+              "proposed", "p_improvement", "p_low", "p_high", "mean_difference", "difference_low", "difference_high")
+
+
+def moving_average(x: np.ndarray, window: int = MOVING_AVERAGE) -> np.ndarray:
+  """Trailing moving average [len(x)]; the first values average what exists."""
+  csum = np.concatenate([[0.0], np.cumsum(np.asarray(x, np.float64))])
+  ends = np.arange(1, len(x) + 1)
+  return (csum[ends] - csum[np.maximum(ends - window, 0)]) / np.minimum(ends, window)
+
+
+def episode_returns(run_dir: str, method: str) -> list[np.ndarray]:
+  """Per run, the return of every training episode, from ``metrics/<method>.csv``."""
+  path = os.path.join(run_dir, "metrics", f"{method}.csv")
+  with open(path) as f:
+    header = f.readline().strip().split(",")
+    table = np.loadtxt(f, delimiter=",", usecols=(header.index("run"), header.index("return")), ndmin=2)
+  runs = table[:, 0].astype(int)
+  return [table[runs == r, 1] for r in range(runs.max() + 1 if len(runs) else 0)]
+
+
+def load_method(run_dir: str, method: str) -> dict:
+  """One method of a finished cell: its per-run scores (None for a failed run) and returns."""
+  with open(run_folder.results_path(run_dir, method)) as f:
+    results = json.load(f)
+  returns = episode_returns(run_dir, method)
+  failed = {i for i, u in enumerate(results.get("nonfinite_update", [])) if u >= 0}
+  everything = [None if i in failed or not len(r) else float(np.mean(r)) for i, r in enumerate(returns)]
+  return {"training": results["training"], "training-all": everything, "evaluation": results["evaluation"],
+          "returns": [r for i, r in enumerate(returns) if i not in failed and len(r)]}
+
+
+def cell_statistics(data: dict[str, dict], spec: Spec, reps: int = ag.RESAMPLES) -> list[dict]:
+  """The rows of study.csv for one cell: ``data`` is :func:`load_method` per method."""
+  rows = []
+  for score in SCORES:
+    proposed = ag.runs_column(data[spec.proposed][score])
+    for method in spec.methods:
+      scores = ag.runs_column(data[method][score])
+      row = {"method": method, "score": score, "runs": len(scores), "proposed": spec.proposed}
+      if len(scores):
+        for name, statistic in (("iqm", ag.iqm), ("mean", ag.mean)):
+          e = ag.estimate(statistic, scores, reps=reps)
+          row.update({name: e.value, f"{name}_low": e.low, f"{name}_high": e.high})
+      if method != spec.proposed and len(scores) and len(proposed):
+        p = ag.estimate(ag.probability_of_improvement, proposed, scores, reps=reps)
+        d = ag.estimate(ag.mean_difference, proposed, scores, reps=reps)
+        row.update(p_improvement=p.value, p_low=p.low, p_high=p.high, mean_difference=d.value,
+                   difference_low=d.low, difference_high=d.high)
+      rows.append(row)
+  return rows
+
+
+def _estimate(row: dict, key: str, low: str, high: str, digits: int = 2) -> str:
+  if key not in row:
+    return "-"
+  return ag.Estimate(row[key], row[low], row[high]).format(digits)
+
+
+def study_markdown(spec: Spec, cells: Sequence[Cell], rows: Sequence[dict], reps: int) -> str:
+  proposed = spec.proposed
+  lines = [f"# Study `{spec.name}`", "",
+           f"`python -m nnrl.study {spec.path}`: base preset `{spec.preset}`, methods {', '.join(spec.methods)}, "
+           f"{spec.seeds} seeds, {spec.episodes:,} episodes, design {spec.design}; every cell is an nnrl run "
+           "folder under `cells/`.", "",
+           "Statistics as rliable (Agarwal et al., NeurIPS 2021), over seeds within each cell: the interquartile "
+           f"mean (IQM) and the mean with stratified-bootstrap 95% intervals ({reps:,} resamples, percentile), "
+           f"P({proposed} > method) (a run of {proposed} beats a run of the method; ties 1/2) and the difference "
+           f"of means {proposed} - method, each with its 95% interval. A run that went non-finite has no score.",
+           "", "## Cells", "",
+           "Every cell: " + (", ".join(f"{k} = {json.dumps(v)}" for k, v in spec.settings.items()) or "the preset's "
+                             "settings") + "; each cell changes:", "", "| cell | settings |", "| --- | --- |"]
+  lines += [f"| {c.name} | {c.describe()} |" for c in cells]
+  for score, title in SCORES.items():
+    lines += ["", f"## {title[0].upper() + title[1:]}", "",
+              f"| cell | method | runs | IQM [95% CI] | mean [95% CI] | P({proposed} > method) [95% CI] | "
+              f"{proposed} - method [95% CI] |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for row in rows:
+      if row["score"] != score:
+        continue
+      lines.append(f"| {row['cell']} | {row['method']} | {row['runs']} | {_estimate(row, 'iqm', 'iqm_low', 'iqm_high')} "
+                   f"| {_estimate(row, 'mean', 'mean_low', 'mean_high')} "
+                   f"| {_estimate(row, 'p_improvement', 'p_low', 'p_high')} "
+                   f"| {_estimate(row, 'mean_difference', 'difference_low', 'difference_high')} |")
+  lines += ["", "## Figures", ""]
+  lines += [f"![performance profiles, {s}](profiles-{s}.png)" for s in SCORES]
+  lines += ["![learning curves](curves.png)"]
+  lines += [f"![{proposed} minus each baseline, {s}](differences-{s}.png)" for s in SCORES]
+  return "\n".join(lines) + "\n"
+
+
+def study_csv(rows: Sequence[dict]) -> str:
+  out = io.StringIO()
+  writer = csv.DictWriter(out, fieldnames=CSV_FIELDS, restval="")
+  writer.writeheader()
+  for row in rows:
+    writer.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()})
+  return out.getvalue()
+
+
+def learning_curve(returns: Sequence[np.ndarray], reps: int = CURVE_RESAMPLES) -> tuple[np.ndarray, ...]:
+  """(episodes, IQM, low, high) over runs of the moving-average return, at up to CURVE_POINTS episodes."""
+  length = min(len(r) for r in returns)
+  episodes = np.unique(np.linspace(0, length - 1, CURVE_POINTS).astype(int))
+  smooth = np.stack([moving_average(r[:length])[episodes] for r in returns])  # [runs, points]
+  curve = [ag.interval_estimate(ag.iqm, smooth[:, [i]], reps=reps, seed=i) for i in range(len(episodes))]
+  value, low, high = (np.array([c[k] for c in curve]) for k in range(3))
+  return episodes + 1, value, low, high
+
+
+def _panels(count: int):
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  columns = min(count, 3)
+  rows = -(-count // columns)
+  figure, axes = plt.subplots(rows, columns, figsize=(4.5 * columns, 3.3 * rows), squeeze=False,
+                              sharex=True, sharey=True)
+  for ax in axes.flat[count:]:
+    ax.set_visible(False)
+  return plt, figure, axes.flat
+
+
+def plot_profiles(path: str, spec: Spec, cells: Sequence[Cell], data: dict, score: str, reps: int) -> None:
+  plt, figure, axes = _panels(len(cells))
+  for ax, cell in zip(axes, cells):
+    for method in spec.methods:
+      scores = ag.runs_column(data[cell.name][method][score])
+      if not len(scores):
+        continue
+      value, low, high = ag.interval_estimate(lambda s: ag.score_distribution(s, TAUS), scores, reps=reps)
+      line, = ax.plot(TAUS, value, label=method)
+      if np.all(np.isfinite(low)):
+        ax.fill_between(TAUS, low, high, color=line.get_color(), alpha=0.2)
+    ax.set_title(cell.name, fontsize=9)
+    ax.grid(alpha=0.3)
+  axes[0].legend(fontsize=8)
+  figure.supxlabel(f"return tau ({score})")
+  figure.supylabel("share of runs scoring > tau")
+  figure.tight_layout()
+  run_folder.save_figure(figure, path, dpi=110)
+  plt.close(figure)
+
+
+def plot_curves(path: str, spec: Spec, cells: Sequence[Cell], data: dict, reps: int) -> None:
+  plt, figure, axes = _panels(len(cells))
+  for ax, cell in zip(axes, cells):
+    for method in spec.methods:
+      returns = data[cell.name][method]["returns"]
+      if not returns:
+        continue
+      episodes, value, low, high = learning_curve(returns, reps)
+      line, = ax.plot(episodes, value, label=method)
+      if np.all(np.isfinite(low)):
+        ax.fill_between(episodes, low, high, color=line.get_color(), alpha=0.2)
+    ax.set_title(cell.name, fontsize=9)
+    ax.grid(alpha=0.3)
+  axes[0].legend(fontsize=8)
+  figure.supxlabel("training episode")
+  figure.supylabel(f"return, moving average {MOVING_AVERAGE} (IQM over seeds)")
+  figure.tight_layout()
+  run_folder.save_figure(figure, path, dpi=110)
+  plt.close(figure)
+
+
+def plot_differences(path: str, spec: Spec, cells: Sequence[Cell], rows: Sequence[dict], score: str) -> None:
+  import matplotlib
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+  baselines = spec.baselines
+  figure, ax = plt.subplots(figsize=(7, 0.45 * len(cells) * max(1, len(baselines)) + 1.5))
+  by_key = {(r["cell"], r["method"]): r for r in rows if r["score"] == score}
+  for k, method in enumerate(baselines):
+    offset = (k - (len(baselines) - 1) / 2) * 0.8 / max(1, len(baselines))
+    ys, xs, errors = [], [], [[], []]
+    for y, cell in enumerate(cells):
+      row = by_key.get((cell.name, method), {})
+      if "mean_difference" not in row:
+        continue
+      ys.append(y + offset)
+      xs.append(row["mean_difference"])
+      low, high = row["difference_low"], row["difference_high"]
+      errors[0].append(xs[-1] - low if np.isfinite(low) else 0.0)
+      errors[1].append(high - xs[-1] if np.isfinite(high) else 0.0)
+    ax.errorbar(xs, ys, xerr=errors, fmt="o", capsize=3, label=f"{spec.proposed} - {method}")
+  ax.axvline(0.0, color="black", linewidth=0.8)
+  ax.set_yticks(range(len(cells)), [c.name for c in cells], fontsize=8)
+  ax.invert_yaxis()
+  ax.set_xlabel(f"difference of mean return, {score} (95% CI)")
+  ax.grid(axis="x", alpha=0.3)
+  if baselines:
+    ax.legend(fontsize=8)
+  figure.tight_layout()
+  run_folder.save_figure(figure, path, dpi=110)
+  plt.close(figure)
+
+
+def write_report(study_dir: str, spec: Spec, cells: Sequence[Cell], reps: int = ag.RESAMPLES) -> list[dict]:
+  """Reads every (finished) cell and writes study.md, study.csv and the figures; returns the rows."""
+  data = {cell.name: {m: load_method(cell_dir(study_dir, cell), m) for m in spec.methods} for cell in cells}
+  rows = []
+  for cell in cells:
+    rows += [{"cell": cell.name, **row} for row in cell_statistics(data[cell.name], spec, reps)]
+  run_folder.write_atomic(os.path.join(study_dir, "study.csv"), study_csv(rows))
+  curve_reps = min(reps, CURVE_RESAMPLES)
+  for score in SCORES:
+    plot_profiles(os.path.join(study_dir, f"profiles-{score}.png"), spec, cells, data, score, curve_reps)
+    plot_differences(os.path.join(study_dir, f"differences-{score}.png"), spec, cells, rows, score)
+  plot_curves(os.path.join(study_dir, "curves.png"), spec, cells, data, curve_reps)
+  run_folder.write_atomic(os.path.join(study_dir, "study.md"), study_markdown(spec, cells, rows, reps))
+  return rows

@@ -1,0 +1,233 @@
+"""A study's folder and its cell loop: every cell an ordinary run of ``python -m nnrl.train``.
+
+A study folder holds only what ``nnrl.study`` writes::
+
+  study.json          nnrl's study marker (FORMAT) and the normalised spec
+  .lock               the lock of the one study process working in the folder
+  study.md, study.csv the statistics (nnrl.studies.report)
+  *.png               the figures
+  cells/<cell>/       one nnrl run folder per cell (nnrl.run_folder's layout)
+
+Each cell runs in a subprocess, ``python -m nnrl.train ... --out cells/<cell>``, or
+``--resume cells/<cell>`` where an earlier start left it unfinished; a finished cell (every
+method's ``results/<method>.json`` and its ``table.md``) is never run again. So the cells
+have nnrl's lock, resume and refusal of foreign folders, and a study stopped anywhere
+(Ctrl-C, SIGTERM, a kill) continues where it stopped when started again.
+
+A first SIGINT/SIGTERM is passed on to the cell in progress, which saves a checkpoint and
+stops; a second one is passed on too (the cell stops at once). A cell runs in its own
+session, so a terminal's Ctrl-C reaches it once, through the study; on Linux it is killed
+when the study process dies (``PR_SET_PDEATHSIG``), so a killed study leaves no orphan
+holding a cell's lock.
+"""
+
+import ctypes
+import fnmatch
+import json
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+
+from nnrl import run_folder
+from nnrl.config import UsageError
+from nnrl.studies.spec import Cell, Spec, cell_dir, train_command
+
+FORMAT = "nnrl-study/1"  # study.json's "format": the marker of a folder nnrl.study wrote
+STUDY_FILE = "study.json"
+CELLS = "cells"
+FILES = (STUDY_FILE, run_folder.LOCK_FILE, "study.md", "study.csv")
+FILE_PATTERNS = ("*.png",)
+EXIT_FAILED, EXIT_USAGE, EXIT_IO, EXIT_BUSY = 1, 2, 74, 75
+PR_SET_PDEATHSIG = 1
+
+
+def say(message: str) -> None:
+  print(f"nnrl.study: {message}", file=sys.stderr, flush=True)
+
+
+def cell_state(path: str, methods) -> str:
+  """``"new"`` (no run yet), ``"started"`` (a run to resume) or ``"finished"``."""
+  if not os.path.isfile(os.path.join(path, run_folder.CONFIG_FILE)):
+    return "new"
+  done = all(os.path.isfile(run_folder.results_path(path, m)) for m in methods)
+  return "finished" if done and os.path.isfile(os.path.join(path, "table.md")) else "started"
+
+
+def _first_difference(was, now, where: str = "") -> str:
+  """A person's name for the first place two JSON values differ."""
+  if isinstance(was, dict) and isinstance(now, dict):
+    for key in list(dict.fromkeys([*was, *now])):
+      if was.get(key, None) != now.get(key, None):
+        return _first_difference(was.get(key), now.get(key), f"{where}.{key}" if where else key)
+  return f"{where or 'the spec'}: was {json.dumps(was)}, is now {json.dumps(now)}"
+
+
+def check_study_folder(study_dir: str, spec: Spec, cells: list[Cell], locked: bool = False) -> bool:
+  """Raises UsageError unless ``study_dir`` may hold this study; returns whether it already does.
+
+  It may when it does not exist, is empty (but for nnrl's lock), or is this study's folder:
+  nnrl's marker in its ``study.json``, the same spec, and nothing that nnrl did not write
+  (each cell folder empty or an nnrl run). Reads only; raises FolderInUse if a live study
+  process holds it (unless ``locked``: this process holds the lock).
+  """
+  where = f"--out {study_dir!r}"
+  if os.path.lexists(study_dir) and not os.path.isdir(study_dir):
+    raise UsageError(f"{where} exists and is not a folder")
+  if not os.path.isdir(study_dir):
+    return False
+  if not locked:
+    run_folder.RunLock(study_dir).check_free()
+  entries = set(os.listdir(study_dir)) - {run_folder.LOCK_FILE}
+  if not entries:
+    return False
+  if STUDY_FILE not in entries:
+    raise UsageError(f"{where} is a non-empty folder that is not an nnrl study (no {STUDY_FILE}): nnrl will not "
+                     "write into it; choose another --out")
+  try:
+    with open(os.path.join(study_dir, STUDY_FILE)) as f:
+      record = json.load(f)
+  except (OSError, ValueError) as error:
+    raise UsageError(f"{where}: its {STUDY_FILE} cannot be read ({type(error).__name__}): it is not an nnrl study; "
+                     "choose another --out") from None
+  if not isinstance(record, dict) or record.get("format") != FORMAT:
+    raise UsageError(f"{where}: its {STUDY_FILE} was not written by nnrl (no format {FORMAT!r}): choose another --out")
+  if record.get("spec") != spec.normalised():
+    change = _first_difference(record.get("spec"), spec.normalised())
+    raise UsageError(f"{where} holds a study started from another spec ({change}): restore the spec, or start "
+                     "this one with another --out")
+  names = {cell.name for cell in cells}
+  for name in sorted(entries):
+    path = os.path.join(study_dir, name)
+    if name == CELLS and os.path.isdir(path) and not os.path.islink(path):
+      for inner in sorted(os.listdir(path)):
+        _check_cell_folder(where, os.path.join(path, inner), inner, names)
+    elif not (os.path.isfile(path) and (name.removesuffix(run_folder.TMP_SUFFIX) in FILES
+                                        or any(fnmatch.fnmatch(name.removesuffix(run_folder.TMP_SUFFIX), p) for p in FILE_PATTERNS))):
+      raise UsageError(f"{where} holds {name!r}, which nnrl.study does not write: choose another --out")
+  return True
+
+
+def _check_cell_folder(where: str, path: str, name: str, names: set[str]) -> None:
+  shown = os.path.join(CELLS, name)
+  if name not in names or not os.path.isdir(path) or os.path.islink(path):
+    raise UsageError(f"{where} holds {shown!r}, which is not a cell of this spec: choose another --out")
+  entries = set(os.listdir(path)) - {run_folder.LOCK_FILE}
+  if not entries:
+    return
+  problem = run_folder.nnrl_run_problem(path)
+  if problem is not None:
+    raise UsageError(f"{where}: {shown!r} is not an nnrl run ({problem}): nnrl will not write into it; "
+                     "choose another --out")
+
+
+def start_study_folder(study_dir: str, spec: Spec) -> tuple[run_folder.RunLock, list[str]]:
+  """Creates the folder if needed, takes its lock, writes study.json; returns the lock, folders made."""
+  try:
+    made = run_folder.make_folders(study_dir)
+  except OSError as error:
+    raise UsageError(f"--out {study_dir!r} cannot be created: {error.strerror or error}") from None
+  try:
+    lock = run_folder.RunLock(study_dir).acquire("nnrl.study")
+  except BaseException:
+    run_folder.remove_folders(made)
+    raise
+  try:
+    if not os.path.isfile(os.path.join(study_dir, STUDY_FILE)):
+      run_folder.write_json_atomic(os.path.join(study_dir, STUDY_FILE), {"format": FORMAT, "spec": spec.normalised()})
+    os.makedirs(os.path.join(study_dir, CELLS), exist_ok=True)
+  except BaseException:
+    lock.release()
+    raise
+  return lock, made
+
+
+def _kill_with_parent() -> None:
+  """In the child, before exec: the kernel sends it SIGKILL when the study process dies."""
+  libc = ctypes.CDLL(None, use_errno=True)
+  libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+
+
+class CellLoop:
+  """Runs a study's cells one after another (module docstring)."""
+
+  def __init__(self, spec: Spec, cells: list[Cell], study_dir: str):
+    self.spec, self.cells, self.study_dir = spec, cells, study_dir
+    self.signal: int | None = None
+    self.finishing = False  # set while the report is written: a signal then stops at once
+    self._child: subprocess.Popen | None = None
+
+  def install(self) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+      signal.signal(sig, self._handle)
+
+  def _handle(self, signum, frame) -> None:
+    del frame
+    first = self.signal is None
+    self.signal = self.signal or signum
+    if self._child is not None and self._child.poll() is None:
+      self._child.send_signal(signum)
+      if first:
+        say(f"{signal.Signals(signum).name} received: the cell in progress saves a checkpoint and stops "
+            "(send it again to stop it at once)")
+    elif self.finishing:
+      raise KeyboardInterrupt  # the report's files are written whole or not at all
+
+  def run(self) -> int:
+    """Every cell not yet finished; returns an exit code (0: every cell finished)."""
+    total = len(self.cells)
+    for index, cell in enumerate(self.cells, 1):
+      if self.signal is not None:
+        return self._interrupted(cell)
+      path = cell_dir(self.study_dir, cell)
+      state = cell_state(path, self.spec.methods)
+      head = f"cell {index}/{total} {cell.name!r}"
+      if state == "finished":
+        say(f"{head}: finished earlier, kept")
+        continue
+      args = train_command(self.spec, cell, self.study_dir, resume=state == "started")
+      say(f"{head}: {'resuming' if state == 'started' else 'training'}: python -m nnrl.train {shlex.join(args)}")
+      start = time.monotonic()
+      code = self._train(args)
+      if code == 0 or (code == EXIT_FAILED and cell_state(path, self.spec.methods) == "finished"):
+        if code:
+          say(f"{head}: trained, but its explanation failed (above); its scores are complete")
+        say(f"{head}: finished in {time.monotonic() - start:.0f} s")
+        continue
+      return self._failed(head, cell, code)
+    return 0
+
+  def _train(self, args: list[str]) -> int:
+    preexec = _kill_with_parent if sys.platform.startswith("linux") else None
+    self._child = subprocess.Popen([sys.executable, "-m", "nnrl.train", *args], start_new_session=True,
+                                   preexec_fn=preexec)
+    try:
+      return self._child.wait()
+    finally:
+      self._child = None
+
+  def _interrupted(self, cell: Cell) -> int:
+    say(f"interrupted (cell {cell.name!r} is not finished); run the same command again to continue")
+    return 128 + self.signal
+
+  def _failed(self, head: str, cell: Cell, code: int) -> int:
+    if self.signal is not None:
+      return self._interrupted(cell)
+    if code == EXIT_USAGE:
+      say(f"error: {head}: python -m nnrl.train refused its settings (the line above)")
+      return EXIT_USAGE
+    if code == EXIT_IO:
+      say(f"error: {head}: a write failed (above); run the same command again to continue from its last checkpoint")
+      return EXIT_IO
+    if code == EXIT_BUSY:
+      say(f"error: {head}: its folder is in use by another process (above)")
+      return EXIT_BUSY
+    if code < 0 or code > 128:
+      number = -code if code < 0 else code - 128
+      say(f"{head}: stopped by {signal.Signals(number).name}; run the same command again to continue from its "
+          "last checkpoint")
+      return 128 + number
+    say(f"error: {head}: python -m nnrl.train failed with exit code {code} (above)")
+    return EXIT_FAILED
