@@ -195,7 +195,7 @@ def plot_curves(path: str, spec: Spec, cells: Sequence[Cell], data: dict, reps: 
     ax.grid(alpha=0.3)
   axes[0].legend(fontsize=8)
   figure.supxlabel("training episode")
-  figure.supylabel(f"return, moving average {MOVING_AVERAGE} (IQM over seeds)")
+  figure.supylabel(f"return (moving average {MOVING_AVERAGE}, IQM)")
   figure.tight_layout()
   run_folder.save_figure(figure, path, dpi=110)
   plt.close(figure)
