@@ -356,3 +356,13 @@ def test_the_real_command_line_refuses_in_one_line(tmp_path):
   assert _snapshot(tmp_path) == before
   shown = subprocess.run([sys.executable, "-m", "nnrl.study", "--help"], capture_output=True, text=True, timeout=120)
   assert shown.returncode == 0 and "--dry-run" in shown.stdout
+
+
+def test_the_shipped_readings_study_is_valid():
+  path = os.path.join(os.path.dirname(__file__), os.pardir, "studies", "readings.toml")
+  spec = load_spec(path)
+  cells = check_cells(spec, "runs/studies/readings")
+  assert (spec.preset, spec.methods, spec.seeds, spec.episodes, spec.design) == (
+      "paper", ("asga", "csga-kaiming", "csga-xavier", "unconstrained"), 32, 10_000, "one-at-a-time")
+  assert [c.name for c in cells] == ["base", "actor_optimizer=deepbots", "critic_optimizer=deepbots",
+                                     "start_state=rest", "deepbots-code"]
