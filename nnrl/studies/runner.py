@@ -203,6 +203,8 @@ class CellLoop:
     preexec = _kill_with_parent if sys.platform.startswith("linux") else None
     self._child = subprocess.Popen([sys.executable, "-m", "nnrl.train", *args], start_new_session=True,
                                    preexec_fn=preexec)
+    if self.signal is not None:  # it came while the cell was starting: pass it on too
+      self._child.send_signal(self.signal)
     try:
       return self._child.wait()
     finally:
