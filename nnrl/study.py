@@ -3,8 +3,9 @@
 SPEC is a TOML file naming a base preset, methods, seeds, episodes, a design
 (``one-at-a-time`` or ``full-factorial``) and factors with named levels (tables of
 ``python -m nnrl.train`` settings); see ``nnrl/studies/spec.py`` and ``studies/readings.toml``.
-Every cell is checked before anything runs, then trained in ``<out>/cells/<cell>/`` by
-``python -m nnrl.train``; the study writes ``study.md``, ``study.csv`` and figures to
+Every cell is checked before anything runs or is written (its settings by
+``nnrl.config.make_plan``, its physics and memory by building ``nnrl.runner.Runner``), then
+trained in ``<out>/cells/<cell>/`` by ``python -m nnrl.train``; the study writes ``study.md``, ``study.csv`` and figures to
 ``<out>`` (default ``runs/studies/<name>``). Started again with the same command, it keeps the
 finished cells and resumes the one in progress from its last checkpoint.
 
@@ -72,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
       raise UsageError("--out is empty: give a folder")
     cells = check_cells(spec, study_dir)
     runner.check_study_folder(study_dir, spec, cells)
+    runner.check_physics(spec, cells, study_dir)
     if args.dry_run:
       return _dry_run(spec, cells, study_dir)
     lock, _ = runner.start_study_folder(study_dir, spec)

@@ -193,6 +193,13 @@ BAD_SPECS = [
      "[factors.g]\na = {}\nb = { reset_noise = 0.1 }\n", [], "factors 'f' and 'g' both set 'reset_noise'"),
     ("factorial-invalid-combination", HEAD + 'design = "full-factorial"\n[factors.f]\na = {}\nb = { num_envs = 5 }\n'
      "[factors.g]\na = {}\nb = { minibatch_size = 64 }\n", [], "cell 'f=b+g=b': minibatch-size 64 does not divide"),
+    ("unknown-env-model", HEAD + "[factors.f]\na = {}\nb = { env_model = \"foo\" }\n", [],
+     "cell 'f=b': unknown model 'foo'"),
+    ("missing-mjcf", HEAD + "[cells.c]\nmjcf = \"/nonexistent/model.xml\"\n", [],
+     "cell 'c': /nonexistent/model.xml: MJCF file not found"),
+    ("out-of-memory", HEAD.replace("seeds = 3", "seeds = 20000").replace("episodes = 50", "episodes = 1000000")
+     + "[settings]\nupdates_per_chunk = 10\n[cells.c]\n", ["--dry-run"],
+     "GiB of memory"),
     ("no-spec-argument", "NOARGS", [], "the following arguments are required: spec"),
     ("unknown-flag", None, ["--bogus"], "unrecognized arguments: --bogus"),
     ("empty-out", None, ["--out", " "], "--out is empty"),

@@ -123,6 +123,24 @@ def _check_cell_folder(where: str, path: str, name: str, names: set[str]) -> Non
                      "choose another --out")
 
 
+def check_physics(spec: Spec, cells: list[Cell], study_dir: str) -> None:
+  """The checks of ``python -m nnrl.train`` that need the physics and the machine, for every cell.
+
+  ``nnrl.runner.Runner`` checks the MJCF (``env_model``, ``mjcf``) and that the run fits this
+  machine's memory when it is built, and writes nothing; building one per cell here (a
+  fraction of a second each) lets a bad cell be refused before the study writes anything.
+  """
+  from nnrl.config import make_plan
+  from nnrl.runner import Runner  # loads JAX and the physics: only for a spec that passed every other check
+  from nnrl.studies.spec import train_config
+  for cell in cells:
+    where = f"{spec.path}: cell {cell.name!r}"
+    try:
+      Runner(make_plan(train_config(spec, cell.settings, cell_dir(study_dir, cell), where)), resuming=False)
+    except UsageError as error:
+      raise UsageError(f"{where}: {error}") from None
+
+
 def start_study_folder(study_dir: str, spec: Spec) -> tuple[run_folder.RunLock, list[str]]:
   """Creates the folder if needed, takes its lock, writes study.json; returns the lock, folders made."""
   try:
