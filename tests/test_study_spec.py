@@ -15,7 +15,9 @@ import pytest
 
 from nnrl import run_folder, study
 from nnrl.studies import runner
-from nnrl.studies.spec import cell_dir, check_cells, design_cells, flag_arguments, load_spec, train_command
+from nnrl.config import config_to_json
+from nnrl.studies.spec import (cell_dir, check_cells, design_cells, flag_arguments, load_spec, train_command,
+                               train_config)
 
 HEAD = """
 name = "s"
@@ -105,6 +107,15 @@ def test_the_normalised_spec_fills_the_defaults(tmp_path):
                                "factors": {"f": {"a": {}, "b": {"reset_noise": 0.0}}}, "cells": {}}
 
 
+def _fake_run(spec, cell_name, path, **changes):
+  """A cell folder as nnrl.train leaves it after writing its config.json (no checkpoint yet)."""
+  cell = next(c for c in design_cells(spec) if c.name == cell_name)
+  os.makedirs(path)
+  config = train_config(spec, cell.settings, path, "test")
+  with open(os.path.join(path, "config.json"), "w") as f:
+    json.dump({"format": run_folder.FORMAT, **config_to_json(config), **changes}, f)
+
+
 def test_the_cell_states(tmp_path):
   path = str(tmp_path / "cell")
   assert runner.cell_state(path, ["asga"]) == "new"
@@ -138,9 +149,7 @@ def test_an_existing_study_shows_its_cells_states(tmp_path, capsys):
   lock, _ = runner.start_study_folder(out, spec)
   lock.release()
   started = os.path.join(out, "cells", "opt=adam")
-  os.makedirs(started)
-  with open(os.path.join(started, "config.json"), "w") as f:
-    json.dump({"format": run_folder.FORMAT}, f)
+  _fake_run(spec, "opt=adam", started)
   assert study.main([spec_path, "--out", out, "--dry-run"]) == 0
   printed = capsys.readouterr().out
   assert "opt=adam [started]" in printed and f"--resume {started} --no-progress" in printed
@@ -295,6 +304,12 @@ def _foreign_cell_folder(tmp_path, spec_path):
   return out
 
 
+def _cell_of_other_settings(tmp_path, spec_path):
+  out = _nnrl_study_folder(tmp_path, spec_path)
+  _fake_run(load_spec(spec_path), "start=rest", os.path.join(out, "cells", "start=rest"), reset_noise=0.3)
+  return out
+
+
 def _out_is_a_file(tmp_path, spec_path):
   path = tmp_path / "study"
   path.write_text("a file")
@@ -314,6 +329,8 @@ BAD_FOLDERS = [
     ("foreign-file-in-study", _foreign_file_in_study, "holds 'notes.txt', which nnrl.study does not write"),
     ("unknown-cell-folder", _unknown_cell_folder, "holds 'cells/other', which is not a cell of this spec"),
     ("foreign-cell-folder", _foreign_cell_folder, "'cells/base' is not an nnrl run (it has no config.json)"),
+    ("cell-of-other-settings", _cell_of_other_settings,
+     "'cells/start=rest' holds a run whose reset_noise is 0.3, but the cell's is 0.0"),
     ("out-is-a-file", _out_is_a_file, "exists and is not a folder"),
 ]
 

@@ -32,8 +32,8 @@ import sys
 import time
 
 from nnrl import run_folder
-from nnrl.config import UsageError
-from nnrl.studies.spec import Cell, Spec, cell_dir, train_command
+from nnrl.config import INVOCATION_SETTINGS, UsageError, config_to_json
+from nnrl.studies.spec import Cell, Spec, cell_dir, train_command, train_config
 
 FORMAT = "nnrl-study/1"  # study.json's "format": the marker of a folder nnrl.study wrote
 STUDY_FILE = "study.json"
@@ -98,21 +98,21 @@ def check_study_folder(study_dir: str, spec: Spec, cells: list[Cell], locked: bo
     change = _first_difference(record.get("spec"), spec.normalised())
     raise UsageError(f"{where} holds a study started from another spec ({change}): restore the spec, or start "
                      "this one with another --out")
-  names = {cell.name for cell in cells}
+  by_name = {cell.name: cell for cell in cells}
   for name in sorted(entries):
     path = os.path.join(study_dir, name)
     if name == CELLS and os.path.isdir(path) and not os.path.islink(path):
       for inner in sorted(os.listdir(path)):
-        _check_cell_folder(where, os.path.join(path, inner), inner, names)
+        _check_cell_folder(where, os.path.join(path, inner), inner, spec, by_name)
     elif not (os.path.isfile(path) and (name.removesuffix(run_folder.TMP_SUFFIX) in FILES
                                         or any(fnmatch.fnmatch(name.removesuffix(run_folder.TMP_SUFFIX), p) for p in FILE_PATTERNS))):
       raise UsageError(f"{where} holds {name!r}, which nnrl.study does not write: choose another --out")
   return True
 
 
-def _check_cell_folder(where: str, path: str, name: str, names: set[str]) -> None:
+def _check_cell_folder(where: str, path: str, name: str, spec: Spec, cells: dict[str, Cell]) -> None:
   shown = os.path.join(CELLS, name)
-  if name not in names or not os.path.isdir(path) or os.path.islink(path):
+  if name not in cells or not os.path.isdir(path) or os.path.islink(path):
     raise UsageError(f"{where} holds {shown!r}, which is not a cell of this spec: choose another --out")
   entries = set(os.listdir(path)) - {run_folder.LOCK_FILE}
   if not entries:
@@ -121,6 +121,13 @@ def _check_cell_folder(where: str, path: str, name: str, names: set[str]) -> Non
   if problem is not None:
     raise UsageError(f"{where}: {shown!r} is not an nnrl run ({problem}): nnrl will not write into it; "
                      "choose another --out")
+  # The run in it must be the cell's: --resume would otherwise continue another run in its place.
+  saved = run_folder.load_config(path)
+  wanted = config_to_json(train_config(spec, cells[name].settings, path, f"{spec.path}: cell {name!r}"))
+  for key, value in wanted.items():
+    if key not in INVOCATION_SETTINGS + ("overwrite",) and saved.get(key) != value:
+      raise UsageError(f"{where}: {shown!r} holds a run whose {key} is {json.dumps(saved.get(key))}, but the cell's "
+                       f"is {json.dumps(value)}: it is not this cell's run; choose another --out")
 
 
 def check_physics(spec: Spec, cells: list[Cell], study_dir: str) -> None:
