@@ -17,11 +17,10 @@ have nnrl's lock, resume and refusal of foreign folders, and a study stopped any
 A first SIGINT/SIGTERM is passed on to the cell in progress, which saves a checkpoint and
 stops; a second one is passed on too (the cell stops at once). A cell runs in its own
 session, so a terminal's Ctrl-C reaches it once, through the study; on Linux it is killed
-when the study process dies (``PR_SET_PDEATHSIG``), so a killed study leaves no orphan
-holding a cell's lock.
+when the study process dies (``PR_SET_PDEATHSIG``, :data:`CELL_PROCESS`), so a killed study
+leaves no orphan holding a cell's lock.
 """
 
-import ctypes
 import fnmatch
 import json
 import os
@@ -169,10 +168,19 @@ def start_study_folder(study_dir: str, spec: Spec) -> tuple[run_folder.RunLock, 
   return lock, made
 
 
-def _kill_with_parent() -> None:
-  """In the child, before exec: the kernel sends it SIGKILL when the study process dies."""
-  libc = ctypes.CDLL(None, use_errno=True)
-  libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+# The cell's process: `python -m nnrl.train ARGS` (runpy, as -m does), after asking the kernel
+# for SIGKILL when the study process dies. Done in the child itself rather than in a
+# preexec_fn: the study process has JAX's threads running (check_physics), and Python code
+# between fork and exec in a multi-threaded process can deadlock.
+CELL_PROCESS = f"""\
+import ctypes, os, runpy, sys
+if sys.platform.startswith("linux"):
+  ctypes.CDLL(None, use_errno=True).prctl({PR_SET_PDEATHSIG}, {int(signal.SIGKILL)})
+  if os.getppid() != int(sys.argv[1]):  # the study died before the request
+    os._exit({128 + int(signal.SIGKILL)})
+del sys.argv[1]
+runpy.run_module("nnrl.train", run_name="__main__", alter_sys=True)
+"""
 
 
 class CellLoop:
@@ -225,9 +233,8 @@ class CellLoop:
     return 0
 
   def _train(self, args: list[str]) -> int:
-    preexec = _kill_with_parent if sys.platform.startswith("linux") else None
-    self._child = subprocess.Popen([sys.executable, "-m", "nnrl.train", *args], start_new_session=True,
-                                   preexec_fn=preexec)
+    self._child = subprocess.Popen([sys.executable, "-c", CELL_PROCESS, str(os.getpid()), *args],
+                                   start_new_session=True)
     if self.signal is not None:  # it came while the cell was starting: pass it on too
       self._child.send_signal(self.signal)
     try:
