@@ -390,3 +390,16 @@ def test_the_shipped_readings_study_is_valid():
       "paper", ("asga", "csga-kaiming", "csga-xavier", "unconstrained"), 32, 10_000, "one-at-a-time")
   assert [c.name for c in cells] == ["base", "actor_optimizer=deepbots", "critic_optimizer=deepbots",
                                      "start_state=rest", "deepbots-code"]
+
+
+def test_a_failed_write_is_one_line_and_exit_74(tmp_path):
+  """A file-size limit of 0 (Python ignores SIGXFSZ: the write fails with EFBIG) stops the study at its first write."""
+  spec_path = _spec(tmp_path, TWO_FACTORS)
+  done = subprocess.run(["bash", "-c", 'ulimit -f 0 && exec "$0" -m nnrl.study "$1" --out "$2"', sys.executable,
+                         spec_path, str(tmp_path / "study")], cwd=tmp_path, capture_output=True, text=True, timeout=120,
+                        env={k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"})
+  assert done.returncode == 74, done.stderr
+  assert done.stderr.count("\n") == 1 and done.stderr.startswith("nnrl.study: error: cannot write "), done.stderr
+  assert ".lock: File too large" in done.stderr
+  assert not os.path.exists(tmp_path / "study" / "study.json")
+  assert not os.path.exists(tmp_path / "study" / "cells")

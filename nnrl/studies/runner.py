@@ -153,8 +153,13 @@ def start_study_folder(study_dir: str, spec: Spec) -> tuple[run_folder.RunLock, 
     made = run_folder.make_folders(study_dir)
   except OSError as error:
     raise UsageError(f"--out {study_dir!r} cannot be created: {error.strerror or error}") from None
+  lock = run_folder.RunLock(study_dir)
   try:
-    lock = run_folder.RunLock(study_dir).acquire("nnrl.study")
+    lock.acquire("nnrl.study")
+  except OSError as error:
+    run_folder.remove_folders(made)
+    error.filename = error.filename or lock.path  # a failed write() names no file
+    raise
   except BaseException:
     run_folder.remove_folders(made)
     raise
