@@ -14,9 +14,13 @@ import sys
 
 import numpy as np
 
+from nnrl.analysis.attribution import DEFAULT_BASELINE
 from nnrl.analysis.explain import INPUT_LR, INPUT_STEPS, explain_run
 from nnrl.analysis.trained_run import EXIT_INTERRUPTED, EXIT_IO, Refused, TrainedRun
 from nnrl.training import run_folder
+
+
+NUM_INPUTS = 4  # the cart-pole's observation
 
 
 class _Parser(argparse.ArgumentParser):
@@ -35,11 +39,19 @@ def _positive(kind):
   return parse
 
 
+def _unit(text):
+  value = float(text)
+  if not 0.0 <= value <= 1.0:  # NaN fails too
+    raise argparse.ArgumentTypeError(f"must be in [0, 1] (the observation range), got {text}")
+  return value
+
+
 def main(argv=None) -> int:
   parser = _Parser(
       prog="python -m nnrl.explain",
-      description="Part-based representation (Figure 2), input optimisation (Figure 3) and "
-                  "cancellation numbers of the trained actors of an nnrl run.")
+      description="Part-based representation (Figure 2), input optimisation (Figure 3), cancellation, "
+                  "and the faithfulness and compactness of the part-based explanation of the trained "
+                  "actors of an nnrl run.")
   parser.add_argument("run_dir", help="the run folder, e.g. runs/<name>")
   parser.add_argument("--out", default=None, help="output folder (default: RUN_DIR/explain)")
   parser.add_argument("--methods", nargs="+", default=None, help="methods to analyse (default: all)")
@@ -47,7 +59,13 @@ def main(argv=None) -> int:
   parser.add_argument("--episodes", type=_positive(int), default=16, help="greedy rollout episodes per actor")
   parser.add_argument("--steps", type=_positive(int), default=INPUT_STEPS, help="input optimisation SGD steps")
   parser.add_argument("--lr", type=_positive(float), default=INPUT_LR, help="input optimisation learning rate")
+  parser.add_argument("--baseline", type=_unit, nargs="+", default=[DEFAULT_BASELINE], metavar="X",
+                      help="the faithfulness measures' baseline in [0, 1]: one value for every input, or "
+                           "one per input (cart position, cart velocity, pole angle, pole angular velocity); "
+                           f"default {DEFAULT_BASELINE}, centred, still, upright")
   args = parser.parse_args(argv)
+  if len(args.baseline) not in (1, NUM_INPUTS):
+    parser.error(f"argument --baseline: give 1 or {NUM_INPUTS} values (one per input), got {len(args.baseline)}")
   try:
     out = _explain(args)
   except Refused as error:
@@ -76,7 +94,8 @@ def _explain(args) -> str:
       raise Refused(f"--out {out!r} cannot be created: {error.strerror}") from None
     try:
       results = explain_run(args.run_dir, args.out, methods, seed=args.seed, episodes=args.episodes,
-                            steps=args.steps, lr=args.lr)
+                            steps=args.steps, lr=args.lr,
+                            baseline=args.baseline[0] if len(args.baseline) == 1 else args.baseline)
     except KeyboardInterrupt:
       run_folder.remove_folders(created)
       raise Refused("interrupted; run it again to write the explanations", EXIT_INTERRUPTED) from None

@@ -211,6 +211,9 @@ def test_explain_bad_input_is_one_line_exit_2_nothing_written(tmp_path):
       ([run, "--seed", "2"], "--seed 2: the run has seeds 0..1"),
       ([run, "--episodes", "0"], "argument --episodes: must be a finite number > 0, got 0"),
       ([run, "--lr", "nan"], "argument --lr: must be a finite number > 0, got nan"),
+      ([run, "--baseline", "1.5"], "argument --baseline: must be in [0, 1] (the observation range), got 1.5"),
+      ([run, "--baseline", "nan"], "argument --baseline: must be in [0, 1]"),
+      ([run, "--baseline", "0.5", "0.5"], "argument --baseline: give 1 or 4 values (one per input), got 2"),
       ([run, "--bogus"], "unrecognized arguments: --bogus"),
       ([], "the following arguments are required: run_dir"),
   ]

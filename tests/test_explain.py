@@ -18,7 +18,7 @@ from nnrl.networks import Actor
 
 OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angular velocity")
 ACTION_NAMES = ("forward", "backward")
-OUTPUTS = ("part_based.png", "input_optimisation.png", "explain.json", "explain.md")
+OUTPUTS = ("part_based.png", "input_optimisation.png", "deletion.png", "explain.json", "explain.md")
 
 
 def _actor(kernel_init, bias_init=jax.nn.initializers.zeros, seed=0):
@@ -188,6 +188,22 @@ def test_explain_run_writes_all_outputs_and_skips_missing_method(fake_run, capsy
   with open(os.path.join(out, "explain.md")) as f:
     table = f.read()
   assert "| asga | 2 |" in table and "| unconstrained | 1 |" in table
+  # The faithfulness and compactness of the explanation, per seed and over seeds.
+  for method in ("asga", "unconstrained"):
+    numbers = results["methods"][method]["mean"]["faithfulness"]
+    assert 0.0 <= numbers["state_share"] <= 1.0 and 0.0 <= numbers["parts_for_90pct"] <= 4.0
+    assert set(numbers["deletion_curves"]) == {"part-based", "integrated gradients", "random"}
+    assert all(len(curve) == 5 for curve in numbers["deletion_curves"].values())
+    assert numbers["ig_completeness_error_max"] < 0.05  # IG's own check, up to its Riemann sum
+  assert results["methods"]["asga"]["per_seed"][1]["faithfulness"]["aopc_random"] == pytest.approx(
+      np.mean([results["methods"]["asga"]["per_seed"][1]["faithfulness"]["deletion_curves"]["random"][0] - c
+               for c in results["methods"]["asga"]["per_seed"][1]["faithfulness"]["deletion_curves"]["random"]]),
+      abs=1e-5)
+  difference = results["faithfulness_comparisons"]["unconstrained"]["state share"]
+  assert difference[1] <= difference[0] <= difference[2] or np.isnan(difference[1])  # one unconstrained seed
+  _assert_png(os.path.join(out, "deletion.png"))
+  assert "## Faithfulness and compactness of the part-based explanation" in table
+  assert "asga minus each method" in table
 
 
 def test_explain_run_rolls_out_the_env(fake_run, tmp_path):

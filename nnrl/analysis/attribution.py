@@ -47,30 +47,35 @@ IG_STEPS = 64
 COVERAGE = 0.9
 
 
-def decompose(params: dict, obs: jax.Array) -> dict[str, jax.Array]:
+def decompose(params: dict, obs, xp=jnp) -> dict:
   """The network's outputs on ``obs`` as a sum of one part per input and a rest.
+
+  The one decomposition that the faithfulness numbers, nnrl.explain and the video panel
+  (``nnrl.video.panel``, in float64 numpy: ``xp=numpy``) share.
 
   Args:
     params: the acting network's flax params (layers named by ``nnrl.networks.ACTOR_LAYERS``).
     obs: observations [..., inputs].
+    xp: the array module, ``jax.numpy`` (jittable) or ``numpy``.
 
   Returns:
     {"output": [..., A], "parts": [..., inputs, A] (``x_i * J_ia``), "rest": [..., A] (biases and
-    the constants of the saturated units: ``output - sum_i parts``)}.
+    the constants of the saturated units: ``output - sum_i parts``), and each hidden layer's
+    response by its name}.
   """
-  x, jacobian = obs, None  # jacobian [..., inputs, units] of the layer reached so far
+  x, jacobian, responses = obs, None, {}  # jacobian [..., inputs, units] of the layer reached so far
   for name in ACTOR_LAYERS:
     kernel, bias = params[name]["kernel"], params[name]["bias"]
     pre = x @ kernel + bias
-    jacobian = jnp.broadcast_to(kernel, obs.shape[:-1] + kernel.shape) if jacobian is None else jacobian @ kernel
+    jacobian = xp.broadcast_to(kernel, obs.shape[:-1] + kernel.shape) if jacobian is None else jacobian @ kernel
     if name == ACTOR_LAYERS[-1]:
       x = pre
     else:
       linear = (pre > 0) & (pre < RELU_CAP)  # the unit passes changes of its input on
       jacobian = jacobian * linear[..., None, :]
-      x = jnp.clip(pre, 0.0, RELU_CAP)
+      x = responses[name] = xp.clip(pre, 0.0, RELU_CAP)
   parts = obs[..., :, None] * jacobian
-  return {"output": x, "parts": parts, "rest": x - parts.sum(axis=-2)}
+  return {**responses, "output": x, "parts": parts, "rest": x - parts.sum(axis=-2)}
 
 
 def margin_parts(params: dict, obs: jax.Array, chosen: jax.Array | None = None) -> dict[str, jax.Array]:
@@ -212,28 +217,59 @@ def rank_agreement(a: np.ndarray, b: np.ndarray) -> float:
   return float(np.mean(rhos)) if rhos else math.nan
 
 
-def faithfulness(params: dict, states: jax.Array, baseline: jax.Array, probability: bool = True,
-                 ig_steps: int = IG_STEPS) -> dict[str, np.ndarray]:
-  """Every number of the module docstring on states [N, inputs] of one network.
+def faithfulness_arrays(params: dict, states: jax.Array, baseline: jax.Array, probability: bool = True,
+                        ig_steps: int = IG_STEPS) -> dict[str, jax.Array]:
+  """Every per-state array of the module docstring on states [N, inputs] of one network (jittable).
 
-  Returns (numpy): per state "margin", "state_share", "parts_for_coverage", and the deletion
-  curves [N, L + 1] of the part-based order ("curve_parts"), integrated gradients' order
-  ("curve_ig") and a random order ("curve_random"), their AOPCs ("aopc_parts", "aopc_ig",
-  "aopc_random") and "ig_completeness_error" (|sum IG - (margin(x) - margin(baseline))|); and
-  "rank_agreement", a float.
+  Returns:
+    {"margin", "state_share", "parts_for_coverage", "ig_completeness_error": [N]; "parts", "ig":
+    [N, inputs] the part-based and integrated-gradients attributions of the margin;
+    "curve_parts", "curve_ig", "curve_random": [N, inputs + 1] the deletion curves of the
+    part-based order, IG's order and a random order}. ``ig_completeness_error`` is
+    ``|sum IG - (margin(x) - margin(baseline))|``, IG's own check (0 up to its Riemann sum).
   """
   split = margin_parts(params, states)
   chosen = split["chosen"]
   ig = integrated_gradients(params, states, baseline, chosen, ig_steps)
-  curves = {"parts": deletion_curve(params, states, ranking(split["parts"]), baseline, chosen, probability),
-            "ig": deletion_curve(params, states, ranking(ig), baseline, chosen, probability),
-            "random": random_order_curve(params, states, baseline, chosen, probability)}
-  base_margin = _score(params, jnp.broadcast_to(jnp.asarray(baseline, states.dtype), states.shape), chosen,
-                       split["other"], False)
-  result = {"margin": split["margin"], **compactness(split["parts"], split["rest"]),
-            "ig_completeness_error": jnp.abs(ig.sum(-1) - (split["margin"] - base_margin))}
-  for name, curve in curves.items():
-    result[f"curve_{name}"], result[f"aopc_{name}"] = curve, aopc(curve)
-  result = {k: np.asarray(v) for k, v in result.items()}
-  result["rank_agreement"] = rank_agreement(np.asarray(split["parts"]), np.asarray(ig))
+  at_baseline = jnp.broadcast_to(jnp.asarray(baseline, states.dtype), states.shape)
+  base_margin = _score(params, at_baseline, chosen, split["other"], False)
+  return {"margin": split["margin"], "parts": split["parts"], "ig": ig,
+          **compactness(split["parts"], split["rest"]),
+          "ig_completeness_error": jnp.abs(ig.sum(-1) - (split["margin"] - base_margin)),
+          "curve_parts": deletion_curve(params, states, ranking(split["parts"]), baseline, chosen, probability),
+          "curve_ig": deletion_curve(params, states, ranking(ig), baseline, chosen, probability),
+          "curve_random": random_order_curve(params, states, baseline, chosen, probability)}
+
+
+def summarise(arrays: dict, weight: np.ndarray) -> dict:
+  """Per-network numbers from :func:`faithfulness_arrays`' arrays, over the states of weight > 0.
+
+  Returns (floats): "state_share" and "parts_for_90pct" (means), "aopc_part_based",
+  "aopc_integrated_gradients", "aopc_random" (AOPC of the mean deletion curves, i.e. the mean
+  AOPC), "rank_agreement_with_ig", "ig_completeness_error_max", and "deletion_curves" {"part-based",
+  "integrated gradients", "random": the mean curves [inputs + 1]}.
+  """
+  keep = np.asarray(weight).reshape(-1) > 0
+  flat = {k: np.asarray(v).reshape((-1,) + np.shape(v)[np.ndim(weight):])[keep] for k, v in arrays.items()}
+  if not keep.any():
+    return {}
+  curves = {name: flat[f"curve_{key}"].mean(0) for name, key in
+            (("part-based", "parts"), ("integrated gradients", "ig"), ("random", "random"))}
+  aopcs = {name: float(np.asarray(aopc(jnp.asarray(curve)))) for name, curve in curves.items()}
+  return {"state_share": float(flat["state_share"].mean()),
+          "parts_for_90pct": float(flat["parts_for_coverage"].mean()),
+          "aopc_part_based": aopcs["part-based"], "aopc_integrated_gradients": aopcs["integrated gradients"],
+          "aopc_random": aopcs["random"], "rank_agreement_with_ig": rank_agreement(flat["parts"], flat["ig"]),
+          "ig_completeness_error_max": float(flat["ig_completeness_error"].max()),
+          "deletion_curves": {name: curve.round(6).tolist() for name, curve in curves.items()}}
+
+
+def faithfulness(params: dict, states: jax.Array, baseline: jax.Array, probability: bool = True,
+                 ig_steps: int = IG_STEPS) -> dict[str, np.ndarray]:
+  """:func:`faithfulness_arrays` in numpy, with each curve's AOPC per state ("aopc_parts",
+  "aopc_ig", "aopc_random") and "rank_agreement" (a float)."""
+  result = {k: np.asarray(v) for k, v in faithfulness_arrays(params, states, baseline, probability, ig_steps).items()}
+  for name in ("parts", "ig", "random"):
+    result[f"aopc_{name}"] = np.asarray(aopc(jnp.asarray(result[f"curve_{name}"])))
+  result["rank_agreement"] = rank_agreement(result["parts"], result["ig"])
   return result

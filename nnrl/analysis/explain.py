@@ -11,7 +11,11 @@ under ``runs/<name>/explain/``:
   actor's input optimised toward each action, from 0.5 everywhere and two N(0.5, 0.2) starts.
 * ``explain.json`` and ``explain.md``: per method and seed, the minimum actor parameter,
   the share of exactly-zero actor parameters, the cancellation ratio on greedy-rollout
-  states, and the input the optimisation moves most for each action.
+  states, the input the optimisation moves most for each action, and how faithful and how
+  compact the part-based explanation is (``nnrl.analysis.attribution``: the state's share of
+  the decision margin, the parts that hold 90% of it, deletion AOPC beside a random order and
+  integrated gradients' order, the rank agreement with integrated gradients).
+* ``deletion.png``: per method, the deletion curves of the three orders.
 
 Definitions (also written into explain.md):
 
@@ -47,11 +51,12 @@ import numpy as np
 import optax
 
 from nnrl import policy
+from nnrl.analysis import attribution
 from nnrl.analysis.trained_run import TrainedRun
 from nnrl.training import run_folder
 from nnrl.networks import ACTOR_LAYERS, Actor, relu2
 from nnrl.optim import asga
-from nnrl.analysis.plots import markdown_report, plot_input_optimisation, plot_part_based
+from nnrl.analysis.plots import markdown_report, plot_deletion_curves, plot_input_optimisation, plot_part_based
 
 # Constructed states of Figure 2, (cart position, cart velocity, pole angle, pole angular
 # velocity) in [0, 1]: cart centred and still, the pole leaning 0.3 of the range (about
@@ -220,14 +225,16 @@ def greedy_rollout_states(env, actor_params: dict, key: jax.Array, episodes: int
   return trajectory.obs, trajectory.alive
 
 
-@functools.partial(jax.jit, static_argnames=("num_actions", "steps"))
-def _method_arrays(actor_params, states, mask, starts, lr, num_actions, steps):
+@functools.partial(jax.jit, static_argnames=("num_actions", "steps", "probability"))
+def _method_arrays(actor_params, states, mask, starts, lr, baseline, num_actions, steps, probability):
   """All the arrays of `analyse_method` in one compiled program, vmapped over seeds."""
   def one_seed(params, seed_states, seed_mask):
     return {"stats": parameter_stats(params),
             "ratios": cancellation_ratio(params, seed_states, seed_mask),
             "ratios_with_biases": cancellation_ratio(params, seed_states, seed_mask, True),
-            "optimised": input_optimisation(params, starts, num_actions, steps, lr)}
+            "optimised": input_optimisation(params, starts, num_actions, steps, lr),
+            "faithfulness": attribution.faithfulness_arrays(
+                params, seed_states.reshape(-1, seed_states.shape[-1]), baseline, probability)}
   return jax.vmap(one_seed)(actor_params, states, mask)
 
 
@@ -238,20 +245,75 @@ def _most_moved(mean_abs_change: np.ndarray, observation_names) -> str:
   return observation_names[int(np.argmax(mean_abs_change))]
 
 
+def _mean_faithfulness(per_seed: list[dict]) -> dict:
+  """The seed mean of `attribution.summarise`'s numbers (seeds with no state left out)."""
+  seeds = [n for n in per_seed if n]
+  if not seeds:
+    return {}
+  def over_seeds(key):
+    values = np.asarray([n[key] for n in seeds])
+    if key.endswith("_max"):
+      return float(values.max())
+    return float(values[~np.isnan(values)].mean()) if (~np.isnan(values)).any() else float("nan")
+
+  mean = {k: over_seeds(k) for k, v in seeds[0].items() if isinstance(v, float)}
+  mean["deletion_curves"] = {name: np.mean([n["deletion_curves"][name] for n in seeds], 0).round(6).tolist()
+                             for name in seeds[0]["deletion_curves"]}
+  return mean
+
+
+# What compare_faithfulness sets side by side: (name, the proposed method's number, the other's).
+COMPARED = (("state share", "state_share", "state_share"),
+            ("parts for 90%", "parts_for_90pct", "parts_for_90pct"),
+            ("AOPC part-based", "aopc_part_based", "aopc_part_based"),
+            ("AOPC part-based vs the other's integrated gradients", "aopc_part_based", "aopc_integrated_gradients"))
+
+
+def compare_faithfulness(methods: dict) -> dict:
+  """The first method's explanation against each other method's, over seeds.
+
+  For each number of `COMPARED`: the first method's seed mean minus the other's, with a 95%
+  percentile-bootstrap interval over seeds (``nnrl.analysis.stats``). Empty with fewer than two
+  methods. Returns {other method: {name: [difference, low, high]}}.
+  """
+  from nnrl.analysis import stats
+  names = list(methods)
+  if len(names) < 2:
+    return {}
+  seeds_of = lambda m: [n["faithfulness"] for n in methods[m]["per_seed"] if n.get("faithfulness")]
+  proposed = seeds_of(names[0])
+  comparisons = {}
+  for other in names[1:]:
+    theirs = seeds_of(other)
+    if not proposed or not theirs:
+      continue
+    comparisons[other] = {label: list(stats.mean_difference([n[mine] for n in proposed],
+                                                            [n[their] for n in theirs]))
+                          for label, mine, their in COMPARED}
+  return comparisons
+
+
 def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, starts: jax.Array,
-                   steps: int, lr: float, observation_names, action_names) -> dict[str, Any]:
+                   steps: int, lr: float, observation_names, action_names,
+                   baseline=attribution.DEFAULT_BASELINE, outputs: str = "logits") -> dict[str, Any]:
   """Numbers of one method, every leaf of actor_params with a leading seed axis [S, ...].
 
   Args:
     states: [S, ..., 4] states per seed; mask: [S, ...] their weights.
     starts: [R, 4] input-optimisation starts shared by all seeds.
+    baseline: the deletion and integrated-gradients baseline, one value or one per input.
+    outputs: the network's output kind (``TrainedRun.acting_params``): deletion watches the
+      chosen action's probability for "logits", the decision margin otherwise.
 
   Returns:
     {"per_seed": [one dict per seed], "mean": the seed mean}, and "_optimisation" (the raw
     arrays of `input_optimisation`, leading seed axis) for the figures.
   """
-  arrays = jax.tree.map(np.asarray, _method_arrays(actor_params, states, mask, starts, lr,
-                                                   len(action_names), steps))
+  baseline = jnp.broadcast_to(jnp.asarray(baseline, jnp.float32), (len(observation_names),))
+  arrays = jax.tree.map(np.asarray, _method_arrays(actor_params, states, mask, starts, lr, baseline,
+                                                   len(action_names), steps, outputs == "logits"))
+  faithful = arrays["faithfulness"]
+  flat_mask = np.asarray(mask).reshape(np.shape(mask)[0], -1)
   stats, ratios, optimised = arrays["stats"], arrays["ratios"], arrays["optimised"]
   ratios_with_biases = arrays["ratios_with_biases"]
   # Mean |change| per input [S, A, 4], averaged over the starts.
@@ -270,6 +332,7 @@ def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, start
         "cancellation_ratio_per_layer": {k: float(ratios[k][s]) for k in ACTOR_LAYERS},
         "cancellation_ratio_with_biases": float(ratios_with_biases["total"][s]),
         "num_states": int(states_used[s]),
+        "faithfulness": attribution.summarise({k: v[s] for k, v in faithful.items()}, flat_mask[s]),
         "input_optimisation": {
             action: {
                 "most_moved_input": _most_moved(moved[s, a], observation_names),
@@ -285,6 +348,7 @@ def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, start
   per_seed = [seed_numbers(s) for s in range(len(states_used))]
   mean = {key: float(np.mean([n[key] for n in per_seed])) for key in per_seed[0]
           if isinstance(per_seed[0][key], float)}
+  mean["faithfulness"] = _mean_faithfulness([n["faithfulness"] for n in per_seed])
   mean["cancellation_ratio_per_layer"] = {
       k: float(np.mean([n["cancellation_ratio_per_layer"][k] for n in per_seed])) for k in ACTOR_LAYERS}
   mean["input_optimisation"] = {}
@@ -304,7 +368,7 @@ def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, start
 
 def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, states=None,
                 seed: int = 0, episodes: int = 16, steps: int = INPUT_STEPS, lr: float = INPUT_LR,
-                key: int = 0) -> dict:
+                key: int = 0, baseline=attribution.DEFAULT_BASELINE) -> dict:
   """Writes the explainability figures and numbers of a run (see the module docstring).
 
   Args:
@@ -318,6 +382,8 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     episodes: greedy rollout episodes per actor (each up to the run's episode length).
     steps, lr: input optimisation steps and learning rate.
     key: PRNG seed of the rollouts and of the random input-optimisation starts.
+    baseline: the faithfulness measures' baseline (nnrl.analysis.attribution), one value in
+      [0, 1] or one per input; default 0.5, the centred, still, upright state.
 
   Returns:
     The content of ``explain.json`` ({} if no method had parameters; nothing is written).
@@ -355,6 +421,8 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
       "biases_in_cancellation_ratio": False, "input_optimisation_steps": steps,
       "input_optimisation_lr": lr, "input_optimisation_starts": np.asarray(starts).round(4).tolist(),
       "paper_epochs": PAPER_EPOCHS, "figure_seed": seed,
+      "faithfulness_baseline": np.broadcast_to(np.asarray(baseline, np.float64), (len(observation_names),)).tolist(),
+      "integrated_gradients_steps": attribution.IG_STEPS,
       "figure_states": {STATE_LABELS[0]: FALLING_FRONT, STATE_LABELS[1]: FALLING_REAR}},
       "methods": {}}
   for index, (method, actor_params) in enumerate(actors.items()):
@@ -365,7 +433,7 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
       method_states = jnp.broadcast_to(jnp.asarray(states, jnp.float32), (num_seeds,) + np.shape(states))
       mask = jnp.ones(method_states.shape[:-1])
     numbers = analyse_method(actor_params, method_states, mask, starts, steps, lr,
-                             observation_names, action_names)
+                             observation_names, action_names, baseline, outputs_of[method])
     optimised = numbers.pop("_optimisation")
     if states is None:
       lengths = np.asarray(jnp.sum(mask, -1))  # [S, episodes]: the greedy episode returns
@@ -391,6 +459,8 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
       for path in paths:
         shutil.copyfile(path, path.replace(f"_{method}.png", ".png"))
 
+  results["faithfulness_comparisons"] = compare_faithfulness(results["methods"])
+  plot_deletion_curves(results, os.path.join(out_dir, "deletion.png"))
   run_folder.write_json_atomic(os.path.join(out_dir, "explain.json"), results)
   run_folder.write_atomic(os.path.join(out_dir, "explain.md"), markdown_report(results, action_names))
   return results

@@ -191,6 +191,33 @@ def plot_input_optimisation(optimised: dict, path: str, observation_names: Seque
   save_figure(fig, path, dpi=110)
 
 
+def plot_deletion_curves(results: dict, path: str) -> None:
+  """Per method, the deletion curves (seed mean) of the part-based, IG and random orders.
+
+  Args:
+    results: explain.json's content; each method's ``mean["faithfulness"]["deletion_curves"]``.
+    path: PNG file to write (nothing is written when no method has curves).
+  """
+  methods = {m: n["mean"].get("faithfulness", {}).get("deletion_curves") for m, n in results["methods"].items()}
+  methods = {m: c for m, c in methods.items() if c}
+  if not methods:
+    return
+  fig = Figure(figsize=(3.6 * len(methods), 3.2), layout="constrained")
+  axes = fig.subplots(1, len(methods), squeeze=False)[0]
+  styles = {"part-based": ("tab:green", "-"), "integrated gradients": ("tab:purple", "--"), "random": ("0.5", ":")}
+  for ax, (method, curves) in zip(axes, methods.items()):
+    for name, curve in curves.items():
+      colour, line = styles[name]
+      ax.plot(np.arange(len(curve)), curve, color=colour, ls=line, marker="o", ms=3, label=name)
+    ax.set_title(method, fontsize=10)
+    ax.set_xlabel("inputs replaced by the baseline")
+    ax.set_xticks(np.arange(len(next(iter(curves.values())))))
+  axes[0].set_ylabel("chosen action's probability\n(a Q-network: its margin)")
+  axes[0].legend(fontsize=7)
+  fig.suptitle("Deletion: the most relevant inputs first (a faster fall is a more faithful order)", fontsize=11)
+  save_figure(fig, path, dpi=110)
+
+
 def _table(header: Sequence[str], rows: list[Sequence]) -> list[str]:
   lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
   return lines + ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
@@ -233,6 +260,25 @@ def markdown_report(results: dict, action_names: Sequence[str]) -> str:
                    x["converged_by_step"] if x["converged_by_step"] < steps else f"not within {steps}"])
   lines += _table(["method", "target", "p(target) start -> end", f"loss after {epochs} steps",
                    f"loss after {steps} steps", "converged by step"], rows)
+  faithful = {m: n["mean"].get("faithfulness") for m, n in methods.items()}
+  if any(faithful.values()):
+    baseline = settings.get("faithfulness_baseline")
+    lines += ["", "## Faithfulness and compactness of the part-based explanation", "",
+              f"Mean over seeds, on the same states; baseline {baseline}.", ""]
+    lines += _table(["method", "state share", "parts for 90%", "AOPC part-based", "AOPC integrated gradients",
+                     "AOPC random", "rank agreement with IG", "IG completeness error (max)"],
+                    [[m, f"{x['state_share']:.3f}", f"{x['parts_for_90pct']:.2f}", f"{x['aopc_part_based']:.4f}",
+                      f"{x['aopc_integrated_gradients']:.4f}", f"{x['aopc_random']:.4f}",
+                      f"{x['rank_agreement_with_ig']:.3f}", f"{x['ig_completeness_error_max']:.1e}"]
+                     for m, x in faithful.items() if x])
+  comparisons = results.get("faithfulness_comparisons") or {}
+  if comparisons:
+    first = next(iter(methods))
+    labels = list(next(iter(comparisons.values())))
+    lines += ["", f"{first} minus each method, seed means, with 95% bootstrap intervals over seeds:", ""]
+    lines += _table([f"{first} vs"] + labels,
+                    [[m] + [f"{d[0]:+.3f} [{d[1]:+.3f}, {d[2]:+.3f}]" for d in (x[k] for k in labels)]
+                     for m, x in comparisons.items()])
   lines += ["", "## Per seed", ""]
   lines += _table(["method", "seed"] + header,
                   [[m, n["seed"]] + numbers_row(n) for m, x in methods.items() for n in x["per_seed"]])
@@ -249,6 +295,18 @@ def markdown_report(results: dict, action_names: Sequence[str]) -> str:
             "(reflection at 0) and clipping at 1, minimising the MSE between the policy and the "
             "one-hot action. An input pushed toward 0 settles at lr * gradient / 2 (the "
             "reflection's fixed point), not at 0.",
+            "- *state share*, *parts for 90%*: the decision margin (the chosen action's output "
+            "minus the other's) is, on a state, exactly a sum of one part per input and a rest "
+            "(biases and the constants of units at 0 or at ReLU2's cap); the state share is "
+            "`sum |input parts| / (sum |input parts| + |rest|)` (0: the decision ignores the state), "
+            "*parts for 90%* how many input parts, largest first, hold 90% of the inputs' mass.",
+            "- *AOPC* (Samek et al. 2017, most relevant first): inputs replaced one at a time by the "
+            "baseline in the order an explanation ranks them; the mean drop of the chosen action's "
+            "probability (a Q-network: of its margin) over 0..4 inputs replaced. Higher: the order "
+            "finds what the decision rests on. *random*: the mean over all 24 orders; *integrated "
+            "gradients* (Sundararajan et al. 2017) ranks by IG of the margin from the same baseline.",
+            "- *rank agreement with IG*: Spearman's rho between the part-based and the IG attributions "
+            "of the inputs, mean over states (states where either is constant left out).",
             "- Figure 2 states: " + "; ".join(f"{k} = {tuple(v)}" for k, v in
                                               settings["figure_states"].items())
             + " (cart position, cart velocity, pole angle, pole angular velocity).", ""]

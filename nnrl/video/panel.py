@@ -35,19 +35,13 @@ def decision_values(params: dict, obs: np.ndarray) -> dict[str, np.ndarray]:
     "parts" [T, inputs, A]: ``x_i * J_ia``; "rest" [T, A]: the output less its parts
     (biases and saturated units; see the module docstring).
   """
+  from nnrl.analysis.attribution import decompose
   from nnrl.analysis.explain import layer_responses
-  from nnrl.networks import ACTOR_LAYERS, RELU_CAP
+  from nnrl.networks import ACTOR_LAYERS
   responses = {k: np.asarray(v, np.float64) for k, v in layer_responses(params, obs).items()}
-  jacobian = None  # [T, inputs, units] of the layer reached so far
-  for name in ACTOR_LAYERS:
-    kernel = np.asarray(params[name]["kernel"], np.float64)
-    jacobian = kernel[None] if jacobian is None else jacobian @ kernel
-    if name != ACTOR_LAYERS[-1]:
-      # A unit passes on changes of its input only between ReLU2's flat ends, 0 and the cap.
-      response = responses[name]
-      jacobian = jacobian * ((response > 0) & (response < RELU_CAP))[:, None, :]
-  parts = responses["observation"][:, :, None] * jacobian
-  responses.update(parts=parts, rest=responses[ACTOR_LAYERS[-1]] - parts.sum(axis=1))
+  params64 = {name: {k: np.asarray(v, np.float64) for k, v in params[name].items()} for name in ACTOR_LAYERS}
+  split = decompose(params64, responses["observation"], xp=np)
+  responses.update(parts=split["parts"], rest=responses[ACTOR_LAYERS[-1]] - split["parts"].sum(axis=1))
   return responses
 
 
