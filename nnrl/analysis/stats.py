@@ -35,7 +35,11 @@ class Estimate(NamedTuple):
   high: float
 
   def format(self, digits: int = 2) -> str:
-    return f"{self.value:.{digits}f} [{self.low:.{digits}f}, {self.high:.{digits}f}]"
+    """``value [low, high]``; ``value`` alone without an interval (one run), ``-`` without a value."""
+    if not np.isfinite(self.value):
+      return "-"
+    interval = "" if not np.isfinite(self.low) else f" [{self.low:.{digits}f}, {self.high:.{digits}f}]"
+    return f"{self.value:.{digits}f}{interval}"
 
 
 def _difference_of_means(a, b, axis=-1):

@@ -26,27 +26,12 @@ References:
 """
 
 from collections.abc import Callable, Sequence
-from typing import NamedTuple
 
 import numpy as np
 from scipy import stats
 
-CONFIDENCE = 0.95
-RESAMPLES = 10_000
-
-
-class Estimate(NamedTuple):
-  """A statistic and its confidence interval."""
-
-  value: float
-  low: float
-  high: float
-
-  def format(self, digits: int = 2) -> str:
-    if not np.isfinite(self.value):
-      return "-"
-    interval = "" if not np.isfinite(self.low) else f" [{self.low:.{digits}f}, {self.high:.{digits}f}]"
-    return f"{self.value:.{digits}f}{interval}"
+# One home for the confidence level, the resample count and the estimate (Table 1's statistics).
+from nnrl.analysis.stats import CONFIDENCE, RESAMPLES, Estimate
 
 
 def iqm(scores: np.ndarray) -> np.ndarray:
