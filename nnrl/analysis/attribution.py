@@ -273,3 +273,55 @@ def faithfulness(params: dict, states: jax.Array, baseline: jax.Array, probabili
     result[f"aopc_{name}"] = np.asarray(aopc(jnp.asarray(result[f"curve_{name}"])))
   result["rank_agreement"] = rank_agreement(result["parts"], result["ig"])
   return result
+
+
+def mean_over_seeds(per_seed: list[dict]) -> dict:
+  """The seed mean of :func:`summarise`'s numbers (the maximum of a ``*_max``; seeds with no state
+  left out)."""
+  seeds = [n for n in per_seed if n]
+  if not seeds:
+    return {}
+  def over_seeds(key):
+    values = np.asarray([n[key] for n in seeds])
+    if key.endswith("_max"):
+      return float(values.max())
+    return float(values[~np.isnan(values)].mean()) if (~np.isnan(values)).any() else float("nan")
+
+  mean = {k: over_seeds(k) for k, v in seeds[0].items() if isinstance(v, float)}
+  mean["deletion_curves"] = {name: np.mean([n["deletion_curves"][name] for n in seeds], 0).round(6).tolist()
+                             for name in seeds[0]["deletion_curves"]}
+  return mean
+
+
+# What compare sets side by side: (name, the proposed method's number, the other's).
+COMPARED = (("state share", "state_share", "state_share"),
+            ("parts for 90%", "parts_for_90pct", "parts_for_90pct"),
+            ("AOPC part-based", "aopc_part_based", "aopc_part_based"),
+            ("AOPC part-based vs the other's integrated gradients", "aopc_part_based", "aopc_integrated_gradients"))
+
+
+def compare(methods: dict) -> dict:
+  """The first method's explanation against each other method's, over seeds (explain.json's methods).
+
+  For each number of `COMPARED`: the first method's seed mean minus the other's, with a 95%
+  percentile-bootstrap interval over seeds (``nnrl.analysis.stats``). Empty with fewer than two
+  methods. Returns {other method: {name: [difference, low, high]}}.
+  """
+  from nnrl.analysis import stats
+  names = list(methods)
+  if len(names) < 2:
+    return {}
+  seeds_of = lambda m: [n["faithfulness"] for n in methods[m]["per_seed"] if n.get("faithfulness")]
+  proposed = seeds_of(names[0])
+  comparisons = {}
+  for other in names[1:]:
+    theirs = seeds_of(other)
+    if not proposed or not theirs:
+      continue
+    comparisons[other] = {label: list(stats.mean_difference([n[mine] for n in proposed],
+                                                            [n[their] for n in theirs]))
+                          for label, mine, their in COMPARED}
+  return comparisons
+
+
+

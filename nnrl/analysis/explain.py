@@ -245,54 +245,6 @@ def _most_moved(mean_abs_change: np.ndarray, observation_names) -> str:
   return observation_names[int(np.argmax(mean_abs_change))]
 
 
-def _mean_faithfulness(per_seed: list[dict]) -> dict:
-  """The seed mean of `attribution.summarise`'s numbers (seeds with no state left out)."""
-  seeds = [n for n in per_seed if n]
-  if not seeds:
-    return {}
-  def over_seeds(key):
-    values = np.asarray([n[key] for n in seeds])
-    if key.endswith("_max"):
-      return float(values.max())
-    return float(values[~np.isnan(values)].mean()) if (~np.isnan(values)).any() else float("nan")
-
-  mean = {k: over_seeds(k) for k, v in seeds[0].items() if isinstance(v, float)}
-  mean["deletion_curves"] = {name: np.mean([n["deletion_curves"][name] for n in seeds], 0).round(6).tolist()
-                             for name in seeds[0]["deletion_curves"]}
-  return mean
-
-
-# What compare_faithfulness sets side by side: (name, the proposed method's number, the other's).
-COMPARED = (("state share", "state_share", "state_share"),
-            ("parts for 90%", "parts_for_90pct", "parts_for_90pct"),
-            ("AOPC part-based", "aopc_part_based", "aopc_part_based"),
-            ("AOPC part-based vs the other's integrated gradients", "aopc_part_based", "aopc_integrated_gradients"))
-
-
-def compare_faithfulness(methods: dict) -> dict:
-  """The first method's explanation against each other method's, over seeds.
-
-  For each number of `COMPARED`: the first method's seed mean minus the other's, with a 95%
-  percentile-bootstrap interval over seeds (``nnrl.analysis.stats``). Empty with fewer than two
-  methods. Returns {other method: {name: [difference, low, high]}}.
-  """
-  from nnrl.analysis import stats
-  names = list(methods)
-  if len(names) < 2:
-    return {}
-  seeds_of = lambda m: [n["faithfulness"] for n in methods[m]["per_seed"] if n.get("faithfulness")]
-  proposed = seeds_of(names[0])
-  comparisons = {}
-  for other in names[1:]:
-    theirs = seeds_of(other)
-    if not proposed or not theirs:
-      continue
-    comparisons[other] = {label: list(stats.mean_difference([n[mine] for n in proposed],
-                                                            [n[their] for n in theirs]))
-                          for label, mine, their in COMPARED}
-  return comparisons
-
-
 def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, starts: jax.Array,
                    steps: int, lr: float, observation_names, action_names,
                    baseline=attribution.DEFAULT_BASELINE, outputs: str = "logits") -> dict[str, Any]:
@@ -348,7 +300,7 @@ def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, start
   per_seed = [seed_numbers(s) for s in range(len(states_used))]
   mean = {key: float(np.mean([n[key] for n in per_seed])) for key in per_seed[0]
           if isinstance(per_seed[0][key], float)}
-  mean["faithfulness"] = _mean_faithfulness([n["faithfulness"] for n in per_seed])
+  mean["faithfulness"] = attribution.mean_over_seeds([n["faithfulness"] for n in per_seed])
   mean["cancellation_ratio_per_layer"] = {
       k: float(np.mean([n["cancellation_ratio_per_layer"][k] for n in per_seed])) for k in ACTOR_LAYERS}
   mean["input_optimisation"] = {}
@@ -459,7 +411,7 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
       for path in paths:
         shutil.copyfile(path, path.replace(f"_{method}.png", ".png"))
 
-  results["faithfulness_comparisons"] = compare_faithfulness(results["methods"])
+  results["faithfulness_comparisons"] = attribution.compare(results["methods"])
   plot_deletion_curves(results, os.path.join(out_dir, "deletion.png"))
   run_folder.write_json_atomic(os.path.join(out_dir, "explain.json"), results)
   run_folder.write_atomic(os.path.join(out_dir, "explain.md"), markdown_report(results, action_names))
