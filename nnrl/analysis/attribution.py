@@ -197,9 +197,11 @@ def random_order_curve(params: dict, obs: jax.Array, baseline: jax.Array, chosen
                        probability: bool = True) -> jax.Array:
   """The deletion curve of an order drawn at random: the mean over every permutation [N, L + 1]."""
   n, inputs = obs.shape
-  curves = [deletion_curve(params, obs, jnp.broadcast_to(jnp.asarray(p), (n, inputs)), baseline, chosen, probability)
-            for p in itertools.permutations(range(inputs))]
-  return jnp.mean(jnp.stack(curves), axis=0)
+  orders = jnp.asarray(list(itertools.permutations(range(inputs))))  # [inputs!, inputs]
+  # One vmapped curve rather than inputs! copies of it: a smaller program to compile.
+  curves = jax.vmap(lambda order: deletion_curve(params, obs, jnp.broadcast_to(order, (n, inputs)), baseline,
+                                                 chosen, probability))(orders)
+  return jnp.mean(curves, axis=0)
 
 
 def ranking(attributions: jax.Array) -> jax.Array:
