@@ -22,32 +22,14 @@ import time
 
 import pytest
 
+from cli_helpers import TINY, run_command as _run, snapshot as _snapshot
 from nnrl.training import run_folder
 
-TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
-        "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",
-        "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 LONGER = [a if a != "60" else "600" for a in TINY]
 TINY_PAPER = ["--methods", "asga", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",
               "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 TINY_DQN = ["--preset", "dqn", "--methods", "dqn-asga", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",
             "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
-
-
-def _run(args, cwd, module="nnrl.train", timeout=600, env=None, prefix=()):
-  return subprocess.run([*prefix, sys.executable, "-m", module, *args], cwd=cwd, capture_output=True, text=True,
-                        timeout=timeout, env=env)
-
-
-def _snapshot(root):
-  """Every path under root with its size and modification time: 'untouched' means equal."""
-  found = {}
-  for directory, folders, files in os.walk(root):
-    for name in folders + files:
-      path = os.path.join(directory, name)
-      stat = os.lstat(path)
-      found[os.path.relpath(path, root)] = (stat.st_size, stat.st_mtime_ns, stat.st_mode)
-  return found
 
 
 def _mjcf(tmp, name, text):

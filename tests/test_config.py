@@ -18,36 +18,18 @@ import json
 import os
 import shutil
 import socket
-import subprocess
-import sys
 
 import hypothesis
 import hypothesis.strategies as st
 import pytest
 
+from cli_helpers import TINY, run_command, snapshot as _snapshot
 from nnrl.training import run_folder
 from nnrl.training.config import INVOCATION_SETTINGS, TrainConfig, UsageError, config_from_json, make_plan
 from nnrl.training.output import resolve
 
-TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
-        "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",
-        "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
-
-
-def _snapshot(root):
-  """Every path under root with its size, modification time and mode: 'untouched' means equal."""
-  found = {}
-  for directory, folders, files in os.walk(root):
-    for name in folders + files:
-      path = os.path.join(directory, name)
-      stat = os.lstat(path)
-      found[os.path.relpath(path, root)] = (stat.st_size, stat.st_mtime_ns, stat.st_mode)
-  return found
-
-
 def _cli(args, cwd):
-  return subprocess.run([sys.executable, "-m", "nnrl.train", *args], cwd=cwd, capture_output=True, text=True,
-                        timeout=300)
+  return run_command(args, cwd, timeout=300)
 
 
 def _valid_json() -> dict:
@@ -254,7 +236,7 @@ def test_an_unreachable_coordinator_fails_in_bounded_time_with_one_line(tmp_path
                         "2", "--process-id", "1", "--coordinator-timeout", "2"], cwd=str(tmp_path))
   lines = result.stderr.strip().splitlines()
   assert result.returncode == 2 and len(lines) == 1, result.stderr[-2000:]
-  assert f"process 1 could not reach process 0 within 2 s" in lines[0]
+  assert "process 1 could not reach process 0 within 2 s" in lines[0]
   assert os.listdir(tmp_path) == []
 
 
