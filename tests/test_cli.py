@@ -254,6 +254,9 @@ def test_one_process_per_run_folder(finished_run, tmp_path):
   first = subprocess.Popen([sys.executable, "-m", "nnrl.train", *LONGER, "--out", out], cwd=str(tmp_path),
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
   _wait_for(lambda: os.path.exists(os.path.join(out, "config.json")), first)
+  # Stopped, the first run holds its folder for as long as the others take to start: on a slow
+  # machine it could otherwise finish first and let them in (CI saw explain succeed).
+  first.send_signal(signal.SIGSTOP)
   config_before = open(os.path.join(out, "config.json")).read()
   others = [
       (TINY + ["--out", out, "--overwrite", "--seeds", "3"], "nnrl.train"),  # another run into the folder
@@ -265,6 +268,7 @@ def test_one_process_per_run_folder(finished_run, tmp_path):
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 75 and len(lines) == 1, result.stderr
     assert f"is in use by process {first.pid} (nnrl.train)" in lines[0], lines[0]
+  first.send_signal(signal.SIGCONT)
   assert first.poll() is None  # the first run goes on, undisturbed
   first.send_signal(signal.SIGKILL)
   first.communicate(timeout=60)
