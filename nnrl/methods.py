@@ -73,7 +73,7 @@ METHODS: dict[str, Method] = {
 
 
 def init_actor(method: Method, key: jax.Array, observation_size: int, num_actions: int,
-               exponential_rate: jax.typing.ArrayLike = 100.0):
+               exponential_rate: jax.typing.ArrayLike = 100.0, bias: float | None = None):
   """Initial actor parameters of ``method`` (a flax params dict).
 
   Args:
@@ -83,6 +83,10 @@ def init_actor(method: Method, key: jax.Array, observation_size: int, num_action
     num_actions: number of discrete actions.
     exponential_rate: rate of the exponential initialiser (may be traced, so a
       sweep can vmap over it).
+    bias: None for the method's own biases (asga: Exp(rate), like the weights; the others:
+      0, flax's default), or a constant every bias starts at: the first author's ``exp_init``
+      draws only the weights from Exp(rate) and ``fill_bias`` sets the biases to a constant
+      (eakirtas/nn_isomorphics_24, ``nnn/init/initializers.py``).
   """
   if method.init == "exponential":
     init = exponential(exponential_rate)
@@ -95,6 +99,9 @@ def init_actor(method: Method, key: jax.Array, observation_size: int, num_action
     }[method.init]
     actor = Actor(num_actions=num_actions, kernel_init=kernel_init)
   params = actor.init(key, jnp.zeros((observation_size,)))["params"]
+  if bias is not None:
+    params = {layer: {name: jnp.full_like(p, bias) if name == "bias" else p for name, p in leaves.items()}
+              for layer, leaves in params.items()}
   if method.clip_init:
     params = jax.tree.map(lambda p: jnp.maximum(p, 0.0), params)
   return params

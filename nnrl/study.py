@@ -15,6 +15,7 @@ interrupted by SIGINT / SIGTERM (run the same command again to continue).
 """
 
 import argparse
+import dataclasses
 import os
 import shlex
 import signal
@@ -36,6 +37,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
   parser.add_argument("spec", help="the study's TOML file")
   parser.add_argument("--out", help="the study folder (default: runs/studies/<the spec's name>)")
+  parser.add_argument("--seeds", type=int, metavar="N",
+                      help="run every cell with N seeds instead of the spec's (a screening pass: give it its own "
+                           "--out)")
   parser.add_argument("--dry-run", action="store_true",
                       help="check the spec and the folder, list the cells and their commands, run nothing")
   return parser.parse_args(argv)
@@ -68,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from nnrl.studies.spec import check_cells, load_spec
     spec = load_spec(args.spec)
+    if args.seeds is not None:
+      spec = dataclasses.replace(spec, seeds=args.seeds)  # checked with every cell, as the spec's own
     study_dir = args.out if args.out is not None else os.path.join("runs", "studies", spec.name)
     if not study_dir.strip():
       raise UsageError("--out is empty: give a folder")

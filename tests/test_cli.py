@@ -97,7 +97,10 @@ TRAIN_CASES = [
      "--target-update-period must be > 0, got 0"),
     ("dqn-learning-never-starts", ["--preset", "dqn", "--learning-starts", "60000"], "learning would never start"),
     ("ppo-method-with-dqn-preset", ["--preset", "dqn", "--methods", "asga"],
-     "method 'asga' trains a PPO agent, preset 'dqn' a DQN one: use it with --preset paper or vectorised or tuned"),
+     "method 'asga' trains a PPO agent, preset 'dqn' a DQN one: use it with --preset paper or deepbots or vectorised "
+     "or tuned"),
+    ("advantage-with-vectorised", ["--advantage", "mc"], "--advantage does not apply to preset 'vectorised'"),
+    ("negative-max-grad-norm", ["--max-grad-norm=-1"], "max-grad-norm must be >= 0 (0: no clipping), got -1.0"),
     ("rollout-length-with-dqn", ["--preset", "dqn", "--rollout-length", "8"],
      "--rollout-length does not apply to preset 'dqn' (agent dqn)"),
     ("buffer-size-with-ppo", ["--buffer-size", "1000"], "--buffer-size does not apply to preset 'vectorised'"),

@@ -16,6 +16,7 @@ import contextlib
 import io
 import json
 import os
+import re
 import shutil
 import socket
 
@@ -25,7 +26,8 @@ import pytest
 
 from cli_helpers import TINY, run_command, snapshot as _snapshot
 from nnrl.training import run_folder
-from nnrl.training.config import INVOCATION_SETTINGS, TrainConfig, UsageError, config_from_json, make_plan
+from nnrl.training.config import (ADDED_SETTINGS, INVOCATION_SETTINGS, TrainConfig, UsageError, config_from_json,
+                                  make_plan)
 from nnrl.training.output import resolve
 
 def _cli(args, cwd):
@@ -240,8 +242,8 @@ def test_an_unreachable_coordinator_fails_in_bounded_time_with_one_line(tmp_path
   assert os.listdir(tmp_path) == []
 
 
-@pytest.mark.parametrize("preset, method", [("paper", "asga"), ("vectorised", "asga"), ("tuned", "asga"),
-                                            ("dqn", "dqn-asga")])
+@pytest.mark.parametrize("preset, method", [("paper", "asga"), ("deepbots", "asga"), ("vectorised", "asga"),
+                                            ("tuned", "asga"), ("dqn", "dqn-asga")])
 @pytest.mark.parametrize("episodes", [1, 7, 50])
 def test_a_short_run_shrinks_the_presets_chunk_to_fit(preset, method, episodes):
   plan = make_plan(TrainConfig(preset=preset, methods=(method,), episodes=episodes))
@@ -253,8 +255,8 @@ def test_a_short_run_shrinks_the_presets_chunk_to_fit(preset, method, episodes):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("preset, method", [("paper", "asga"), ("vectorised", "asga"), ("tuned", "asga"),
-                                            ("dqn", "dqn-asga")])
+@pytest.mark.parametrize("preset, method", [("paper", "asga"), ("deepbots", "asga"), ("vectorised", "asga"),
+                                            ("tuned", "asga"), ("dqn", "dqn-asga")])
 def test_a_three_episode_run_of_every_preset_trains(tmp_path, preset, method):
   # Through the command line: the preset's chunk shrunk to the run's few updates still trains
   # and reports (slow: a compile per preset).
@@ -263,3 +265,46 @@ def test_a_three_episode_run_of_every_preset_trains(tmp_path, preset, method):
                  "--no-explain", "--no-render", "--no-progress", "--cpu-devices", "1", "--out", out], cwd=str(tmp_path))
   assert result.returncode == 0, result.stderr[-2000:]
   assert json.load(open(os.path.join(out, "results", f"{method}.json")))["episodes"] == [3, 3]
+
+
+# -- the readings of issue 21 as settings ---------------------------------------------------------
+@pytest.mark.parametrize("changes, message", [
+    ({"advantage": "td"}, "advantage 'td' is not one of gae, mc"),
+    ({"preset": "vectorised", "advantage": "mc"}, "--advantage does not apply to preset 'vectorised'"),
+    ({"max_grad_norm": -1.0}, "max-grad-norm must be >= 0 (0: no clipping), got -1.0"),
+    ({"max_grad_norm": float("inf")}, "--max-grad-norm must be a finite number, got inf"),
+    ({"actor_bias_init": -0.1}, "actor-bias-init must be a number >= 0"),
+    ({"preset": "dqn", "methods": ("dqn-asga",), "actor_bias_init": 0.0},
+     "--actor-bias-init does not apply to preset 'dqn'"),
+    ({"observation_range": "wide"}, "--observation-range 'wide' is not one of unit, symmetric"),
+])
+def test_a_bad_reading_is_refused_naming_it(changes, message):
+  with pytest.raises(UsageError, match=re.escape(message)):
+    make_plan(TrainConfig(**changes))
+
+
+def test_the_observation_ranges_are_the_envs():
+  from nnrl.envs import wheeled_cartpole
+  from nnrl.training import config
+  assert config.OBSERVATION_RANGE_CHOICES == wheeled_cartpole.OBSERVATION_RANGE_CHOICES
+
+
+def test_the_deepbots_preset_is_the_deepbots_agent_and_the_flags_still_win():
+  plan = make_plan(TrainConfig(preset="deepbots"))
+  cfg = plan.agent_config
+  assert (cfg.advantage, cfg.minibatch_size, cfg.update_epochs, cfg.actor_optimizer, cfg.critic_optimizer,
+          cfg.max_grad_norm, cfg.normalize_advantages) == ("mc", 195, 5, "adam", "adam", 0.5, False)
+  assert (plan.actor_lrs, plan.critic_lr, plan.reset_noise, plan.observation_range) == ((1e-3,), 3e-3, 0.0,
+                                                                                        "symmetric")
+  plan = make_plan(TrainConfig(preset="deepbots", reset_noise=0.05, observation_range="unit", advantage="gae"))
+  assert (plan.reset_noise, plan.observation_range, plan.agent_config.advantage) == (0.05, "unit", "gae")
+  paper = make_plan(TrainConfig())
+  assert (paper.reset_noise, paper.observation_range, paper.agent_config.advantage) == (0.05, "unit", "gae")
+
+
+def test_a_config_json_from_before_the_reading_settings_loads_with_their_defaults():
+  # Runs recorded before these settings existed trained with their defaults: they still resume.
+  data = _valid_json()
+  for key in ADDED_SETTINGS:
+    data.pop(key)
+  assert config_from_json(data) == config_from_json(_valid_json())

@@ -67,21 +67,28 @@ def _reference_update(agent, state, episode, key):
     running = delta + (0.0 if t == n - 1 else cfg.gamma * cfg.gae_lambda * running)
     advantages[t] = running
   returns = advantages + values
+  if cfg.advantage == "mc":  # the Deepbots agent: unroll the rewards, G_t - V(s_t) per minibatch below
+    returns, running = np.zeros(n), 0.0
+    for t in reversed(range(n)):
+      running = 1.0 + cfg.gamma * running
+      returns[t] = running
 
   lr_actor, lr_critic = float(state.hparams.actor_lr), float(state.hparams.critic_lr)
   projection = {"asga": np.abs, "csga-kaiming": lambda p: np.maximum(p, 0.0), "unconstrained": lambda p: p}[
       agent.method.name]
 
   def clipped(grads):
+    if cfg.max_grad_norm == 0:
+      return jax.tree.map(lambda g: np.asarray(g, np.float64), grads)
     norm = math.sqrt(sum(float(np.sum(np.square(g))) for g in jax.tree.leaves(grads)))
     scale = min(1.0, cfg.max_grad_norm / norm) if norm > 0 else 1.0
     return jax.tree.map(lambda g: np.asarray(g, np.float64) * scale, grads)
 
-  def surrogate_loss(params, idx):
+  def surrogate_loss(params, idx, adv):
     log_probs = jax.nn.log_softmax(agent.network.apply({"params": params}, episode.obs[idx]))
     new = log_probs[jnp.arange(len(idx)), episode.action[idx]]
     ratio = jnp.exp(new - episode.log_prob[idx])
-    adv = jnp.asarray(advantages[idx], jnp.float32)
+    adv = jnp.asarray(adv, jnp.float32)
     return -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 0.8, 1.2) * adv))
 
   def value_loss(params, idx):
@@ -95,24 +102,36 @@ def _reference_update(agent, state, episode, key):
     order = orders[epoch][:n]
     for start in range(0, n, cfg.minibatch_size):
       idx = jnp.asarray(order[start:start + cfg.minibatch_size])  # the last one: the remainder
-      grads = clipped(jax.grad(surrogate_loss)(as32(actor_params), idx))
+      if cfg.advantage == "mc":  # V from the critic as this step finds it
+        adv = returns[np.asarray(idx)] - f64(critic(as32(critic_params), episode.obs[idx]))
+      else:
+        adv = advantages[np.asarray(idx)]
+      grads = clipped(jax.grad(surrogate_loss)(as32(actor_params), idx, adv))
       actor_params = jax.tree.map(lambda p, g: projection(p - lr_actor * g), actor_params, grads)
       grads = clipped(jax.grad(value_loss)(as32(critic_params), idx))
       critic_params = jax.tree.map(lambda p, g: p - lr_critic * g, critic_params, grads)
   return actor_params, critic_params
 
 
-@pytest.mark.parametrize("method, length, terminated", [
-    ("asga", 13, True),  # a failure: 2 minibatches a pass, the second of 5
-    ("asga", 30, False),  # the time limit: bootstrapped, 4 minibatches, the last of 6
-    ("csga-kaiming", 17, True),  # 8 + 8 + 1
-    ("unconstrained", 8, True),  # exactly one minibatch
-    ("asga", 1, True),  # a one-step episode
+@pytest.mark.parametrize("method, length, terminated, changes", [
+    ("asga", 13, True, {}),  # a failure: 2 minibatches a pass, the second of 5
+    ("asga", 30, False, {}),  # the time limit: bootstrapped, 4 minibatches, the last of 6
+    ("csga-kaiming", 17, True, {}),  # 8 + 8 + 1
+    ("unconstrained", 8, True, {}),  # exactly one minibatch
+    ("asga", 1, True, {}),  # a one-step episode
+    # The Deepbots readings: Monte-Carlo advantages (no bootstrap, even at the time limit),
+    # the whole episode as one minibatch, no gradient clipping.
+    ("asga", 13, True, {"advantage": "mc"}),
+    ("asga", 30, False, {"advantage": "mc", "minibatch_size": 30}),
+    ("unconstrained", 17, True, {"advantage": "mc", "minibatch_size": 30, "max_grad_norm": 0.0}),
+    ("csga-kaiming", 17, True, {"max_grad_norm": 0.0}),
 ])
-def test_one_update_equals_the_plain_loop(env, method, length, terminated):
-  agent = _agent(env, method)
-  # A larger actor rate than the paper's so that every step moves the actor visibly.
-  state = _state(agent, seed=3, actor_lr=0.5, critic_lr=0.05)
+def test_one_update_equals_the_plain_loop(env, method, length, terminated, changes):
+  agent = _agent(env, method, **changes)
+  # A larger actor rate than the paper's so that every step moves the actor visibly (less
+  # where nothing clips the steps: float32's rounding would grow with them).
+  unclipped = changes.get("max_grad_norm") == 0
+  state = _state(agent, seed=3, actor_lr=0.05 if unclipped else 0.5, critic_lr=0.005 if unclipped else 0.05)
   episode = _episode(agent, state, length, terminated)
   key = jax.random.PRNGKey(7)
   (actor, critic, *_), _ = jax.jit(agent.learn)(state, episode, key)
@@ -237,3 +256,33 @@ def test_nonfinite_update_stops_only_that_run(env):
 def test_a_minibatch_larger_than_an_episode_is_refused(env):
   with pytest.raises(ValueError, match="larger than an episode can be"):
     _agent(env, "asga", minibatch_size=31)
+
+
+def test_monte_carlo_advantage_of_a_three_step_episode(env):
+  # Rewards 1, 1, 1 and gamma 0.5: G = (1.75, 1.5, 1), nothing bootstrapped past the last step
+  # although it is a time-limit end; the advantage is G - V(s_t).
+  agent = _agent(env, "asga", advantage="mc", gamma=0.5)
+  state = _state(agent)
+  episode = _episode(agent, state, 3, terminated=False)
+  advantages, returns = agent.advantages(state.critic_params, episode)
+  values = agent.critic.apply({"params": state.critic_params}, episode.obs[:3])
+  np.testing.assert_allclose(returns[:3], [1.75, 1.5, 1.0], rtol=1e-6)
+  np.testing.assert_allclose(advantages[:3], np.array([1.75, 1.5, 1.0]) - values, rtol=1e-5, atol=1e-6)
+  assert not np.any(returns[3:]) and not np.any(advantages[3:])
+
+
+@pytest.mark.parametrize("minibatch_size, steps_per_pass", [(30, 1), (8, 2)])
+def test_a_whole_episode_minibatch_takes_one_step_per_pass(env, minibatch_size, steps_per_pass):
+  # Adam counts its steps: 5 passes over a 13-step episode are 5 steps with minibatches of 30
+  # (the episode's buffer: each episode one minibatch, as Deepbots' train_step(batch_size=step + 1)),
+  # 10 with minibatches of 8.
+  agent = _agent(env, "asga", minibatch_size=minibatch_size, actor_optimizer="adam", critic_optimizer="adam")
+  state = _state(agent, actor_lr=1e-3)
+  (_, _, actor_opt, critic_opt), _ = jax.jit(agent.learn)(state, _episode(agent, state, 13, True), jax.random.key(1))
+  counts = [int(leaf) for leaf in jax.tree.leaves((actor_opt, critic_opt)) if jnp.issubdtype(leaf.dtype, jnp.integer)]
+  assert counts == [5 * steps_per_pass] * 2
+
+
+def test_monte_carlo_advantage_refuses_normalisation(env):
+  with pytest.raises(ValueError, match="advantage 'mc'"):
+    _agent(env, "asga", advantage="mc", normalize_advantages=True)

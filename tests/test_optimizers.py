@@ -49,3 +49,15 @@ def test_adam_is_optax_adam_to_a_rounding():
     ours_params = optax.apply_updates(ours_params, ours_updates)
     theirs_params = optax.apply_updates(theirs_params, theirs_updates)
   assert int(ours_state[0].count) == 20
+
+
+def test_max_grad_norm_zero_clips_nothing():
+  params = jnp.array([0.02, 0.01])
+  tx = make_optimizer("sgd", max_grad_norm=0.0, projection=nnrl.asga)
+  clipped = make_optimizer("sgd", max_grad_norm=0.5, projection=nnrl.asga)
+  # The same state structure either way (a run's checkpoints and set_learning_rate rely on it).
+  assert jax.tree.structure(tx.init(params)) == jax.tree.structure(clipped.init(params))
+  state = set_learning_rate(tx.init(params), jnp.float32(0.1))
+  updates, _ = tx.update(jnp.array([3.0, -4.0]), state, params)
+  # sgd: -0.1 * [3, -4] = [-0.3, 0.4]; then |.|: |0.02 - 0.3| = 0.28, 0.41
+  np.testing.assert_allclose(optax.apply_updates(params, updates), [0.28, 0.41], atol=1e-7)

@@ -34,7 +34,8 @@ def test_a_failed_run_is_named_and_left_out_of_the_means():
   assert row["failed_runs"] == "seed 1 at update 7"
   markdown = report.table_markdown([row])
   assert "| csga-kaiming | 10.00 failed 20.00 | 100.00 failed 200.00 | seed 1 at update 7 |" in markdown
-  assert "| csga-kaiming | 15.00 +- 25.00 | 150.00 +- 2500.00 | 62.83 +- 39.64 | 89.00 +- 98.59 |" in markdown
+  # (no "training, all episodes" in these results: a run from before it was recorded)
+  assert "| csga-kaiming | 15.00 +- 25.00 | - | 150.00 +- 2500.00 | 62.83 +- 39.64 | 89.00 +- 98.59 |" in markdown
 
 
 def test_comparisons_of_asga_with_each_baseline():

@@ -16,7 +16,7 @@ import pytest
 from nnrl import study
 from nnrl.training import run_folder
 from nnrl.studies import runner
-from nnrl.training.config import config_to_json
+from nnrl.training.config import TrainConfig, config_to_json, make_plan
 from nnrl.studies.spec import (cell_dir, check_cells, design_cells, flag_arguments, load_spec, train_command,
                                train_config)
 
@@ -181,7 +181,7 @@ BAD_SPECS = [
     ("study-owned-setting", HEAD + "[factors.f]\na = {}\nb = { seeds = 5 }\n", [], "'seeds' cannot be set here"),
     ("sweep-setting", HEAD + "[cells.c]\nsweep = true\n", [], "'sweep' cannot be set here"),
     ("wrong-type", HEAD + "[factors.f]\na = {}\nb = { reset_noise = \"0\" }\n", [],
-     "'reset_noise' is \"0\", expected a number"),
+     "'reset_noise' is \"0\", expected null or a number"),
     ("float-for-int", HEAD + "[factors.f]\na = {}\nb = { num_envs = 8.0 }\n", [], "expected null or an integer"),
     ("nested-value", HEAD + "[factors.f]\na = {}\nb = { reset_noise = { x = 1 } }\n", [],
      "must be a number, a string or a boolean, got a table"),
@@ -389,8 +389,18 @@ def test_the_shipped_readings_study_is_valid():
   cells = check_cells(spec, "runs/studies/readings")
   assert (spec.preset, spec.methods, spec.seeds, spec.episodes, spec.design) == (
       "paper", ("asga", "csga-kaiming", "csga-xavier", "unconstrained"), 32, 10_000, "one-at-a-time")
-  assert [c.name for c in cells] == ["base", "actor_optimizer=deepbots", "critic_optimizer=deepbots",
-                                     "start_state=rest", "deepbots-code"]
+  assert [c.name for c in cells] == [
+      "base", "advantage=mc", "minibatch=episode", "actor_optimizer=deepbots", "critic_optimizer=deepbots",
+      "start_state=rest", "actor_bias=zero", "observations=symmetric", "gradient_clipping=none", "deepbots-code",
+      "authors-guess"]
+  # The Deepbots cell is the deepbots preset, written out on the paper preset.
+  deepbots = next(c for c in cells if c.name == "deepbots-code")
+  cell = make_plan(train_config(spec, deepbots.settings, "x", "test"))
+  preset = make_plan(TrainConfig(preset="deepbots", methods=spec.methods, seeds=spec.seeds, episodes=spec.episodes,
+                                 out="x"))
+  assert cell.agent_config == preset.agent_config
+  assert (cell.actor_lrs, cell.critic_lr, cell.exponential_rate, cell.reset_noise, cell.observation_range) == (
+      preset.actor_lrs, preset.critic_lr, preset.exponential_rate, preset.reset_noise, preset.observation_range)
 
 
 def test_a_failed_write_is_one_line_and_exit_74(tmp_path):

@@ -250,3 +250,20 @@ def test_missing_joint_is_a_clear_error(tmp_path):
 def test_unknown_model_name():
   with pytest.raises(ValueError, match="unknown model 'wheely'"):
     WheeledCartPole("wheely")
+
+
+def test_symmetric_observations_by_hand():
+  # Deepbots: each of x / 0.4, v / 0.2, angle / 0.23, angular velocity / 1.5 in [-1, 1], the
+  # cart position not clipped; the paper's unit range maps the same values to [0, 1], clipped.
+  unit, symmetric = WheeledCartPole(), WheeledCartPole(observation_range="symmetric")
+  qpos = jnp.zeros(unit.mj_model.nq).at[unit._cart_qpos].set(0.6).at[unit._pole_qpos].set(-0.115)
+  qvel = jnp.zeros(unit.mj_model.nv).at[unit._cart_dof].set(0.4).at[unit._pole_dof].set(0.75)
+  np.testing.assert_allclose(symmetric.observe(qpos, qvel), [1.5, 1.0, -0.5, 0.5], rtol=1e-6)
+  np.testing.assert_allclose(unit.observe(qpos, qvel), [1.0, 1.0, 0.25, 0.75], rtol=1e-6)
+  rest = symmetric.observe(jnp.asarray(symmetric.rest_qpos), jnp.zeros(symmetric.mj_model.nv))
+  np.testing.assert_allclose(rest, 0.0, atol=1e-6)
+
+
+def test_unknown_observation_range():
+  with pytest.raises(ValueError, match="observation range 'wide' is not one of unit, symmetric"):
+    WheeledCartPole(observation_range="wide")

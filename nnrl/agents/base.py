@@ -128,6 +128,16 @@ def check_positive(config, names: Iterable[str]) -> None:
       raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {value}")
 
 
+def check_actor_bias(config) -> None:
+  """ValueError unless ``config.actor_bias_init`` is None or a finite number >= 0.
+
+  Non-negative: a non-negative actor (asga, csga) must start non-negative.
+  """
+  value = config.actor_bias_init
+  if value is not None and not (math.isfinite(value) and value >= 0):
+    raise ValueError(f"actor-bias-init must be a number >= 0 (every actor bias starts at it), got {value}")
+
+
 def check_choice(config, names: Iterable[str], choices: Iterable[str]) -> None:
   """ValueError naming the first of ``names`` whose value is not one of ``choices``."""
   choices = tuple(choices)

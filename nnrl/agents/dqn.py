@@ -174,9 +174,11 @@ class DQNConfig:
     if not 0 < self.gamma <= 1:
       raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
     check_choice(self, ("optimizer",), OPTIMIZERS)
-    for name in ("huber_delta", "max_grad_norm", "reward_scale"):
+    for name in ("huber_delta", "reward_scale"):
       if not getattr(self, name) > 0:
         raise ValueError(f"{flag(name)} must be > 0, got {getattr(self, name)}")
+    if not self.max_grad_norm >= 0:
+      raise ValueError(f"{flag('max_grad_norm')} must be >= 0 (0: no clipping), got {self.max_grad_norm}")
 
 
 def epsilon_at(config: DQNConfig, env_steps: jax.Array) -> jax.Array:

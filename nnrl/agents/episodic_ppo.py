@@ -5,7 +5,8 @@ The ``paper`` preset (the default). Per run and for each of ``config.episodes`` 
 1. run the current policy in one env for one episode, sampling actions, from a fresh random
    start, until it fails or reaches ``episode_length`` steps (Algorithm 1, lines 6-7);
 2. GAE over that episode (line 8): a time-limit end is bootstrapped from the critic's value
-   of the state reached, a failure is not;
+   of the state reached, a failure is not (or, ``advantage="mc"``, the Deepbots agent's
+   Monte-Carlo advantage ``G_t - V(s_t)``, V from the critic of each minibatch step);
 3. ``update_epochs`` passes over the episode's transitions (lines 9-12), each in a fresh
    random order split into minibatches of ``minibatch_size`` whose last one holds the
    remainder (PyTorch's ``BatchSampler(SubsetRandomSampler(...), drop_last=False)``, as the
@@ -37,13 +38,16 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import HParams, all_finite, check_choice, check_positive, chunks_needed, initial_status, keep_where, whole_run
+from nnrl.agents.base import (HParams, all_finite, check_actor_bias, check_choice, check_positive, chunks_needed,
+                              initial_status, keep_where, whole_run)
 from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer
-from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
+from nnrl.agents.ppo import actor_loss, critic_loss, discounted_returns, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
 from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
+
+ADVANTAGES = ("gae", "mc")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,14 +58,19 @@ class EpisodicPPOConfig:
     minibatch_size: transitions per gradient step (the last of a pass holds the remainder).
     update_epochs: passes over each episode (the paper's T_epochs).
     actor_optimizer, critic_optimizer: "sgd" (the paper) or "adam" (the Deepbots agent).
+    advantage: "gae" (the paper's Algorithm 1, line 8: GAE with ``gae_lambda``) or "mc" (the
+      Deepbots agent: the episode's discounted return G_t minus the critic's value, recomputed
+      with the critic of each minibatch step, and G_t the critic's target; no bootstrap).
     gamma: discount. gae_lambda: GAE lambda.
     clip_eps: PPO ratio clipping epsilon.
-    max_grad_norm: global-norm gradient clipping of each network.
+    max_grad_norm: global-norm gradient clipping of each network; 0: none.
     entropy_coef: entropy bonus weight.
     normalize_advantages: standardise each episode's advantages.
     episodes: training episodes per run (the paper's T_episodes).
     episode_length: time limit in control steps (at most this many per episode).
     updates_per_chunk: episodes (one update each) per jitted chunk: progress granularity.
+    actor_bias_init: None (the method's own actor biases) or the constant every actor bias
+      starts at (``nnrl.methods.init_actor``).
   """
 
   family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
@@ -79,6 +88,8 @@ class EpisodicPPOConfig:
   episodes: int = 10_000
   episode_length: int = 195
   updates_per_chunk: int = 200
+  advantage: str = "gae"
+  actor_bias_init: float | None = None
 
   @property
   def max_minibatches(self) -> int:
@@ -100,10 +111,16 @@ class EpisodicPPOConfig:
       raise ValueError(f"minibatch-size {self.minibatch_size} is larger than an episode can be "
                        f"(at most {self.episode_length} steps)")
     check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
+    check_choice(self, ("advantage",), ADVANTAGES)
+    check_actor_bias(self)
+    if self.advantage == "mc" and self.normalize_advantages:
+      raise ValueError("advantage 'mc' is G_t - V(s_t) as it is (the Deepbots agent's): it is not normalised")
     if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
       raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
-    if self.clip_eps <= 0 or self.max_grad_norm <= 0:
-      raise ValueError(f"clip-eps and max-grad-norm must be > 0, got {self.clip_eps}, {self.max_grad_norm}")
+    if self.clip_eps <= 0:
+      raise ValueError(f"clip-eps must be > 0, got {self.clip_eps}")
+    if not self.max_grad_norm >= 0:
+      raise ValueError(f"max-grad-norm must be >= 0 (0: no clipping), got {self.max_grad_norm}")
 
 
 @flax.struct.dataclass
@@ -243,10 +260,14 @@ class EpisodicPPO:
 
   # -- lines 8-12: GAE, then epochs of minibatches ------------------------------------
   def advantages(self, critic_params, episode: Episode) -> tuple[jax.Array, jax.Array]:
-    """GAE over one episode: (advantages [T], returns [T]), 0 past its end."""
+    """(advantages [T], returns [T]) of one episode, 0 past its end: GAE, or for ``advantage``
+    "mc" the discounted returns and their advantages under ``critic_params``."""
     cfg = self.config
     valid = jnp.arange(cfg.episode_length) < episode.length
     critic = lambda obs: self.critic.apply({"params": critic_params}, obs)
+    if cfg.advantage == "mc":
+      returns = discounted_returns(episode.reward, cfg.gamma)
+      return jnp.where(valid, returns - critic(episode.obs), 0.0), jnp.where(valid, returns, 0.0)
     # Every step from the last one on ends an episode, so nothing flows from the padding.
     last = jnp.arange(cfg.episode_length) >= episode.length - 1
     advantages, returns = gae(critic(episode.obs), critic(episode.next_obs), episode.reward, episode.terminated,
@@ -285,8 +306,14 @@ class EpisodicPPO:
       index = jax.lax.dynamic_slice(orders[j // jnp.maximum(per_pass, 1)], (start,), (cfg.minibatch_size,))
       mask = (position < episode.length).astype(jnp.float32)
       obs, action, log_prob = episode.obs[index], episode.action[index], episode.log_prob[index]
+      if cfg.advantage == "mc":
+        # The Deepbots agent's G_t - V(s_t): V from the critic as this minibatch step finds it
+        # (each step updates it), not from the critic the episode ended with.
+        advantage = returns[index] - self.critic.apply({"params": critic_params}, obs)
+      else:
+        advantage = advantages[index]
       (a_loss, (entropy, kl)), actor_grads = jax.value_and_grad(actor_loss, argnums=1, has_aux=True)(
-          self.network, actor_params, obs, action, log_prob, advantages[index], cfg.clip_eps, cfg.entropy_coef,
+          self.network, actor_params, obs, action, log_prob, advantage, cfg.clip_eps, cfg.entropy_coef,
           mask)
       actor_updates, actor_opt = self.actor_tx.update(actor_grads, actor_opt, actor_params)
       actor_params = optax.apply_updates(actor_params, actor_updates)

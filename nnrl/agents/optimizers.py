@@ -77,10 +77,13 @@ def adam(learning_rate) -> optax.GradientTransformation:
 def make_optimizer(name: str, max_grad_norm: float, projection=None) -> optax.GradientTransformation:
   """Clipping, then ``name`` ("sgd" or "adam") with an injected learning rate, then ``projection()``.
 
-  The learning rate starts at 0: set it with :func:`set_learning_rate` after ``init``.
+  ``max_grad_norm`` 0 clips nothing (``optax.identity``, whose empty state keeps the chain's
+  state shaped as with clipping). The learning rate starts at 0: set it with
+  :func:`set_learning_rate` after ``init``.
   """
   inner = {"sgd": optax.sgd, "adam": adam}[name]
-  chain = [clip_by_global_norm(max_grad_norm), optax.inject_hyperparams(inner)(learning_rate=0.0)]
+  clip = clip_by_global_norm(max_grad_norm) if max_grad_norm > 0 else optax.identity()
+  chain = [clip, optax.inject_hyperparams(inner)(learning_rate=0.0)]
   if projection is not None:
     chain.append(projection())
   return optax.chain(*chain)

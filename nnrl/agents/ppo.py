@@ -41,7 +41,7 @@ def init_actor_critic(agent, actor_key: jax.Array, critic_key: jax.Array, hparam
   """
   observation_size = agent.env.observation_size
   actor_params = init_actor(agent.method, actor_key, observation_size, agent.env.action_size,
-                            hparams.exponential_rate)
+                            hparams.exponential_rate, agent.config.actor_bias_init)
   critic_params = agent.critic.init(critic_key, jnp.zeros((observation_size,)))["params"]
   # asarray(float32) drops a weak type, so a chunk's output state has exactly the input's
   # types and a jitted chunk never retraces.
@@ -71,6 +71,21 @@ def gae(values: jax.Array, next_values: jax.Array, rewards: jax.Array, terminate
 
   _, advantages = jax.lax.scan(backward, jnp.zeros_like(deltas[0]), (deltas, episode_end), reverse=True)
   return advantages, advantages + values
+
+
+def discounted_returns(rewards: jax.Array, gamma: float) -> jax.Array:
+  """The Monte-Carlo return of every step of one episode, rewards [T] -> [T].
+
+  ``G_t = r_t + gamma G_{t+1}`` from ``G_T = 0``: nothing is bootstrapped, whether the
+  episode failed or hit its time limit (the Deepbots agent's "unroll rewards"). Zero rewards
+  past the episode's end add nothing, so a padded buffer gives the episode's returns.
+  """
+  def backward(following, reward):
+    value = reward + gamma * following
+    return value, value
+
+  _, returns = jax.lax.scan(backward, jnp.zeros_like(rewards[0]), rewards, reverse=True)
+  return returns
 
 
 def _mean(x: jax.Array, mask: jax.Array | None) -> jax.Array:

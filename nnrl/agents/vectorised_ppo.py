@@ -34,7 +34,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import HParams, all_finite, check_choice, check_positive, chunks_needed, initial_status, keep_where, whole_run
+from nnrl.agents.base import (HParams, all_finite, check_actor_bias, check_choice, check_positive, chunks_needed,
+                              initial_status, keep_where, whole_run)
 from nnrl.agents.optimizers import OPTIMIZERS, anneal_learning_rates, make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
@@ -57,7 +58,7 @@ class VectorisedPPOConfig:
     gamma: discount.
     gae_lambda: GAE lambda.
     clip_eps: PPO ratio clipping epsilon.
-    max_grad_norm: global-norm gradient clipping of each network (Deepbots: 0.5).
+    max_grad_norm: global-norm gradient clipping of each network (Deepbots: 0.5); 0: none.
     entropy_coef: entropy bonus weight (the paper uses none).
     normalize_advantages: standardise advantages over each rollout.
     anneal_lr: decay both learning rates linearly to 0 over the run's episodes
@@ -65,6 +66,8 @@ class VectorisedPPOConfig:
     episodes: training episodes per seed; the run ends when every seed has them.
     episode_length: time limit (truncation) in control steps.
     updates_per_chunk: PPO updates per jitted chunk (progress granularity).
+    actor_bias_init: None (the method's own actor biases) or the constant every actor bias
+      starts at (``nnrl.methods.init_actor``).
   """
 
   family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
@@ -85,6 +88,7 @@ class VectorisedPPOConfig:
   episodes: int = 10_000
   episode_length: int = 195
   updates_per_chunk: int = 10
+  actor_bias_init: float | None = None
 
   @property
   def batch_size(self) -> int:
@@ -112,10 +116,13 @@ class VectorisedPPOConfig:
           f"minibatch-size {self.minibatch_size} does not divide the batch "
           f"num-envs x rollout-length = {self.batch_size}")
     check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
+    check_actor_bias(self)
     if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
       raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
-    if self.clip_eps <= 0 or self.max_grad_norm <= 0:
-      raise ValueError(f"clip-eps and max-grad-norm must be > 0, got {self.clip_eps}, {self.max_grad_norm}")
+    if self.clip_eps <= 0:
+      raise ValueError(f"clip-eps must be > 0, got {self.clip_eps}")
+    if not self.max_grad_norm >= 0:
+      raise ValueError(f"max-grad-norm must be >= 0 (0: no clipping), got {self.max_grad_norm}")
 
 
 @flax.struct.dataclass

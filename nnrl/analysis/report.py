@@ -49,6 +49,11 @@ def training_score(episode_returns: np.ndarray) -> float:
   return float(np.mean(episode_returns[-TRAINING_WINDOW:]))
 
 
+def training_all_score(episode_returns: np.ndarray) -> float:
+  """Mean return of every training episode of a run."""
+  return float(np.mean(episode_returns))
+
+
 def scored(values: Sequence) -> np.ndarray:
   """The scores of the runs that have one (a failed run's is None), float64 [k]."""
   return np.asarray([v for v in values if v is not None], np.float64)
@@ -57,8 +62,9 @@ def scored(values: Sequence) -> np.ndarray:
 def select_runs(results: Mapping, idx: list[int]) -> dict:
   """``results`` of a method restricted to the runs ``idx`` (one point of a sweep)."""
   out = dict(results)
-  for key in ("runs", "training", "evaluation", "min_actor_param_per_run"):
-    out[key] = [results[key][i] for i in idx]
+  for key in ("runs", "training", "training_all", "evaluation", "min_actor_param_per_run"):
+    if key in results:  # "training_all" is absent from runs written before it was recorded
+      out[key] = [results[key][i] for i in idx]
   out["min_actor_param"] = min(out["min_actor_param_per_run"])
   keep = {(results["runs"][i]["seed"], results["runs"][i]["actor_lr"]) for i in idx}
   out["failed_runs"] = [r for r in results.get("failed_runs", []) if (r["seed"], r["actor_lr"]) in keep]
@@ -75,6 +81,7 @@ def table_rows(results: Mapping[str, Mapping]) -> list[dict]:
   sweep = any(" (actor lr " in name for name in results)
   for name, r in results.items():
     train, evaluation = scored(r["training"]), scored(r["evaluation"])
+    train_all = scored(r.get("training_all", []))
     method = name.split(" (actor lr ")[0]
     paper = PAPER_TABLE.get(method, {})
     describe = lambda x, stat: float(stat(x)) if len(x) else float("nan")
@@ -84,6 +91,7 @@ def table_rows(results: Mapping[str, Mapping]) -> list[dict]:
         "scored_seeds": len(train),
         "training_mean": describe(train, np.mean), "training_var": describe(train, np.var),
         "training_std": describe(train, np.std),
+        "training_all_mean": describe(train_all, np.mean), "training_all_var": describe(train_all, np.var),
         "evaluation_mean": describe(evaluation, np.mean), "evaluation_var": describe(evaluation, np.var),
         "evaluation_std": describe(evaluation, np.std),
         "paper_training_mean": paper.get("training", (float("nan"),) * 2)[0],
@@ -151,11 +159,12 @@ def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), prese
   ``network`` names the acting network in the minimum-parameter column: "actor", or "Q-network".
   """
   out = io.StringIO()
-  out.write("| method | training | evaluation | training (paper) | evaluation (paper) | training std | "
-            f"evaluation std | min {network} param |\n")
-  out.write("| --- | --- | --- | --- | --- | --- | --- | --- |\n")
+  out.write("| method | training | training, all episodes | evaluation | training (paper) | evaluation (paper) | "
+            f"training std | evaluation std | min {network} param |\n")
+  out.write("| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n")
   for r in rows:
     out.write(f"| {r['method']} | {_mean_var(r['training_mean'], r['training_var'])} | "
+              f"{_mean_var(r['training_all_mean'], r['training_all_var'])} | "
               f"{_mean_var(r['evaluation_mean'], r['evaluation_var'])} | "
               f"{_mean_var(r['paper_training_mean'], r['paper_training_var'])} | "
               f"{_mean_var(r['paper_evaluation_mean'], r['paper_evaluation_var'])} | "
@@ -163,7 +172,8 @@ def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), prese
   seeds = sorted({r["seeds"] for r in rows})
   out.write(f"\nThis run{f' (preset `{preset}`)' if preset else ''}: mean +- variance over "
             f"{'/'.join(map(str, seeds))} seeds (ddof=0); maximum return {MAX_RETURN}. Training: last "
-            f"{TRAINING_WINDOW} training episodes; evaluation: greedy episodes from random starts. "
+            f"{TRAINING_WINDOW} training episodes; training, all episodes: every training episode (the paper does "
+            "not say which it reports); evaluation: greedy episodes from random starts. "
             f"Columns marked (paper): {PAPER_NOTE}.\n")
   if comparisons:
     out.write(f"\n| {proposed} vs | training difference [95% CI] | P({proposed} > baseline), training | "

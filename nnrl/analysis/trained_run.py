@@ -127,7 +127,7 @@ class TrainedRun:
     source = plan.get("env") if isinstance(plan.get("env"), dict) else config.get("env")
     if not isinstance(source, dict):
       source = {"model": config.get("env_model"), "xml_path": config.get("mjcf"),
-                "reset_noise": config.get("reset_noise")}
+                "reset_noise": config.get("reset_noise"), "observation_range": config.get("observation_range")}
     accepted = inspect.signature(WheeledCartPole.__init__).parameters
     kwargs = {k: v for k, v in source.items() if k in accepted and k != "self" and v is not None}
     length = source.get("episode_length") or config.get("episode_length") or DEFAULT_EPISODE_LENGTH

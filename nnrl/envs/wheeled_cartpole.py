@@ -19,8 +19,11 @@ time-limited, auto-resetting version a trainer uses):
   (-5 rad/s). One action lasts 32 ms (``n_substeps`` physics steps in a ``lax.scan``).
 * ``State.obs`` float32 [4] = (cart position, cart velocity, pole angle, pole angular
   velocity), each mapped linearly from [-range, +range] (`OBSERVATION_RANGES`: 0.4 m,
-  0.2 m/s, 0.23 rad, 1.5 rad/s) to [0, 1] and clipped; 0.5 is centred / upright / still.
-  A positive pole angle leans the tip toward +x.
+  0.2 m/s, 0.23 rad, 1.5 rad/s) to [0, 1] and clipped; 0.5 is centred / upright / still
+  (the paper's range, ``observation_range="unit"``). With ``observation_range="symmetric"``
+  each is mapped to [-1, 1] instead, as the Deepbots supervisor does, and, as there, the cart
+  position is not clipped (it reaches about +-0.98 before the episode ends at +-0.39 m); 0 is
+  centred / upright / still. A positive pole angle leans the tip toward +x.
 * ``State.reward`` float32 [] = 1.0 every step; ``State.done`` float32 [] = termination only:
   |pole angle| > 15 degrees (0.2618 rad) or |cart position| > 0.39 m. The 195-step limit is a
   truncation applied by the wrapper.
@@ -48,6 +51,8 @@ OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angul
 ACTION_NAMES = ("forward", "backward")
 # Half-widths of the observation ranges, in the order of OBSERVATION_NAMES (m, m/s, rad, rad/s).
 OBSERVATION_RANGES = (0.4, 0.2, 0.23, 1.5)
+# What the observations are mapped to: "unit" [0, 1] (the paper), "symmetric" [-1, 1] (Deepbots).
+OBSERVATION_RANGE_CHOICES = ("unit", "symmetric")
 
 CONTROL_DT = 0.032  # Webots basicTimeStep: one action per 32 ms.
 WHEEL_SPEED = 5.0  # rad/s commanded on every wheel; about 0.2 m/s at radius 0.04 m.
@@ -104,7 +109,7 @@ def _joint_addresses(mj_model: mujoco.MjModel, name: str) -> tuple[int, int] | N
 
 
 class WheeledCartPole(Env):
-  """Wheeled cart-pole, two discrete actions, observations in [0, 1] (see module docstring).
+  """Wheeled cart-pole, two discrete actions, observations in [0, 1] or [-1, 1] (see module docstring).
 
   Attributes:
     mj_model: the MuJoCo C model (for cross-checks and benchmarks).
@@ -114,7 +119,7 @@ class WheeledCartPole(Env):
   """
 
   def __init__(self, model: str = "rolling", xml_path: str | None = None,
-               reset_noise: float = 0.05):
+               reset_noise: float = 0.05, observation_range: str = "unit"):
     """Loads the MJCF and puts it on device.
 
     Args:
@@ -123,10 +128,15 @@ class WheeledCartPole(Env):
         joints named "cart_x" (slide along x) and "pole_hinge", and velocity actuators whose
         control is the wheel speed in rad/s (all receive the same command).
       reset_noise: half-width of the uniform start-state perturbation (see module docstring).
+      observation_range: "unit" ([0, 1], the paper) or "symmetric" ([-1, 1], Deepbots).
 
     Raises:
-      ValueError: unknown model, missing or malformed file, or missing joints/actuators.
+      ValueError: unknown model or observation range, missing or malformed file, or missing
+        joints/actuators.
     """
+    if observation_range not in OBSERVATION_RANGE_CHOICES:
+      raise ValueError(f"observation range {observation_range!r} is not one of {', '.join(OBSERVATION_RANGE_CHOICES)}")
+    self.observation_range = observation_range
     self.model_name = model
     self.xml_path = xml_path if xml_path is not None else default_xml_path(model)
     self.reset_noise = float(reset_noise)
@@ -184,6 +194,10 @@ class WheeledCartPole(Env):
     """Normalised observation float32 [4] from qpos [nq] and qvel [nv]."""
     raw = jnp.stack([qpos[self._cart_qpos], qvel[self._cart_dof],
                      qpos[self._pole_qpos], qvel[self._pole_dof]])
+    if self.observation_range == "symmetric":
+      scaled = raw * (2.0 * self._observation_scale)
+      clipped = jnp.clip(scaled, -1.0, 1.0)
+      return clipped.at[0].set(scaled[0]).astype(jnp.float32)  # the cart position: not clipped (Deepbots)
     return jnp.clip(0.5 + raw * self._observation_scale, 0.0, 1.0).astype(jnp.float32)
 
   def terminated(self, qpos: jax.Array) -> jax.Array:

@@ -24,6 +24,9 @@ from nnrl.methods import METHODS
 from nnrl.training.presets import PRESETS
 
 DEFAULT_METHODS = ("asga", "csga-kaiming", "csga-xavier")
+# nnrl.envs.wheeled_cartpole.OBSERVATION_RANGE_CHOICES, repeated so that a bad command line is
+# refused without loading the physics (tests/test_config.py checks that the two agree).
+OBSERVATION_RANGE_CHOICES = ("unit", "symmetric")
 INT32_MAX = 2**31 - 1
 
 
@@ -39,8 +42,9 @@ class TrainConfig:
   """Methods to train, in order: asga, csga-kaiming, csga-xavier, unconstrained (PPO presets);
   dqn-asga, dqn-csga-kaiming, dqn-csga-xavier, dqn (the dqn preset)."""
   preset: str = "paper"
-  """Training recipe: paper (Algorithm 1, the default), vectorised (fast stand-in), tuned (every
-  method balances), dqn (the non-negative DQN)."""
+  """Training recipe: paper (Algorithm 1, the default), deepbots (the Deepbots agent's code that
+  the paper ran on), vectorised (fast stand-in), tuned (every method balances), dqn (the
+  non-negative DQN)."""
   seeds: int = 5
   """Independent runs per method (vmapped: one compile for all); seeds are 0..N-1."""
   episodes: int | None = None
@@ -59,8 +63,14 @@ class TrainConfig:
   """Cart-pole physics: rolling (contact-free wheels, fast) or contact (wheel-floor friction)."""
   mjcf: str | None = None
   """An MJCF file to use instead of the shipped model."""
-  reset_noise: float = 0.05
-  """Half-width of the uniform start-state perturbation (m, m/s, rad, rad/s)."""
+  reset_noise: float | None = None
+  """Half-width of the uniform start-state perturbation (m, m/s, rad, rad/s), for training and
+  evaluation; 0: every episode starts at the upright rest state (Deepbots). Default: the
+  preset's (0.05; deepbots 0)."""
+  observation_range: str | None = None
+  """What the observations are mapped to: unit ([0, 1], clipped: the paper) or symmetric
+  ([-1, 1], the cart position not clipped: the Deepbots supervisor). Default: the preset's
+  (unit; deepbots symmetric)."""
   num_envs: int | None = None
   """Override the preset (vectorised agents): parallel environments per seed."""
   rollout_length: int | None = None
@@ -69,6 +79,14 @@ class TrainConfig:
   """Override the preset: transitions per gradient step."""
   update_epochs: int | None = None
   """Override the preset: epochs over each rollout (or episode)."""
+  advantage: str | None = None
+  """Override the preset (episodic-ppo): gae (the paper's Algorithm 1) or mc (the Deepbots
+  agent: the discounted return G_t minus the critic's value, no bootstrap)."""
+  max_grad_norm: float | None = None
+  """Override the preset: global-norm gradient clipping of each network (0: none)."""
+  actor_bias_init: float | None = None
+  """Override the preset (PPO): start every actor bias at this constant (>= 0; 0 gives zero
+  biases) instead of the method's own (asga: Exp(rate), like the weights; the others: 0)."""
   updates_per_chunk: int | None = None
   """Override the preset: updates per jitted chunk (progress and checkpoint granularity;
   for the paper preset an update is one episode's). Left unset, the preset's shrinks to fit a
@@ -123,8 +141,9 @@ class TrainConfig:
 
 # Settings of the agents' configs that the command line may override, and which agents have them.
 AGENT_OVERRIDES = ("episodes", "num_envs", "rollout_length", "minibatch_size", "update_epochs",
-                   "updates_per_chunk", "actor_optimizer", "critic_optimizer", "buffer_size", "learning_starts",
-                   "target_update_period", "epsilon_start", "epsilon_end", "epsilon_decay_steps")
+                   "updates_per_chunk", "actor_optimizer", "critic_optimizer", "advantage", "max_grad_norm",
+                   "actor_bias_init", "buffer_size", "learning_starts", "target_update_period", "epsilon_start",
+                   "epsilon_end", "epsilon_decay_steps")
 # Upper bounds that keep every count inside the int32 counters of the training state and
 # every loop finite; memory is checked separately, against the machine (nnrl.training.runner).
 COUNT_LIMITS = {"seeds": 100_000, "episodes": 10_000_000, "eval_episodes": 1_000_000, "num_envs": 1_000_000,
@@ -144,6 +163,7 @@ class Plan:
     agent_config: the agent's static settings: the preset's, with the overrides applied.
     actor_lrs: one actor learning rate per grid point (one point without --sweep).
     critic_lr, exponential_rate: the resolved hyperparameters.
+    reset_noise, observation_range: the env's resolved settings.
   """
 
   config: TrainConfig
@@ -153,6 +173,8 @@ class Plan:
   actor_lrs: tuple[float, ...]
   critic_lr: float
   exponential_rate: float
+  reset_noise: float = 0.05
+  observation_range: str = "unit"
 
   @property
   def num_runs(self) -> int:
@@ -205,10 +227,13 @@ def make_plan(config: TrainConfig) -> Plan:
                "minibatch_size", "update_epochs", "updates_per_chunk", "actor_lr", "critic_lr", "exponential_rate",
                "buffer_size", "target_update_period", "epsilon_decay_steps"):
     _check_number(name, getattr(config, name))
-  for name in ("learning_starts", "epsilon_start", "epsilon_end"):
+  for name in ("learning_starts", "epsilon_start", "epsilon_end", "max_grad_norm", "actor_bias_init"):
     _check_number(name, getattr(config, name), positive=False)
   _check_number("reset_noise", config.reset_noise, positive=False)
-  if config.reset_noise < 0:
+  if config.observation_range not in (None, *OBSERVATION_RANGE_CHOICES):
+    raise UsageError(f"--observation-range {config.observation_range!r} is not one of "
+                     f"{', '.join(OBSERVATION_RANGE_CHOICES)}")
+  if config.reset_noise is not None and config.reset_noise < 0:
     raise UsageError(f"--reset-noise must be >= 0, got {config.reset_noise}")
   if config.cpu_devices < 0 or config.cpu_devices > 4096:
     raise UsageError(f"--cpu-devices must be in 0..4096 (0: one per core), got {config.cpu_devices}")
@@ -270,6 +295,8 @@ def make_plan(config: TrainConfig) -> Plan:
       actor_lrs=tuple(config.sweep_actor_lrs) if config.sweep else (actor_lr,),
       critic_lr=config.critic_lr or preset.critic_lr,
       exponential_rate=config.exponential_rate or preset.exponential_rate,
+      reset_noise=preset.reset_noise if config.reset_noise is None else config.reset_noise,
+      observation_range=config.observation_range or preset.observation_range,
   )
 
 
@@ -281,6 +308,9 @@ def config_to_json(config: TrainConfig) -> dict:
 # command line, so a config.json may lack them (one written before they existed, say).
 INVOCATION_SETTINGS = ("out", "resume", "progress", "coordinator", "num_processes", "process_id",
                        "coordinator_timeout")
+# Settings added after runs were first recorded: a config.json without one is a run from
+# before it existed, which trained with its default (the old behaviour).
+ADDED_SETTINGS = ("observation_range", "advantage", "max_grad_norm", "actor_bias_init")
 # What config.json holds besides the settings: nnrl's marker and the derived plan.
 RECORD_KEYS = ("format", "plan")
 
@@ -347,7 +377,7 @@ def json_settings(data, source: str = "config.json", require_all: bool = True) -
   if unknown:
     raise UsageError(f"{source}: unknown key {unknown[0]!r}: the keys are the settings of "
                      "python -m nnrl.train --help, with _ for -")
-  missing = [k for k in hints if k not in data and k not in INVOCATION_SETTINGS]
+  missing = [k for k in hints if k not in data and k not in INVOCATION_SETTINGS + ADDED_SETTINGS]
   if missing and require_all:
     raise UsageError(f"{source}: key {missing[0]!r} is missing")
   values = {}

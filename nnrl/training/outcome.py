@@ -72,6 +72,9 @@ def method_results(plan, method: str, state, acting, outcome: MethodOutcome, eva
       # A run that went non-finite has no score: its last episodes are not training.
       "training": [score(i, report.training_score(log[:c, RETURN]) if c else None)
                    for i, (log, c) in enumerate(zip(outcome.logs, outcome.counts))],
+      # The mean over every training episode: what the paper's variances fit best (issue 21).
+      "training_all": [score(i, report.training_all_score(log[:c, RETURN]) if c else None)
+                       for i, (log, c) in enumerate(zip(outcome.logs, outcome.counts))],
       "evaluation": [score(i, float(r.mean())) for i, r in enumerate(eval_returns)],
       "evaluation_returns": eval_returns.tolist(),
       "episodes": outcome.counts.tolist(),

@@ -71,11 +71,14 @@ def _check_agrees_with_record(plan: Plan, record, source: str) -> None:
   env = record.get("env") if isinstance(record.get("env"), dict) else {}
   was_config = record.get("agent_config") if isinstance(record.get("agent_config"), dict) else {}
   now = json.loads(json.dumps(plan_record(plan)))
-  pairs = [(f"agent_config.{k}", v, was_config.get(k)) for k, v in now.pop("agent_config").items()]
+  # A setting the agent gained later is absent from older runs, which trained with its default.
+  defaults = {f.name: f.default for f in dataclasses.fields(plan.agent_config)}
+  pairs = [(f"agent_config.{k}", v, was_config.get(k, defaults.get(k))) for k, v in now.pop("agent_config").items()]
   pairs += [(k, v, record.get(k)) for k, v in now.items() if k != "runs" or "runs" in record]
   # ("runs" is absent from runs started before it was recorded: the checkpoints' shapes still are checked.)
   pairs += [("env.model", plan.config.env_model, env.get("model")),
-            ("env.reset_noise", plan.config.reset_noise, env.get("reset_noise"))]
+            ("env.reset_noise", plan.reset_noise, env.get("reset_noise")),
+            ("env.observation_range", plan.observation_range, env.get("observation_range", "unit"))]
   for name, value, was in pairs:
     if value != was:
       raise UsageError(f"{source}: its settings give {name} = {json.dumps(value)}, but the run was started with "

@@ -6,6 +6,8 @@ Every choice the paper leaves open is written down here with its reason.
 preset         agent               use it for
 =============  ==================  ============================================================
 ``paper``      ``episodic-ppo``    the paper's experiment (Algorithm 1): what Table 1 compares
+``deepbots``   ``episodic-ppo``    the Deepbots tutorial agent's code as it runs (the code base the
+                                   paper names), in place of the paper's text wherever they differ
 ``vectorised`` ``vectorised-ppo``  the paper's hyperparameters on 64 envs x 32 steps per update:
                                    a fast approximation, not the paper's protocol
 ``tuned``      ``vectorised-ppo``  agents that balance the pole (Adam inside ASGA, annealing)
@@ -30,6 +32,8 @@ class Preset:
     config: the agent's static settings (its type names the agent, ``nnrl.agents.AGENTS``).
     actor_lr, critic_lr: learning rates (traced: a sweep varies them).
     exponential_rate: rate of the actor's exponential initialiser (asga).
+    reset_noise, observation_range: the env's start-state noise and observation range
+      (``nnrl.envs.WheeledCartPole``).
   """
 
   name: str
@@ -38,6 +42,8 @@ class Preset:
   actor_lr: float
   critic_lr: float
   exponential_rate: float = 100.0
+  reset_noise: float = 0.05
+  observation_range: str = "unit"
 
   @property
   def agent(self) -> str:
@@ -77,6 +83,38 @@ PAPER_PRESET = Preset(
     actor_lr=0.1,
     critic_lr=0.003,
     exponential_rate=100.0,
+)
+
+# Sources: deepbots-tutorials, robotSupervisorSchemeTutorial/full_project/controllers/
+# robot_supervisor_controller/: PPO_agent.py ("agent") and robot_supervisor_controller.py
+# ("controller"); /work/shared/REFERENCE.md, "How the Deepbots PPO agent trains".
+DEEPBOTS_PRESET = Preset(
+    name="deepbots",
+    description="the Deepbots tutorial agent's code: Monte-Carlo advantage, each episode one minibatch, "
+                "Adam 1e-3 / 3e-3, [-1, 1] observations, rest starts",
+    config=EpisodicPPOConfig(
+        # controller: train_step(batch_size=step + 1) once per episode, so the whole episode
+        # is one minibatch (an episode is at most 195 steps), for ppo_update_iters = 5 passes.
+        minibatch_size=195,
+        update_epochs=5,
+        actor_optimizer="adam",  # agent: optim.Adam(actor_net.parameters(), actor_lr)
+        critic_optimizer="adam",  # agent: optim.Adam(critic_net.parameters(), critic_lr)
+        gamma=0.99,  # agent: gamma=0.99
+        advantage="mc",  # agent: Gt unrolled over the episode, advantage = Gt - critic(state), per minibatch
+        gae_lambda=0.95,  # unused by "mc"
+        clip_eps=0.2,  # agent: clip_param=0.2
+        max_grad_norm=0.5,  # agent: clip_grad_norm_(..., max_grad_norm=0.5) on each network
+        entropy_coef=0.0,  # agent: no entropy term
+        normalize_advantages=False,  # agent: the advantage is used as it is
+        episodes=10_000,  # the paper's 10^4 (the tutorial stops at 2000 or when solved)
+        episode_length=195,  # controller: done once the score passes 195
+        updates_per_chunk=200,
+    ),
+    actor_lr=1e-3,  # agent: actor_lr=0.001
+    critic_lr=3e-3,  # agent: critic_lr=0.003
+    exponential_rate=100.0,  # not Deepbots': the paper's rate, for asga's actor
+    reset_noise=0.0,  # Deepbots resets the world to the upright rest state
+    observation_range="symmetric",  # controller: normalize_to_range(..., -1.0, 1.0), cart position unclipped
 )
 
 VECTORISED_PRESET = Preset(
@@ -180,4 +218,5 @@ DQN_PRESET = Preset(
     exponential_rate=30.0,  # initial weights of mean 1/30; 100 (the paper's) barely learned, 10 and 30 alike
 )
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER_PRESET, VECTORISED_PRESET, TUNED_PRESET, DQN_PRESET)}
+PRESETS: dict[str, Preset] = {p.name: p for p in (PAPER_PRESET, DEEPBOTS_PRESET, VECTORISED_PRESET, TUNED_PRESET,
+                                                  DQN_PRESET)}

@@ -64,7 +64,8 @@ class Runner:
     self.resuming = resuming
     cfg = plan.config
     try:
-      self.env = WheeledCartPole(model=cfg.env_model, xml_path=cfg.mjcf, reset_noise=cfg.reset_noise)
+      self.env = WheeledCartPole(model=cfg.env_model, xml_path=cfg.mjcf, reset_noise=plan.reset_noise,
+                                 observation_range=plan.observation_range)
     except (ValueError, FileNotFoundError) as error:
       raise UsageError(str(error).splitlines()[0]) from None
     self.agents = {m: make_agent(plan.agent_config, self.env, METHODS[m]) for m in cfg.methods}
@@ -115,7 +116,8 @@ class Runner:
     plan = self.plan
     return {**output.plan_record(plan),
             "env": {"model": plan.config.env_model, "xml_path": self.env.xml_path,
-                    "reset_noise": plan.config.reset_noise, "control_dt": self.env.dt,
+                    "reset_noise": plan.reset_noise, "observation_range": plan.observation_range,
+                    "control_dt": self.env.dt,
                     "episode_length": plan.agent_config.episode_length},
             "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
 
