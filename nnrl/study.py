@@ -9,6 +9,9 @@ trained in ``<out>/cells/<cell>/`` by ``python -m nnrl.train``; the study writes
 ``<out>`` (default ``runs/studies/<name>``). Started again with the same command, it keeps the
 finished cells and resumes the one in progress from its last checkpoint.
 
+A screening design runs in two stages: every cell at fewer seeds (``--seeds 16 --out
+<screen folder>``), then the cells that decide at the spec's seeds (``--cells base ...``).
+
 Exit codes: 0 done; 1 a cell failed; 2 bad input (one line, nothing written); 74 a write
 failed; 75 the study folder or a cell's folder is in use by another process; 130 / 143
 interrupted by SIGINT / SIGTERM (run the same command again to continue).
@@ -40,6 +43,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
   parser.add_argument("--seeds", type=int, metavar="N",
                       help="run every cell with N seeds instead of the spec's (a screening pass: give it its own "
                            "--out)")
+  parser.add_argument("--cells", nargs="+", metavar="CELL",
+                      help="run and report only these cells of the spec (the second stage of a screening design)")
   parser.add_argument("--dry-run", action="store_true",
                       help="check the spec and the folder, list the cells and their commands, run nothing")
   return parser.parse_args(argv)
@@ -77,14 +82,20 @@ def main(argv: list[str] | None = None) -> int:
     study_dir = args.out if args.out is not None else os.path.join("runs", "studies", spec.name)
     if not study_dir.strip():
       raise UsageError("--out is empty: give a folder")
-    cells = check_cells(spec, study_dir)
-    runner.check_study_folder(study_dir, spec, cells)
+    cells = all_cells = check_cells(spec, study_dir)
+    runner.check_study_folder(study_dir, spec, all_cells)
+    if args.cells:
+      names = [cell.name for cell in all_cells]
+      unknown = [name for name in args.cells if name not in names]
+      if unknown:
+        raise UsageError(f"--cells: {unknown[0]!r} is not a cell of {args.spec}: its cells are {', '.join(names)}")
+      cells = [cell for cell in cells if cell.name in args.cells]
     runner.check_physics(spec, cells, study_dir)
     if args.dry_run:
       return _dry_run(spec, cells, study_dir)
     lock, _ = runner.start_study_folder(study_dir, spec)
     try:
-      runner.check_study_folder(study_dir, spec, cells, locked=True)  # again, under the lock
+      runner.check_study_folder(study_dir, spec, all_cells, locked=True)  # again, under the lock
       loop = runner.CellLoop(spec, cells, study_dir)
       loop.install()
       code = loop.run()

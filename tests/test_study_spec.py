@@ -279,6 +279,7 @@ def _unreadable_marker(tmp_path, spec_path):
 
 def _changed_spec(tmp_path, spec_path):
   out = _nnrl_study_folder(tmp_path, spec_path)
+  _fake_run(load_spec(spec_path), "base", os.path.join(out, "cells", "base"))
   with open(spec_path, "w") as f:
     f.write(textwrap.dedent(TWO_FACTORS).replace("seeds = 3", "seeds = 4"))
   return out
@@ -326,7 +327,7 @@ BAD_FOLDERS = [
     ("foreign-folder", _foreign_folder, "is a non-empty folder that is not an nnrl study"),
     ("foreign-marker", _foreign_marker, "its study.json was not written by nnrl"),
     ("unreadable-marker", _unreadable_marker, "its study.json cannot be read"),
-    ("changed-spec", _changed_spec, "holds a study started from another spec (seeds: was 3, is now 4)"),
+    ("changed-spec", _changed_spec, "'cells/base' holds a run whose seeds is 3, but the cell's is 4"),
     ("foreign-file-in-study", _foreign_file_in_study, "holds 'notes.txt', which nnrl.study does not write"),
     ("unknown-cell-folder", _unknown_cell_folder, "holds 'cells/other', which is not a cell of this spec"),
     ("foreign-cell-folder", _foreign_cell_folder, "'cells/base' is not an nnrl run (it has no config.json)"),
@@ -414,3 +415,48 @@ def test_a_failed_write_is_one_line_and_exit_74(tmp_path):
   assert ".lock: File too large" in done.stderr
   assert not os.path.exists(tmp_path / "study" / "study.json")
   assert not os.path.exists(tmp_path / "study" / "cells")
+
+
+def test_a_grown_spec_keeps_the_cells_it_shares(tmp_path, capsys, monkeypatch):
+  # A new level and a new cell: the old cells are kept (one finished, one started), the new
+  # ones are new; a level taken away leaves a cell folder that is no longer the spec's: refused.
+  spec_path = _spec(tmp_path, TWO_FACTORS)
+  out = _nnrl_study_folder(tmp_path, spec_path)
+  spec = load_spec(spec_path)
+  _fake_run(spec, "base", os.path.join(out, "cells", "base"))
+  _fake_run(spec, "start=rest", os.path.join(out, "cells", "start=rest"))
+  os.makedirs(os.path.join(out, "cells", "base", "results"))
+  for method in spec.methods:
+    run_folder.write_json_atomic(run_folder.results_path(os.path.join(out, "cells", "base"), method), {})
+  open(os.path.join(out, "cells", "base", "table.md"), "w").close()
+  grown = TWO_FACTORS.replace('wide = { reset_noise = 0.1 }', 'wide = { reset_noise = 0.1 }\nwider = { reset_noise = 0.2 }')
+  grown += '\n[cells.late]\nreset_noise = 0.02\n'
+  with open(spec_path, "w") as f:
+    f.write(textwrap.dedent(grown))
+  monkeypatch.chdir(tmp_path)
+  assert study.main([spec_path, "--out", out, "--dry-run"]) == 0
+  listed = dict(line.split(": ", 1)[0].split(" ") for line in capsys.readouterr().out.splitlines()[1::2])
+  assert listed["base"] == "[finished]" and listed["start=rest"] == "[started]"
+  assert listed["start=wider"] == "[new]" and listed["late"] == "[new]"
+  lock, _ = runner.start_study_folder(out, load_spec(spec_path))
+  lock.release()
+  assert json.load(open(os.path.join(out, "study.json")))["spec"] == load_spec(spec_path).normalised()
+  assert "cells that still fit are kept" in capsys.readouterr().err
+  with open(spec_path, "w") as f:  # 'rest' taken away: its cell folder is not the spec's any more
+    f.write(textwrap.dedent(grown.replace("rest = { reset_noise = 0.0 }\n", "")))
+  _expect_refusal(capsys, tmp_path, [spec_path, "--out", out], "holds 'cells/start=rest', which is not a cell of this spec",
+                  monkeypatch)
+
+
+def test_cells_picks_the_cells_to_run_and_seeds_overrides_the_spec(tmp_path, capsys, monkeypatch):
+  spec_path = _spec(tmp_path, TWO_FACTORS)
+  monkeypatch.chdir(tmp_path)
+  out = str(tmp_path / "study")
+  assert study.main([spec_path, "--out", out, "--dry-run", "--cells", "base", "mix", "--seeds", "2"]) == 0
+  printed = capsys.readouterr().out
+  assert printed.startswith("study 's': 2 cells x 2 methods x 2 seeds")
+  assert [line.split(" ")[0] for line in printed.splitlines()[1::2]] == ["base", "mix"]
+  assert "--seeds 2 " in printed
+  _expect_refusal(capsys, tmp_path, [spec_path, "--out", out, "--cells", "nope"],
+                  "--cells: 'nope' is not a cell of", monkeypatch)
+  _expect_refusal(capsys, tmp_path, [spec_path, "--out", out, "--seeds", "0"], "--seeds must be > 0", monkeypatch)

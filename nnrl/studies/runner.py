@@ -14,6 +14,11 @@ method's ``results/<method>.json`` and its ``table.md``) is never run again. So 
 have nnrl's lock, resume and refusal of foreign folders, and a study stopped anywhere
 (Ctrl-C, SIGTERM, a kill) continues where it stopped when started again.
 
+A spec may grow between two starts: new factors, levels or cells are added to the folder's
+study and the cells it has are kept, as long as each is still a cell of the spec with the
+same settings (a changed seed count, say, changes every cell, and is refused). study.json
+then records the grown spec.
+
 A first SIGINT/SIGTERM is passed on to the cell in progress, which saves a checkpoint and
 stops; a second one is passed on too (the cell stops at once). A cell runs in its own
 session, so a terminal's Ctrl-C reaches it once, through the study; on Linux it is killed
@@ -55,22 +60,14 @@ def cell_state(path: str, methods) -> str:
   return "finished" if done and os.path.isfile(os.path.join(path, "table.md")) else "started"
 
 
-def _first_difference(was, now, where: str = "") -> str:
-  """A person's name for the first place two JSON values differ."""
-  if isinstance(was, dict) and isinstance(now, dict):
-    for key in list(dict.fromkeys([*was, *now])):
-      if was.get(key, None) != now.get(key, None):
-        return _first_difference(was.get(key), now.get(key), f"{where}.{key}" if where else key)
-  return f"{where or 'the spec'}: was {json.dumps(was)}, is now {json.dumps(now)}"
-
-
 def check_study_folder(study_dir: str, spec: Spec, cells: list[Cell], locked: bool = False) -> bool:
   """Raises UsageError unless ``study_dir`` may hold this study; returns whether it already does.
 
   It may when it does not exist, is empty (but for nnrl's lock), or is this study's folder:
-  nnrl's marker in its ``study.json``, the same spec, and nothing that nnrl did not write
-  (each cell folder empty or an nnrl run). Reads only; raises FolderInUse if a live study
-  process holds it (unless ``locked``: this process holds the lock).
+  nnrl's marker in its ``study.json`` and nothing that nnrl did not write, each cell folder
+  empty or the run of a cell of ``spec`` with that cell's settings (so a grown spec keeps the
+  cells it shares with the old one; module docstring). Reads only; raises FolderInUse if a
+  live study process holds it (unless ``locked``: this process holds the lock).
   """
   where = f"--out {study_dir!r}"
   if os.path.lexists(study_dir) and not os.path.isdir(study_dir):
@@ -93,10 +90,6 @@ def check_study_folder(study_dir: str, spec: Spec, cells: list[Cell], locked: bo
                      "choose another --out") from None
   if not isinstance(record, dict) or record.get("format") != FORMAT:
     raise UsageError(f"{where}: its {STUDY_FILE} was not written by nnrl (no format {FORMAT!r}): choose another --out")
-  if record.get("spec") != spec.normalised():
-    change = _first_difference(record.get("spec"), spec.normalised())
-    raise UsageError(f"{where} holds a study started from another spec ({change}): restore the spec, or start "
-                     "this one with another --out")
   by_name = {cell.name: cell for cell in cells}
   for name in sorted(entries):
     path = os.path.join(study_dir, name)
@@ -164,8 +157,15 @@ def start_study_folder(study_dir: str, spec: Spec) -> tuple[run_folder.RunLock, 
     run_folder.remove_folders(made)
     raise
   try:
-    if not os.path.isfile(os.path.join(study_dir, STUDY_FILE)):
-      run_folder.write_json_atomic(os.path.join(study_dir, STUDY_FILE), {"format": FORMAT, "spec": spec.normalised()})
+    record = {"format": FORMAT, "spec": spec.normalised()}
+    path = os.path.join(study_dir, STUDY_FILE)
+    if not os.path.isfile(path):
+      run_folder.write_json_atomic(path, record)
+    else:
+      with open(path) as f:
+        if json.load(f) != record:  # a grown spec (check_study_folder kept only what still fits)
+          run_folder.write_json_atomic(path, record)
+          say(f"the spec changed since this study started: its cells that still fit are kept")
     os.makedirs(os.path.join(study_dir, CELLS), exist_ok=True)
   except BaseException:
     lock.release()

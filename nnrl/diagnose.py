@@ -1,0 +1,99 @@
+"""``python -m nnrl.diagnose RUN_DIR``: why an episodic PPO run learned or did not.
+
+The command line only: it checks the request and prints, as a markdown table per run, what
+:mod:`nnrl.analysis.diagnostics` measures: the first update's per-layer actor gradients
+against the parameters they move, the episode from which the sampling policy is (almost)
+deterministic, and the share of the trained actor's hidden units that carry nothing. It
+reads the run folder and writes nothing (``--json PATH`` writes the numbers there).
+
+Exit codes: 0 done; 2 bad input (one line, nothing written); 74 a write failed; 75 the run
+folder is in use by another process.
+"""
+
+import argparse
+import sys
+
+from nnrl.analysis.diagnostics import CHOSEN_THRESHOLD, HIDDEN_LAYERS, diagnose_run
+from nnrl.analysis.trained_run import EXIT_IO, Refused, TrainedRun
+from nnrl.networks import ACTOR_LAYERS
+from nnrl.training import run_folder
+
+
+class _Parser(argparse.ArgumentParser):
+  """argparse, with a malformed command line reported as one line (exit code 2)."""
+
+  def error(self, message):
+    self.exit(2, f"nnrl.diagnose: error: {message} (see python -m nnrl.diagnose --help)\n")
+
+
+def _threshold(text):
+  value = float(text)
+  if not 0.5 < value <= 1.0:  # NaN fails too
+    raise argparse.ArgumentTypeError(f"must be in (0.5, 1] (a probability of the chosen one of 2 actions), got {text}")
+  return value
+
+
+def markdown(run_dir: str, found: dict[str, dict], threshold: float) -> str:
+  """The numbers of :func:`nnrl.analysis.diagnostics.diagnose_run` as a table, a row per method."""
+  head = ["method", "first episode steps"]
+  head += [f"{layer}: grad / param norm, rel. step" for layer in ACTOR_LAYERS]
+  head += ["clip factor", f"runs with p(chosen) >= {threshold:g}", "first such episode (median)",
+           f"{'/'.join(HIDDEN_LAYERS)} units never firing", "always saturated"]
+  lines = [f"{run_dir}\n", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+  for method, d in found.items():
+    first = d["first_update"]
+    crossings = sorted(c for c in d["first_deterministic_episode"] if c is not None)
+    median = crossings[len(crossings) // 2] if crossings else "-"
+    cells = [method, f"{first['episode_length']:.0f}"]
+    cells += [f"{first[f'grad_norm/{layer}']:.3g} / {first[f'param_norm/{layer}']:.3g}, "
+              f"{first[f'relative_step/{layer}']:.3g}" for layer in ACTOR_LAYERS]
+    cells += [f"{first['clip_factor']:.3g}", f"{d['runs_deterministic']}/{len(d['first_deterministic_episode'])}",
+              str(median), f"{d['never_fire']:.2f}", f"{d['always_saturated']:.2f}"]
+    lines.append("| " + " | ".join(cells) + " |")
+  lines.append("\nMedians over runs. First update: the actor-loss gradient over each run's first training episode, "
+               "its initial actor and critic rebuilt from the seed; rel. step: actor lr x grad norm / param norm "
+               "(before clipping). Units: the trained actors' hidden ReLU2 units constant over 16 greedy episodes.")
+  return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+  parser = _Parser(prog="python -m nnrl.diagnose",
+                   description="Why an episodic PPO run learned or did not: first-update gradients, when the "
+                               "policy turned deterministic, hidden units that carry nothing.")
+  parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders, e.g. runs/paper")
+  parser.add_argument("--methods", nargs="+", default=None, help="methods to measure (default: all)")
+  parser.add_argument("--threshold", type=_threshold, default=CHOSEN_THRESHOLD,
+                      help=f"the chosen-action probability called deterministic (default {CHOSEN_THRESHOLD})")
+  parser.add_argument("--json", default=None, metavar="PATH", help="also write the numbers to this JSON file")
+  args = parser.parse_args(argv)
+  try:
+    found = {}
+    for run_dir in args.run_dirs:
+      run = TrainedRun.open(run_dir)
+      run.check_free()  # a run still training: its parameters are not its last
+      methods = run.check_methods(args.methods)
+      agent = (run.config.get("plan") or {}).get("agent")
+      if agent != "episodic-ppo":
+        raise Refused(f"{run_dir!r}: the diagnostics are measured for episodic-ppo runs, not {agent}")
+      missing = [m for m in methods if not run.has_params(m)]
+      if missing:
+        raise Refused(f"{run_dir!r} has no trained parameters for {missing[0]} (params/{missing[0]}.msgpack)")
+      try:
+        found[run_dir] = diagnose_run(run_dir, methods, args.threshold)
+      except ValueError as error:
+        raise Refused(str(error)) from None
+    for run_dir, numbers in found.items():
+      print(markdown(run_dir, numbers, args.threshold))
+    if args.json:
+      try:
+        run_folder.write_json_atomic(args.json, found)
+      except OSError as error:
+        raise Refused(f"cannot write {args.json}: {error.strerror or error}", EXIT_IO) from None
+  except Refused as error:
+    print(f"nnrl.diagnose: error: {error}", file=sys.stderr)
+    return error.code
+  return 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())
