@@ -127,13 +127,16 @@ def constant_unit_shares(actor_params: dict[str, Any], states: jax.Array, alive:
 def trained_unit_shares(run: TrainedRun, method: str, episodes: int = 16, key: int = 0) -> list[dict[str, float]]:
   """:func:`constant_unit_shares` of every run's trained actor, on its own greedy rollouts."""
   actors, _ = run.acting_params(method)
+  actors = jax.tree.map(jnp.asarray, actors)
   env = run.make_env()
   _, max_steps = run.env_settings()
+  # Every run's rollouts in one compiled program (one per run would compile each time).
+  obs, alive = jax.jit(jax.vmap(lambda actor: greedy_rollout_states(env, actor, jax.random.PRNGKey(key), episodes,
+                                                                    max_steps)))(actors)
   shares = []
-  for index in range(jax.tree.leaves(actors)[0].shape[0]):
-    actor = jax.tree.map(lambda x: jnp.asarray(x[index]), actors)
-    obs, alive = greedy_rollout_states(env, actor, jax.random.PRNGKey(key), episodes, max_steps)
-    shares.append(constant_unit_shares(actor, obs.reshape(-1, obs.shape[-1]), alive.reshape(-1)))
+  for index in range(obs.shape[0]):
+    actor = jax.tree.map(lambda x: x[index], actors)
+    shares.append(constant_unit_shares(actor, obs[index].reshape(-1, obs.shape[-1]), alive[index].reshape(-1)))
   return shares
 
 

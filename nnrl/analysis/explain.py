@@ -344,6 +344,10 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     nnrl.analysis.trained_run.Refused: ``run_dir`` is not an nnrl run folder.
   """
   run = TrainedRun.open(run_dir)
+  if run.env_settings()[0].get("observation_range") == "symmetric":
+    # Not adapted: the part-based reading itself assumes non-negative inputs.
+    print("nnrl.explain: warning: this run's observations are in [-1, 1]; the input optimisation, its starts and "
+          "the default baseline assume [0, 1] (the paper's range)", file=sys.stderr)
   methods = list(run.methods) if methods is None else list(methods)
   actors, outputs_of = {}, {}
   for method in methods:
