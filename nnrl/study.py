@@ -104,7 +104,9 @@ def main(argv: list[str] | None = None) -> int:
       from nnrl.studies import report
       loop.finishing = True
       runner.say(f"all {len(cells)} cells finished; writing the report")
-      report.write_report(study_dir, spec, cells)
+      options = (f" --seeds {args.seeds}" if args.seeds is not None else "") + (
+          f" --cells {' '.join(args.cells)}" if args.cells else "")
+      report.write_report(study_dir, spec, cells, options=options)
       runner.say(f"done: {os.path.join(study_dir, 'study.md')}")
       return 0
     finally:

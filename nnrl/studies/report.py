@@ -95,10 +95,10 @@ def _estimate(row: dict, key: str, low: str, high: str, digits: int = 2) -> str:
   return ag.Estimate(row[key], row[low], row[high]).format(digits)
 
 
-def study_markdown(spec: Spec, cells: Sequence[Cell], rows: Sequence[dict], reps: int) -> str:
+def study_markdown(spec: Spec, cells: Sequence[Cell], rows: Sequence[dict], reps: int, options: str = "") -> str:
   proposed = spec.proposed
   lines = [f"# Study `{spec.name}`", "",
-           f"`python -m nnrl.study {spec.path}`: base preset `{spec.preset}`, methods {', '.join(spec.methods)}, "
+           f"`python -m nnrl.study {spec.path}{options}`: base preset `{spec.preset}`, methods {', '.join(spec.methods)}, "
            f"{spec.seeds} seeds, {spec.episodes:,} episodes, design {spec.design}; every cell is an nnrl run "
            "folder under `cells/`.", "",
            "Statistics as rliable (Agarwal et al., NeurIPS 2021), over seeds within each cell: the interquartile "
@@ -233,8 +233,12 @@ def plot_differences(path: str, spec: Spec, cells: Sequence[Cell], rows: Sequenc
   plt.close(figure)
 
 
-def write_report(study_dir: str, spec: Spec, cells: Sequence[Cell], reps: int = ag.RESAMPLES) -> list[dict]:
-  """Reads every (finished) cell and writes study.md, study.csv and the figures; returns the rows."""
+def write_report(study_dir: str, spec: Spec, cells: Sequence[Cell], reps: int = ag.RESAMPLES,
+                 options: str = "") -> list[dict]:
+  """Reads every (finished) cell and writes study.md, study.csv and the figures; returns the rows.
+
+  ``options``: the command line's options after the spec (``--seeds``, ``--cells``), for study.md.
+  """
   data = {cell.name: {m: load_method(cell_dir(study_dir, cell), m) for m in spec.methods} for cell in cells}
   rows = []
   for cell in cells:
@@ -245,5 +249,5 @@ def write_report(study_dir: str, spec: Spec, cells: Sequence[Cell], reps: int = 
     plot_profiles(os.path.join(study_dir, f"profiles-{score}.png"), spec, cells, data, score, curve_reps)
     plot_differences(os.path.join(study_dir, f"differences-{score}.png"), spec, cells, rows, score)
   plot_curves(os.path.join(study_dir, "curves.png"), spec, cells, data, curve_reps)
-  run_folder.write_atomic(os.path.join(study_dir, "study.md"), study_markdown(spec, cells, rows, reps))
+  run_folder.write_atomic(os.path.join(study_dir, "study.md"), study_markdown(spec, cells, rows, reps, options))
   return rows
