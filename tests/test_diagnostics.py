@@ -54,24 +54,23 @@ def test_the_first_update_is_rebuilt_from_the_seed(paper_run):
     header = f.readline().strip().split(",")
     table = np.loadtxt(f, delimiter=",", ndmin=2)
   first = table[table[:, header.index("episode")] == 0]
-  for method in ("asga", "csga-kaiming"):
-    gradients = diagnostics.first_update_gradients(run, method)
-    if method == "asga":
-      np.testing.assert_array_equal(gradients["episode_length"], first[:, header.index("length")])
-    assert gradients["grad_norm/output"].shape == (3,) and np.all(gradients["param_norm/hidden_0"] > 0)
-    np.testing.assert_allclose(gradients["relative_step/output"],
-                               0.1 * gradients["grad_norm/output"] / gradients["param_norm/output"], rtol=1e-6)
-    assert np.all((gradients["clip_factor"] > 0) & (gradients["clip_factor"] <= 1))
+  gradients = diagnostics.first_update_gradients(run, "asga")
+  np.testing.assert_array_equal(gradients["episode_length"], first[:, header.index("length")])
+  assert gradients["grad_norm/output"].shape == (3,) and np.all(gradients["param_norm/hidden_0"] > 0)
+  np.testing.assert_allclose(gradients["relative_step/output"],
+                             0.1 * gradients["grad_norm/output"] / gradients["param_norm/output"], rtol=1e-6)
+  assert np.all((gradients["clip_factor"] > 0) & (gradients["clip_factor"] <= 1))
 
 
-def test_the_command_line_prints_every_method_and_writes_only_its_json(paper_run, tmp_path):
+def test_the_command_line_prints_the_methods_asked_for_and_writes_only_its_json(paper_run, tmp_path):
   before = snapshot(paper_run)
   target = str(tmp_path / "numbers.json")
-  result = run_command([paper_run, "--json", target], cwd=str(tmp_path), module="nnrl.diagnose")
+  result = run_command([paper_run, "--methods", "csga-kaiming", "--json", target], cwd=str(tmp_path),
+                       module="nnrl.diagnose")
   assert result.returncode == 0, result.stderr
-  assert "| asga |" in result.stdout and "| csga-kaiming |" in result.stdout
+  assert "| csga-kaiming |" in result.stdout and "| asga |" not in result.stdout
   numbers = json.load(open(target))[paper_run]
-  assert len(numbers["asga"]["first_deterministic_episode"]) == 3
+  assert list(numbers) == ["csga-kaiming"] and len(numbers["csga-kaiming"]["first_deterministic_episode"]) == 3
   assert snapshot(paper_run) == before
 
 

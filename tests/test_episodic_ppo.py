@@ -279,8 +279,9 @@ def test_a_whole_episode_minibatch_takes_one_step_per_pass(env, minibatch_size, 
   agent = _agent(env, "asga", minibatch_size=minibatch_size, actor_optimizer="adam", critic_optimizer="adam")
   state = _state(agent, actor_lr=1e-3)
   (_, _, actor_opt, critic_opt), _ = jax.jit(agent.learn)(state, _episode(agent, state, 13, True), jax.random.key(1))
+  # (each optimiser counts twice: Adam's moments and the injected learning rate's schedule)
   counts = [int(leaf) for leaf in jax.tree.leaves((actor_opt, critic_opt)) if jnp.issubdtype(leaf.dtype, jnp.integer)]
-  assert counts == [5 * steps_per_pass] * 2
+  assert len(counts) == 4 and set(counts) == {5 * steps_per_pass}
 
 
 def test_monte_carlo_advantage_refuses_normalisation(env):
