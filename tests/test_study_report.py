@@ -66,3 +66,23 @@ def test_learning_curve_is_the_iqm_of_the_moving_average():
   # Three runs: the IQM trims none; moving average of 1..5 is 1, 1.5, 2, 2.5, 3.
   np.testing.assert_allclose(value, np.array([1.0, 1.5, 2.0, 2.5, 3.0]) * (1 + 2 + 1) / 3)
   assert np.all(low <= value) and np.all(value <= high)
+
+
+def test_reading_effects_by_hand():
+  # Base: asga 1, kaiming 3, xavier 2 (asga last); cell: asga 5 (first, the paper's order).
+  # asga - kaiming: -2 in the base, +2 in the cell: the cell's reading changes it by +4; with
+  # every run alike the bootstrap interval is that point.
+  def scores(asga, kaiming, xavier):
+    return {m: {s: [v, v, v] for s in report.SCORES} for m, v in
+            (("asga", asga), ("csga-kaiming", kaiming), ("csga-xavier", xavier))}
+  spec = Spec(path="s.toml", name="s", preset="paper", methods=("asga", "csga-kaiming", "csga-xavier"), seeds=3,
+              episodes=4, design="one-at-a-time", proposed="asga", settings={}, factors={}, cells={})
+  cells = [Cell("base", (), {}, {}), Cell("x=y", (("x", "y"),), {}, {})]
+  rows = report.reading_effects({"base": scores(1.0, 3.0, 2.0), "x=y": scores(5.0, 3.0, 2.0)}, spec, cells, reps=200)
+  kaiming = [r for r in rows if r["score"] == "training" and r["baseline"] == "csga-kaiming"]
+  base, cell = kaiming
+  assert (base["difference"], base["paper_order"], "effect" in base) == (-2.0, False, False)
+  assert (cell["difference"], cell["effect"], cell["effect_low"], cell["effect_high"]) == (2.0, 4.0, 4.0, 4.0)
+  assert cell["paper_order"]
+  assert report.reading_effects({"x=y": scores(5.0, 3.0, 2.0)}, spec, cells[1:]) == []  # no base: nothing
+  assert "| x=y | csga-kaiming | 2.00 [2.00, 2.00] | 4.00 [4.00, 4.00] | yes |" in report.effects_markdown(spec, rows)

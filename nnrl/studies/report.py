@@ -89,13 +89,75 @@ def cell_statistics(data: dict[str, dict], spec: Spec, reps: int = ag.RESAMPLES)
   return rows
 
 
+def reading_effects(data: dict[str, dict[str, dict]], spec: Spec, cells: Sequence[Cell],
+                    reps: int = ag.RESAMPLES) -> list[dict]:
+  """What each cell changes in ``proposed - baseline`` against the base cell, per score and baseline.
+
+  ``effect = (mean(p_c) - mean(b_c)) - (mean(p_0) - mean(b_0))`` for cell c and the base cell 0,
+  with a stratified-bootstrap interval (the four groups of runs resampled apart): a one-at-a-
+  time design's main effect of the cell's reading on the comparison. Also whether the cell's
+  means order the methods as the paper's Table 1 does (asga > csga-kaiming > csga-xavier, on
+  the methods the spec has). Empty without a base cell among ``cells``.
+  """
+  from nnrl.analysis.report import PAPER_TABLE  # the paper's numbers: one home
+  by_name = {cell.name: cell for cell in cells}
+  if "base" not in by_name:
+    return []
+  paper_order = [m for m in sorted(PAPER_TABLE, key=lambda m: -PAPER_TABLE[m]["training"][0]) if m in spec.methods]
+  effect = lambda p, b, p0, b0: ag.mean_difference(p, b) - ag.mean_difference(p0, b0)
+  rows = []
+  for score in SCORES:
+    column = lambda cell, method: ag.runs_column(data[cell][method][score])
+    for cell in cells:
+      means = {m: float(np.mean(column(cell.name, m))) if len(column(cell.name, m)) else float("nan")
+               for m in spec.methods}
+      ordered = all(means[a] > means[b] for a, b in zip(paper_order, paper_order[1:]))
+      for baseline in spec.baselines:
+        p, b, p0, b0 = (column(cell.name, spec.proposed), column(cell.name, baseline),
+                        column("base", spec.proposed), column("base", baseline))
+        row = {"cell": cell.name, "score": score, "baseline": baseline, "paper_order": ordered}
+        if min(len(p), len(b), len(p0), len(b0)):
+          d = ag.estimate(ag.mean_difference, p, b, reps=reps)
+          row.update(difference=d.value, difference_low=d.low, difference_high=d.high)
+          if cell.name != "base":
+            e = ag.estimate(effect, p, b, p0, b0, reps=reps)
+            row.update(effect=e.value, effect_low=e.low, effect_high=e.high)
+        rows.append(row)
+  return rows
+
+
+def effects_markdown(spec: Spec, effects: Sequence[dict]) -> list[str]:
+  """The section of study.md on :func:`reading_effects`."""
+  if not effects:
+    return []
+  proposed = spec.proposed
+  lines = ["", "## What each reading changes", "",
+           f"Per cell: {proposed} - baseline (difference of means) and its change from the base cell, "
+           "(cell difference) - (base difference), each with a stratified-bootstrap 95% interval (the runs of "
+           "the four groups resampled apart); 'paper's order': the cell's means rank the methods as the "
+           "paper's Table 1 does (asga > csga-kaiming > csga-xavier).", ""]
+  for score, title in SCORES.items():
+    lines += [f"### {title[0].upper() + title[1:]}", "",
+              f"| cell | baseline | {proposed} - baseline [95% CI] | change from base [95% CI] | paper's order |",
+              "| --- | --- | --- | --- | --- |"]
+    for row in effects:
+      if row["score"] == score:
+        lines.append(f"| {row['cell']} | {row['baseline']} | "
+                     f"{_estimate(row, 'difference', 'difference_low', 'difference_high')} | "
+                     f"{_estimate(row, 'effect', 'effect_low', 'effect_high')} | "
+                     f"{'yes' if row['paper_order'] else 'no'} |")
+    lines.append("")
+  return lines
+
+
 def _estimate(row: dict, key: str, low: str, high: str, digits: int = 2) -> str:
   if key not in row:
     return "-"
   return ag.Estimate(row[key], row[low], row[high]).format(digits)
 
 
-def study_markdown(spec: Spec, cells: Sequence[Cell], rows: Sequence[dict], reps: int, options: str = "") -> str:
+def study_markdown(spec: Spec, cells: Sequence[Cell], rows: Sequence[dict], reps: int, options: str = "",
+                   effects: Sequence[dict] = ()) -> str:
   proposed = spec.proposed
   lines = [f"# Study `{spec.name}`", "",
            f"`python -m nnrl.study {spec.path}{options}`: base preset `{spec.preset}`, methods {', '.join(spec.methods)}, "
@@ -120,6 +182,7 @@ def study_markdown(spec: Spec, cells: Sequence[Cell], rows: Sequence[dict], reps
                    f"| {_estimate(row, 'mean', 'mean_low', 'mean_high')} "
                    f"| {_estimate(row, 'p_improvement', 'p_low', 'p_high')} "
                    f"| {_estimate(row, 'mean_difference', 'difference_low', 'difference_high')} |")
+  lines += effects_markdown(spec, effects)
   lines += ["", "## Figures", ""]
   lines += [f"![performance profiles, {s}](profiles-{s}.png)" for s in SCORES]
   lines += ["![learning curves](curves.png)"]
@@ -249,5 +312,7 @@ def write_report(study_dir: str, spec: Spec, cells: Sequence[Cell], reps: int = 
     plot_profiles(os.path.join(study_dir, f"profiles-{score}.png"), spec, cells, data, score, curve_reps)
     plot_differences(os.path.join(study_dir, f"differences-{score}.png"), spec, cells, rows, score)
   plot_curves(os.path.join(study_dir, "curves.png"), spec, cells, data, curve_reps)
-  run_folder.write_atomic(os.path.join(study_dir, "study.md"), study_markdown(spec, cells, rows, reps, options))
+  effects = reading_effects(data, spec, cells, reps)
+  run_folder.write_atomic(os.path.join(study_dir, "study.md"),
+                          study_markdown(spec, cells, rows, reps, options, effects))
   return rows
