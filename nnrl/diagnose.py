@@ -51,8 +51,9 @@ def markdown(run_dir: str, found: dict[str, dict], threshold: float) -> str:
               str(median), f"{d['never_fire']:.2f}", f"{d['always_saturated']:.2f}"]
     lines.append("| " + " | ".join(cells) + " |")
   lines.append("\nMedians over runs. First update: the actor-loss gradient over each run's first training episode, "
-               "its initial actor and critic rebuilt from the seed; rel. step: actor lr x grad norm / param norm "
-               "(before clipping). Units: the trained actors' hidden ReLU2 units constant over 16 greedy episodes.")
+               "its initial actor and critic rebuilt from the seed; rel. step: the layer's change in one step of the "
+               "run's actor optimiser on it (clipping, SGD or Adam, projection) over the layer's norm. Units: the "
+               "trained actors' hidden ReLU2 units constant over 16 greedy episodes.")
   return "\n".join(lines) + "\n"
 
 

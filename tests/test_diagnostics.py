@@ -57,8 +57,11 @@ def test_the_first_update_is_rebuilt_from_the_seed(paper_run):
   gradients = diagnostics.first_update_gradients(run, "asga")
   np.testing.assert_array_equal(gradients["episode_length"], first[:, header.index("length")])
   assert gradients["grad_norm/output"].shape == (3,) and np.all(gradients["param_norm/hidden_0"] > 0)
-  np.testing.assert_allclose(gradients["relative_step/output"],
-                             0.1 * gradients["grad_norm/output"] / gradients["param_norm/output"], rtol=1e-6)
+  # One SGD step (lr 0.1) of the clipped gradient, then |.|: the layer moves at most lr x clip x
+  # its gradient norm (abs can only shorten the step), and not by nothing.
+  bound = 0.1 * gradients["clip_factor"] * gradients["grad_norm/output"] / gradients["param_norm/output"]
+  assert np.all(gradients["relative_step/output"] <= bound * (1 + 1e-5))
+  assert np.all(gradients["relative_step/output"] > 0)
   assert np.all((gradients["clip_factor"] > 0) & (gradients["clip_factor"] <= 1))
 
 

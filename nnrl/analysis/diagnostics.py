@@ -6,10 +6,12 @@ and usable on any ``episodic-ppo`` run (``python -m nnrl.diagnose RUN``):
 * **The first update's gradients** (:func:`first_update_gradients`). Each run's initial
   actor and critic, rebuilt from its seed exactly as ``nnrl.train`` starts them, and the first
   training episode it then collects; per actor layer, the norm of the gradient of the PPO
-  actor loss over that whole episode, the norm of the layer's parameters, and their ratio
-  times the actor's learning rate: the relative size of an SGD step (before the global-norm
-  clipping, whose factor is reported too). An Exp(100) actor's weights are about 0.01, so a
-  step of a given size moves it relatively more than a Kaiming actor's.
+  actor loss over that whole episode, the norm of the layer's parameters, and the relative
+  size of one step of the run's own actor optimiser on that gradient (clipping, SGD or Adam,
+  the projection: ``|theta' - theta| / |theta|``); the clipping's factor is reported too. An
+  Exp(100) actor's weights are about 0.01, so a step of a given size moves it relatively more
+  than a Kaiming actor's. (Training takes its steps on minibatches; this is one step on the
+  whole first episode, the same for every method.)
 * **When the policy becomes deterministic** (:func:`first_episode_at_or_above`): the first
   training episode whose mean probability of the chosen action reaches 0.95
   (``metrics/<method>.csv``). After it, the sampled episodes explore almost nothing.
@@ -29,6 +31,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from nnrl.agents import HParams, make_agent
 from nnrl.agents.ppo import actor_loss
@@ -51,7 +54,8 @@ def first_update_gradients(run: TrainedRun, method: str) -> dict[str, np.ndarray
 
   Returns:
     {"episode_length": [R], "grad_norm/<layer>": [R], "param_norm/<layer>": [R],
-    "relative_step/<layer>": [R] (actor lr x grad norm / param norm, before clipping),
+    "relative_step/<layer>": [R] (the norm of the layer's change in one step of the run's
+    actor optimiser on that gradient, over the norm of its parameters),
     "clip_factor": [R] (the factor the global-norm clipping applies to the whole gradient, 1
     when it does not clip or the run has no clipping)}.
 
@@ -77,10 +81,13 @@ def first_update_gradients(run: TrainedRun, method: str) -> dict[str, np.ndarray
                                           advantages, cfg.clip_eps, cfg.entropy_coef, mask)[0])(state.actor_params)
     total = _norm(grads)
     clip = jnp.where((cfg.max_grad_norm > 0) & (total >= cfg.max_grad_norm), cfg.max_grad_norm / total, 1.0)
+    updates, _ = agent.actor_tx.update(grads, state.actor_opt_state, state.actor_params)
+    stepped = optax.apply_updates(state.actor_params, updates)
     out = {"episode_length": episode.length, "clip_factor": clip}
     for layer in ACTOR_LAYERS:
       g, p = _norm(grads[layer]), _norm(state.actor_params[layer])
-      out.update({f"grad_norm/{layer}": g, f"param_norm/{layer}": p, f"relative_step/{layer}": hp.actor_lr * g / p})
+      moved = _norm(jax.tree.map(jnp.subtract, stepped[layer], state.actor_params[layer]))
+      out.update({f"grad_norm/{layer}": g, f"param_norm/{layer}": p, f"relative_step/{layer}": moved / p})
     return out
 
   return {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(keys, hparams).items()}
