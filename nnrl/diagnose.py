@@ -38,6 +38,7 @@ def markdown(run_dir: str, found: dict[str, dict], threshold: float) -> str:
   head = ["method", "first episode steps"]
   head += [f"{layer}: grad / param norm, rel. step" for layer in ACTOR_LAYERS]
   head += ["clip factor", f"runs with p(chosen) >= {threshold:g}", "first such episode (median)",
+           "p(chosen), last 100 episodes",
            f"{'/'.join(HIDDEN_LAYERS)} units never firing", "always saturated"]
   lines = [f"{run_dir}\n", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
   for method, d in found.items():
@@ -48,7 +49,7 @@ def markdown(run_dir: str, found: dict[str, dict], threshold: float) -> str:
     cells += [f"{first[f'grad_norm/{layer}']:.3g} / {first[f'param_norm/{layer}']:.3g}, "
               f"{first[f'relative_step/{layer}']:.3g}" for layer in ACTOR_LAYERS]
     cells += [f"{first['clip_factor']:.3g}", f"{d['runs_deterministic']}/{len(d['first_deterministic_episode'])}",
-              str(median), f"{d['never_fire']:.2f}", f"{d['always_saturated']:.2f}"]
+              str(median), f"{d['final_chosen']:.3f}", f"{d['never_fire']:.2f}", f"{d['always_saturated']:.2f}"]
     lines.append("| " + " | ".join(cells) + " |")
   lines.append("\nMedians over runs. First update: the actor-loss gradient over each run's first training episode, "
                "its initial actor and critic rebuilt from the seed; rel. step: the layer's change in one step of the "

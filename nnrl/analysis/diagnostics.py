@@ -151,19 +151,23 @@ def diagnose_run(run_dir: str, methods=None, threshold: float = CHOSEN_THRESHOLD
   """Every measurement of the module docstring for each method of a run: {method: {...}}.
 
   Per method: the medians over runs of the first update's per-layer numbers; the first
-  episode reaching ``threshold`` per run (None: never) and how many runs reached it; the mean
+  episode reaching ``threshold`` per run (None: never), how many runs reached it, and the
+  median over runs of the mean chosen-action probability of the last 100 episodes; the mean
   shares of constant hidden units of the trained actors.
   """
   run = TrainedRun.open(run_dir)
   out = {}
   for method in run.check_methods(methods):
     gradients = first_update_gradients(run, method)
-    crossings = [first_episode_at_or_above(p, threshold) for p in chosen_probabilities(run_dir, method)]
+    chosen = chosen_probabilities(run_dir, method)
+    crossings = [first_episode_at_or_above(p, threshold) for p in chosen]
     shares = trained_unit_shares(run, method)
     out[method] = {
         "first_update": {k: float(np.median(v)) for k, v in gradients.items()},
         "first_deterministic_episode": crossings,
         "runs_deterministic": sum(c is not None for c in crossings),
+        # Whether it stays so: the chosen-action probability over the last 100 episodes.
+        "final_chosen": float(np.median([np.mean(p[-100:]) for p in chosen if len(p)])),
         "never_fire": float(np.mean([s["never_fire"] for s in shares])),
         "always_saturated": float(np.mean([s["always_saturated"] for s in shares])),
     }
