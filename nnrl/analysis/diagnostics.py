@@ -36,6 +36,7 @@ import optax
 from nnrl.agents import HParams, make_agent
 from nnrl.agents.ppo import actor_loss
 from nnrl.analysis.explain import greedy_rollout_states, layer_responses
+from nnrl.analysis.report import read_episode_column
 from nnrl.analysis.trained_run import TrainedRun
 from nnrl.methods import METHODS
 from nnrl.networks import ACTOR_LAYERS, RELU_CAP
@@ -101,12 +102,7 @@ def first_episode_at_or_above(chosen_prob: np.ndarray, threshold: float = CHOSEN
 
 def chosen_probabilities(run_dir: str, method: str) -> list[np.ndarray]:
   """Per run, the mean chosen-action probability of every training episode (metrics/<method>.csv)."""
-  path = os.path.join(run_dir, "metrics", f"{method}.csv")
-  with open(path) as f:
-    header = f.readline().strip().split(",")
-    table = np.loadtxt(f, delimiter=",", usecols=(header.index("run"), header.index("chosen_prob")), ndmin=2)
-  runs = table[:, 0].astype(int)
-  return [table[runs == r, 1] for r in range(runs.max() + 1 if len(runs) else 0)]
+  return read_episode_column(run_dir, method, "chosen_prob")
 
 
 def constant_unit_shares(actor_params: dict[str, Any], states: jax.Array, alive: jax.Array) -> dict[str, float]:

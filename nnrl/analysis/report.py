@@ -219,6 +219,17 @@ def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None
   return markdown
 
 
+def read_episode_column(run_dir: str, method: str, column: str) -> list[np.ndarray]:
+  """Per run, one column (``"return"``, ``"chosen_prob"``, ...) of every training episode of
+  ``metrics/<method>.csv`` (what :func:`write_episode_csv` wrote)."""
+  path = os.path.join(run_dir, "metrics", f"{method}.csv")
+  with open(path) as f:
+    header = f.readline().strip().split(",")
+    table = np.loadtxt(f, delimiter=",", usecols=(header.index("run"), header.index(column)), ndmin=2)
+  runs = table[:, 0].astype(int)
+  return [table[runs == r, 1] for r in range(runs.max() + 1 if len(runs) else 0)]
+
+
 def write_episode_csv(path: str, episode_logs: Sequence[np.ndarray],
                       labels: Sequence[tuple[float, int]]) -> None:
   """Writes per-episode metrics of every run.

@@ -23,6 +23,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from nnrl.analysis.report import PAPER_TABLE, read_episode_column
 from nnrl.training import run_folder
 from nnrl.studies import aggregate as ag
 from nnrl.studies.spec import Cell, Spec, cell_dir
@@ -49,12 +50,7 @@ def moving_average(x: np.ndarray, window: int = MOVING_AVERAGE) -> np.ndarray:
 
 def episode_returns(run_dir: str, method: str) -> list[np.ndarray]:
   """Per run, the return of every training episode, from ``metrics/<method>.csv``."""
-  path = os.path.join(run_dir, "metrics", f"{method}.csv")
-  with open(path) as f:
-    header = f.readline().strip().split(",")
-    table = np.loadtxt(f, delimiter=",", usecols=(header.index("run"), header.index("return")), ndmin=2)
-  runs = table[:, 0].astype(int)
-  return [table[runs == r, 1] for r in range(runs.max() + 1 if len(runs) else 0)]
+  return read_episode_column(run_dir, method, "return")
 
 
 def load_method(run_dir: str, method: str) -> dict:
@@ -99,7 +95,6 @@ def reading_effects(data: dict[str, dict[str, dict]], spec: Spec, cells: Sequenc
   means order the methods as the paper's Table 1 does (asga > csga-kaiming > csga-xavier, on
   the methods the spec has). Empty without a base cell among ``cells``.
   """
-  from nnrl.analysis.report import PAPER_TABLE  # the paper's numbers: one home
   by_name = {cell.name: cell for cell in cells}
   if "base" not in by_name:
     return []
