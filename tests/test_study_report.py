@@ -78,11 +78,13 @@ def test_reading_effects_by_hand():
   spec = Spec(path="s.toml", name="s", preset="paper", methods=("asga", "csga-kaiming", "csga-xavier"), seeds=3,
               episodes=4, design="one-at-a-time", proposed="asga", settings={}, factors={}, cells={})
   cells = [Cell("base", (), {}, {}), Cell("x=y", (("x", "y"),), {}, {})]
-  rows = report.reading_effects({"base": scores(1.0, 3.0, 2.0), "x=y": scores(5.0, 3.0, 2.0)}, spec, cells, reps=200)
+  data = {"base": scores(1.0, 3.0, 2.0), "x=y": scores(5.0, 3.0, 2.0)}
+  cell_rows = [{"cell": c.name, **r} for c in cells for r in report.cell_statistics(data[c.name], spec, reps=200)]
+  rows = report.reading_effects(data, spec, cells, cell_rows, reps=200)
   kaiming = [r for r in rows if r["score"] == "training" and r["baseline"] == "csga-kaiming"]
   base, cell = kaiming
   assert (base["difference"], base["paper_order"], "effect" in base) == (-2.0, False, False)
   assert (cell["difference"], cell["effect"], cell["effect_low"], cell["effect_high"]) == (2.0, 4.0, 4.0, 4.0)
   assert cell["paper_order"]
-  assert report.reading_effects({"x=y": scores(5.0, 3.0, 2.0)}, spec, cells[1:]) == []  # no base: nothing
+  assert report.reading_effects({"x=y": scores(5.0, 3.0, 2.0)}, spec, cells[1:], cell_rows) == []  # no base: nothing
   assert "| x=y | csga-kaiming | 2.00 [2.00, 2.00] | 4.00 [4.00, 4.00] | yes |" in report.effects_markdown(spec, rows)

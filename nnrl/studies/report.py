@@ -26,7 +26,7 @@ import numpy as np
 from nnrl.analysis.report import PAPER_TABLE, read_episode_column
 from nnrl.training import run_folder
 from nnrl.studies import aggregate as ag
-from nnrl.studies.spec import Cell, Spec, cell_dir
+from nnrl.studies.spec import BASE_CELL, Cell, Spec, cell_dir
 
 SCORES = {
     "training": "training (mean return of the last 100 training episodes)",
@@ -85,9 +85,12 @@ def cell_statistics(data: dict[str, dict], spec: Spec, reps: int = ag.RESAMPLES)
   return rows
 
 
-def reading_effects(data: dict[str, dict[str, dict]], spec: Spec, cells: Sequence[Cell],
+def reading_effects(data: dict[str, dict[str, dict]], spec: Spec, cells: Sequence[Cell], rows: Sequence[dict],
                     reps: int = ag.RESAMPLES) -> list[dict]:
   """What each cell changes in ``proposed - baseline`` against the base cell, per score and baseline.
+
+  ``rows`` are the cells' study.csv rows (:func:`cell_statistics`, with a "cell" key): each
+  cell's own ``proposed - baseline`` and its interval are taken from them, not bootstrapped again.
 
   ``effect = (mean(p_c) - mean(b_c)) - (mean(p_0) - mean(b_0))`` for cell c and the base cell 0,
   with a stratified-bootstrap interval (the four groups of runs resampled apart): a one-at-a-
@@ -95,12 +98,12 @@ def reading_effects(data: dict[str, dict[str, dict]], spec: Spec, cells: Sequenc
   means order the methods as the paper's Table 1 does (asga > csga-kaiming > csga-xavier, on
   the methods the spec has). Empty without a base cell among ``cells``.
   """
-  by_name = {cell.name: cell for cell in cells}
-  if "base" not in by_name:
+  if not any(cell.name == BASE_CELL for cell in cells):
     return []
+  differences = {(r["cell"], r["score"], r["method"]): r for r in rows if "mean_difference" in r}
   paper_order = [m for m in sorted(PAPER_TABLE, key=lambda m: -PAPER_TABLE[m]["training"][0]) if m in spec.methods]
   effect = lambda p, b, p0, b0: ag.mean_difference(p, b) - ag.mean_difference(p0, b0)
-  rows = []
+  effects = []
   for score in SCORES:
     column = lambda cell, method: ag.runs_column(data[cell][method][score])
     for cell in cells:
@@ -108,17 +111,18 @@ def reading_effects(data: dict[str, dict[str, dict]], spec: Spec, cells: Sequenc
                for m in spec.methods}
       ordered = all(means[a] > means[b] for a, b in zip(paper_order, paper_order[1:]))
       for baseline in spec.baselines:
-        p, b, p0, b0 = (column(cell.name, spec.proposed), column(cell.name, baseline),
-                        column("base", spec.proposed), column("base", baseline))
         row = {"cell": cell.name, "score": score, "baseline": baseline, "paper_order": ordered}
-        if min(len(p), len(b), len(p0), len(b0)):
-          d = ag.estimate(ag.mean_difference, p, b, reps=reps)
-          row.update(difference=d.value, difference_low=d.low, difference_high=d.high)
-          if cell.name != "base":
-            e = ag.estimate(effect, p, b, p0, b0, reps=reps)
-            row.update(effect=e.value, effect_low=e.low, effect_high=e.high)
-        rows.append(row)
-  return rows
+        own = differences.get((cell.name, score, baseline))
+        if own is not None:
+          row.update(difference=own["mean_difference"], difference_low=own["difference_low"],
+                     difference_high=own["difference_high"])
+        p, b, p0, b0 = (column(cell.name, spec.proposed), column(cell.name, baseline),
+                        column(BASE_CELL, spec.proposed), column(BASE_CELL, baseline))
+        if cell.name != BASE_CELL and min(len(p), len(b), len(p0), len(b0)):
+          e = ag.estimate(effect, p, b, p0, b0, reps=reps)
+          row.update(effect=e.value, effect_low=e.low, effect_high=e.high)
+        effects.append(row)
+  return effects
 
 
 def effects_markdown(spec: Spec, effects: Sequence[dict]) -> list[str]:
@@ -307,7 +311,7 @@ def write_report(study_dir: str, spec: Spec, cells: Sequence[Cell], reps: int = 
     plot_profiles(os.path.join(study_dir, f"profiles-{score}.png"), spec, cells, data, score, curve_reps)
     plot_differences(os.path.join(study_dir, f"differences-{score}.png"), spec, cells, rows, score)
   plot_curves(os.path.join(study_dir, "curves.png"), spec, cells, data, curve_reps)
-  effects = reading_effects(data, spec, cells, reps)
+  effects = reading_effects(data, spec, cells, rows, reps)
   run_folder.write_atomic(os.path.join(study_dir, "study.md"),
                           study_markdown(spec, cells, rows, reps, options, effects))
   return rows

@@ -173,8 +173,8 @@ class Plan:
   actor_lrs: tuple[float, ...]
   critic_lr: float
   exponential_rate: float
-  reset_noise: float = 0.05
-  observation_range: str = "unit"
+  reset_noise: float
+  observation_range: str
 
   @property
   def num_runs(self) -> int:
