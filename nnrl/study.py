@@ -9,10 +9,18 @@ trained in ``<out>/cells/<cell>/`` by ``python -m nnrl.train``; the study writes
 ``<out>`` (default ``runs/studies/<name>``). Started again with the same command, it keeps the
 finished cells and resumes the one in progress from its last checkpoint.
 
-A screening design runs in two stages: every cell at fewer seeds (``--seeds 16 --out
-<screen folder>``), then the cells that decide at the spec's seeds (``--cells base ...``).
+A spec with ``[[stages]]`` runs them in order, each in ``<out>/<stage>/`` (a study folder of
+its own, its cells ordinary nnrl run folders), on the seeds it names: a screen of every cell,
+say, then a confirmatory stage on fresh seeds, then a longer budget. A confirmatory stage
+starts only once the spec declares the ``[[hypotheses]]`` it tests (from the earlier stages'
+reports); they are recorded with a digest in ``<out>/hypotheses.json`` as it starts, and a
+spec whose hypotheses changed after that is refused. At the end ``<out>/study.md`` lists the
+stages and gives the confirmatory tests (estimates, 95% intervals, p-values, Holm-corrected
+verdicts). A spec without stages is one stage in ``<out>`` itself; ``--seeds`` and ``--cells``
+then run a pass of it (a screen at fewer seeds, say) in a folder of its own.
 
-Exit codes: 0 done; 1 a cell failed; 2 bad input (one line, nothing written); 74 a write
+Exit codes: 0 done; 1 a cell failed; 2 bad input (one line, nothing written), or a confirmatory
+stage reached before its hypotheses are declared (the earlier stages' reports are written); 74 a write
 failed; 75 the study folder or a cell's folder is in use by another process; 130 / 143
 interrupted by SIGINT / SIGTERM (run the same command again to continue).
 """
@@ -42,9 +50,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
   parser.add_argument("--out", help="the study folder (default: runs/studies/<the spec's name>)")
   parser.add_argument("--seeds", type=int, metavar="N",
                       help="run every cell with N seeds instead of the spec's (a screening pass: give it its own "
-                           "--out)")
+                           "--out; not for a spec with [[stages]] or [[hypotheses]])")
   parser.add_argument("--cells", nargs="+", metavar="CELL",
-                      help="run and report only these cells of the spec (the second stage of a screening design)")
+                      help="run and report only these cells of the spec (not for a spec with [[stages]] or "
+                           "[[hypotheses]]: its stages name their cells)")
   parser.add_argument("--dry-run", action="store_true",
                       help="check the spec and the folder, list the cells and their commands, run nothing")
   return parser.parse_args(argv)
@@ -58,57 +67,131 @@ def _os_error(error: BaseException) -> OSError | None:
   return None
 
 
-def _dry_run(spec, cells, study_dir: str) -> int:
+def _dry_run(spec, stages, study_dir: str) -> int:
   from nnrl.studies.runner import cell_state
-  from nnrl.studies.spec import cell_dir, train_command
-  print(f"study {spec.name!r}: {len(cells)} cells x {len(spec.methods)} methods x {spec.seeds} seeds, "
-        f"{spec.design}, in {study_dir}")
-  for cell in cells:
-    state = cell_state(cell_dir(study_dir, cell), spec.methods)
-    args = train_command(spec, cell, study_dir, resume=state == "started")
-    print(f"{cell.name} [{state}]: {cell.describe()}\n  python -m nnrl.train {shlex.join(args)}")
+  from nnrl.studies.spec import cell_dir, stage_dir, train_command
+  for stage, cells in stages:
+    stage_spec, folder = spec.stage_spec(stage), stage_dir(study_dir, stage)
+    head = f"stage {stage.name!r}" if stage.name else f"study {spec.name!r}"
+    kind = (", confirmatory" if stage.confirmatory else "") + (", reuses seeds (reuse = true)" if stage.reuse else "")
+    print(f"{head}: {len(cells)} cells x {len(spec.methods)} methods x {stage.seeds} seeds, {spec.design}, seeds "
+          f"{stage.first_seed}-{stage.first_seed + stage.seeds - 1}{kind}, in {folder}")
+    for cell in cells:
+      state = cell_state(cell_dir(folder, cell), spec.methods)
+      args = train_command(stage_spec, cell, folder, resume=state == "started")
+      print(f"{cell.name} [{state}]: {cell.describe()}\n  python -m nnrl.train {shlex.join(args)}")
+  for h in spec.hypotheses:
+    print(f"hypothesis {h.name!r}: {h.claim()}, {h.statistic} {h.score}, cell {h.cell}, seeds "
+          f"{h.first_seed}-{h.first_seed + h.seeds - 1}")
   return 0
 
 
-def main(argv: list[str] | None = None) -> int:
-  from nnrl.studies import runner
-  loop = None
-  try:
-    args = parse_args(argv)
-    from nnrl.studies.spec import check_cells, load_spec
-    spec = load_spec(args.spec)
-    if args.seeds is not None:
-      spec = dataclasses.replace(spec, seeds=args.seeds)  # checked with every cell, as the spec's own
-    study_dir = args.out if args.out is not None else os.path.join("runs", "studies", spec.name)
-    if not study_dir.strip():
-      raise UsageError("--out is empty: give a folder")
-    cells = all_cells = check_cells(spec, study_dir)
-    runner.check_study_folder(study_dir, spec, all_cells)
+def _check(args, locked: bool = False) -> tuple:
+  """The spec, its stages with their cells, and the study folder, every check made; writes nothing.
+
+  ``locked``: this process holds the study folder's lock (the checks again, before the first write;
+  the physics, checked already, is not built twice).
+  """
+  from nnrl.studies import hypotheses, runner
+  from nnrl.studies.spec import check_stage_cells, load_spec, stage_dir
+  spec = load_spec(args.spec)
+  staged = bool(spec.stages or spec.hypotheses)
+  for flag, value in (("--seeds", args.seeds), ("--cells", args.cells)):
+    if staged and value is not None:
+      raise UsageError(f"{flag}: {args.spec} has [[stages]] or [[hypotheses]], whose seeds and cells are part of "
+                       "what it declares: change the spec, not the command line")
+  if args.seeds is not None:
+    spec = dataclasses.replace(spec, seeds=args.seeds)  # checked with every cell, as the spec's own
+  study_dir = args.out if args.out is not None else os.path.join("runs", "studies", spec.name)
+  if not study_dir.strip():
+    raise UsageError("--out is empty: give a folder")
+  stages = [(stage, check_stage_cells(spec, stage, study_dir)) for stage in spec.run_stages()]
+  if spec.stages:
+    runner.check_staged_folder(study_dir, spec, stages, locked)
+  else:
+    all_cells = stages[0][1]
+    runner.check_study_folder(study_dir, spec, all_cells, locked)
     if args.cells:
       names = [cell.name for cell in all_cells]
       unknown = [name for name in args.cells if name not in names]
       if unknown:
         raise UsageError(f"--cells: {unknown[0]!r} is not a cell of {args.spec}: its cells are {', '.join(names)}")
-      cells = [cell for cell in cells if cell.name in args.cells]
-    runner.check_physics(spec, cells, study_dir)
-    if args.dry_run:
-      return _dry_run(spec, cells, study_dir)
-    lock, _ = runner.start_study_folder(study_dir, spec)
+      stages = [(stages[0][0], [cell for cell in all_cells if cell.name in args.cells])]
+  started = [stage.name for stage, cells in stages if runner.stage_started(stage_dir(study_dir, stage), cells)]
+  hypotheses.check_record(spec, study_dir, started)
+  for stage, cells in stages if not locked else ():
+    runner.check_physics(spec.stage_spec(stage), cells, stage_dir(study_dir, stage))
+  return spec, stages, study_dir
+
+
+def _run_stages(spec, stages, study_dir: str, options: str, loops: list) -> int:
+  """Every stage in order (module docstring); returns the exit code. ``loops`` collects the cell loops."""
+  from nnrl.studies import hypotheses, report, runner
+  from nnrl.studies.spec import stage_dir
+  sections, notes = [], {stage.name: hypotheses.seeds_note(spec, stage) for stage, _ in stages}
+  for index, (stage, cells) in enumerate(stages):
+    folder, stage_spec = stage_dir(study_dir, stage), spec.stage_spec(stage)
+    label = f"stage {stage.name!r} " if stage.name else ""
+    if stage.confirmatory:
+      if not any(h.stage == stage.name for h in spec.hypotheses):
+        done = ", ".join(f"{os.path.join(stage_dir(study_dir, s), 'study.md')}" for s, _ in stages[:index])
+        runner.say(f"error: stage {stage.name!r} is confirmatory, and {spec.path} declares no [[hypotheses]] for "
+                   f"it: declare them from the earlier stages' results ({done or 'none'}), commit the spec, and run "
+                   "the same command again")
+        return runner.EXIT_USAGE
+      record = hypotheses.write_record(spec, study_dir, stage)
+      runner.say(f"{label or 'the study '}: {len(spec.hypotheses)} hypotheses recorded in "
+                 f"{os.path.join(study_dir, hypotheses.FILE)} (sha256 {record['digest'][:12]}...)")
+    lock = None
+    if stage.name:
+      lock, _ = runner.start_study_folder(folder, stage_spec)
     try:
-      runner.check_study_folder(study_dir, spec, all_cells, locked=True)  # again, under the lock
-      loop = runner.CellLoop(spec, cells, study_dir)
+      if stage.name:
+        runner.check_study_folder(folder, stage_spec, cells, locked=True)
+      loop = runner.CellLoop(stage_spec, cells, folder, label, signum=loops[-1].signal if loops else None)
+      loops.append(loop)
       loop.install()
       code = loop.run()
       if code:
         return code
-      from nnrl.studies import report
       loop.finishing = True
-      runner.say(f"all {len(cells)} cells finished; writing the report")
+      if not stage.name and spec.hypotheses:  # one stage: the tests go into its report
+        rows = hypotheses.evaluate(spec, study_dir)
+        hypotheses.write_csv(study_dir, rows)
+        sections = hypotheses.markdown(spec, hypotheses.read_record(study_dir), rows)
+      runner.say(f"{label}all {len(cells)} cells finished; writing the report")
+      reused = notes[stage.name] if stage.name and stage.reuse else ""
+      report.write_report(folder, stage_spec, cells, options=options, stage=stage,
+                          note=f"Its seeds: {reused}." if reused else "", sections=sections)
+      runner.say(f"{label}done: {os.path.join(folder, 'study.md')}")
+    finally:
+      if lock is not None:
+        lock.release()
+  if spec.stages:
+    if spec.hypotheses:
+      rows = hypotheses.evaluate(spec, study_dir)
+      hypotheses.write_csv(study_dir, rows)
+      sections = hypotheses.markdown(spec, hypotheses.read_record(study_dir), rows)
+    report.write_overview(study_dir, spec, [(stage, cells, notes[stage.name]) for stage, cells in stages],
+                          sections=sections)
+    runner.say(f"done: {os.path.join(study_dir, 'study.md')}")
+  return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+  from nnrl.studies import runner
+  loops = []
+  try:
+    args = parse_args(argv)
+    spec, stages, study_dir = _check(args)
+    if args.dry_run:
+      return _dry_run(spec, stages, study_dir)
+    lock, _ = runner.start_study_folder(study_dir, spec, cells_folder=not spec.stages)
+    try:
+      _check(args, locked=True)  # again, under the lock: another process may have written meanwhile
       options = (f" --seeds {args.seeds}" if args.seeds is not None else "") + (
           f" --cells {' '.join(args.cells)}" if args.cells else "")
-      report.write_report(study_dir, spec, cells, options=options)
-      runner.say(f"done: {os.path.join(study_dir, 'study.md')}")
-      return 0
+      return _run_stages(spec, stages, study_dir, options, loops)
     finally:
       lock.release()
   except UsageError as error:
@@ -119,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     return runner.EXIT_BUSY
   except KeyboardInterrupt:
     runner.say("interrupted; run the same command again to continue")
-    return 128 + ((loop.signal if loop else None) or signal.SIGINT)
+    return 128 + ((loops[-1].signal if loops else None) or signal.SIGINT)
   except Exception as error:
     os_error = _os_error(error)
     if os_error is None:

@@ -118,6 +118,8 @@ def _edited(finished_run, where, edit):
     (lambda d: d.update(actor_lr=0.2), "actor_lrs = [0.2], but the run was started with [0.1]"),
     (lambda d: d.pop("plan"), "key 'plan' is missing"),
     (lambda d: d.update(episodes=10**30), "--episodes must be at most 10,000,000"),
+    (lambda d: d.update(first_seed=3), "its settings give first_seed = 3, but the run was started with 0"),
+    (lambda d: d.update(first_seed=-1), "config.json: --first-seed must be >= 0, got -1"),
 ])
 def test_resume_of_an_edited_config_is_one_line_exit_2_nothing_written(finished_run, tmp_path, edit, message):
   run = _edited(finished_run, str(tmp_path), edit)
@@ -135,6 +137,85 @@ def test_resume_after_editing_how_the_run_finishes_resumes(finished_run, tmp_pat
   assert result.returncode == 0, result.stderr
   assert "asga: already trained, kept" in result.stderr
   assert os.path.getsize(os.path.join(run, "table.md")) > 0
+
+
+def test_a_run_from_before_first_seed_existed_resumes_as_seeds_from_0(finished_run, tmp_path):
+  # Neither its settings nor its recorded plan name a first seed: it trained seeds 0..N-1.
+  run = _edited(finished_run, str(tmp_path), lambda d: (d.pop("first_seed"), d["plan"].pop("first_seed")))
+  result = _cli(["--resume", run], cwd=str(tmp_path))
+  assert result.returncode == 0 and "asga: already trained, kept" in result.stderr, result.stderr[-2000:]
+  assert resolve(TrainConfig(resume=run))[0].seeds == range(0, 2)
+
+
+# -- --first-seed: the seeds a run trains ------------------------------------------------------------
+@pytest.mark.parametrize("args, message", [
+    (["--first-seed=-1"], "--first-seed must be >= 0, got -1"),
+    (["--first-seed", "2147483647"], "--first-seed 2,147,483,647 with --seeds 2 goes past seed 2,147,483,647"),
+    (["--first-seed", "x"], "Error parsing --first-seed"),
+])
+def test_a_bad_first_seed_is_one_line_exit_2_nothing_written(tmp_path, args, message):
+  result = _cli(TINY + ["--out", str(tmp_path / "run"), *args], cwd=str(tmp_path))
+  lines = result.stderr.strip().splitlines()
+  assert result.returncode == 2 and len(lines) == 1, result.stderr[-2000:]
+  assert lines[0].startswith("nnrl.train: error: ") and message in lines[0], lines[0]
+  assert os.listdir(tmp_path) == []
+
+
+def test_the_plan_names_the_seeds_and_their_keys():
+  plan = make_plan(TrainConfig(seeds=3, first_seed=32, sweep=True, sweep_actor_lrs=(0.1, 0.3)))
+  assert plan.seeds == range(32, 35)
+  assert plan.run_labels() == [(0.1, 32), (0.1, 33), (0.1, 34), (0.3, 32), (0.3, 33), (0.3, 34)]
+  assert plan.run_label(4) == "seed 33 (actor lr 0.3)"
+  assert make_plan(TrainConfig(seeds=2)).run_labels() == [(0.1, 0), (0.1, 1)]
+
+
+@pytest.fixture(scope="module")
+def first_seed_run(tmp_path_factory):
+  out = str(tmp_path_factory.mktemp("first_seed") / "run")
+  result = _cli(TINY + ["--first-seed", "1", "--out", out], cwd=os.path.dirname(out))
+  assert result.returncode == 0, result.stderr
+  return out
+
+
+def _seed_rows(run, seed):
+  with open(os.path.join(run, "metrics", "asga.csv")) as f:
+    header, *rows = [line.split(",") for line in f.read().splitlines()]
+  return [row[header.index("episode"):] for row in rows if row[header.index("seed")] == str(seed)]
+
+
+def test_first_seed_trains_seeds_k_on_and_seed_k_is_the_same_run(finished_run, first_seed_run):
+  config = run_folder.load_config(first_seed_run)
+  assert config["first_seed"] == 1 and config["plan"]["first_seed"] == 1
+  results = json.load(open(os.path.join(first_seed_run, "results", "asga.json")))
+  assert results["first_seed"] == 1 and [r["seed"] for r in results["runs"]] == [1, 2]
+  assert "(seeds 1-2)" in open(os.path.join(first_seed_run, "table.md")).read()
+  # Seed 1 is run 0 here and run 1 of the run from seed 0: PRNGKey(1) both times, the same run.
+  reference = json.load(open(os.path.join(finished_run, "results", "asga.json")))
+  assert [r["seed"] for r in reference["runs"]] == [0, 1]
+  # (not env_steps: a vectorised run that is done keeps counting its batch's steps until every run is)
+  for key in ("training", "training_all", "evaluation", "evaluation_returns", "episodes"):
+    assert results[key][0] == reference[key][1], key
+    assert results[key][1] != reference[key][0] or key == "episodes", key  # seed 2 is not seed 0
+  assert _seed_rows(first_seed_run, 1) == _seed_rows(finished_run, 1) and _seed_rows(first_seed_run, 1)
+  assert not _seed_rows(first_seed_run, 0)
+
+
+def test_resume_keeps_the_first_seed(first_seed_run, tmp_path):
+  # Killed after its last checkpoint, before the results: --resume evaluates the restored runs
+  # again, from their seeds' keys, so it writes what the uninterrupted run wrote only if it kept them.
+  run = os.path.join(str(tmp_path), "run")
+  shutil.copytree(first_seed_run, run)
+  for name in ("results", "metrics", "params"):
+    shutil.rmtree(os.path.join(run, name))
+  os.remove(os.path.join(run, "table.md"))
+  result = _cli(["--resume", run], cwd=str(tmp_path))
+  assert result.returncode == 0, result.stderr[-2000:]
+  assert run_folder.load_config(run)["first_seed"] == 1
+  resumed, original = (json.load(open(os.path.join(r, "results", "asga.json"))) for r in (run, first_seed_run))
+  assert [r["seed"] for r in resumed["runs"]] == [1, 2]
+  for key in ("training", "evaluation", "evaluation_returns", "episodes"):
+    assert resumed[key] == original[key], key
+  assert _seed_rows(run, 2) == _seed_rows(first_seed_run, 2)
 
 
 # -- the fuzz --------------------------------------------------------------------------------

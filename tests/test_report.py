@@ -9,8 +9,8 @@ import pytest
 from nnrl.analysis import report
 
 
-def _results(training, evaluation, failed=()):
-  runs = [{"seed": s, "actor_lr": 0.1} for s in range(len(training))]
+def _results(training, evaluation, failed=(), first_seed=0):
+  runs = [{"seed": first_seed + s, "actor_lr": 0.1} for s in range(len(training))]
   return {"runs": runs, "training": training, "evaluation": evaluation, "min_actor_param": 0.0,
           "min_actor_param_per_run": [0.0] * len(training),
           "failed_runs": [{"seed": s, "actor_lr": 0.1, "update": 7} for s in failed]}
@@ -34,8 +34,11 @@ def test_a_failed_run_is_named_and_left_out_of_the_means():
   assert row["failed_runs"] == "seed 1 at update 7"
   markdown = report.table_markdown([row])
   assert "| csga-kaiming | 10.00 failed 20.00 | 100.00 failed 200.00 | seed 1 at update 7 |" in markdown
-  # (no "training, all episodes" in these results: a run from before it was recorded)
-  assert "| csga-kaiming | 15.00 +- 25.00 | - | 150.00 +- 2500.00 | 62.83 +- 39.64 | 89.00 +- 98.59 |" in markdown
+  # (no "training, all episodes" in these results: a run from before it was recorded). Mean (std), the
+  # paper's means, then the variances each beside the paper's: never "mean +- variance".
+  assert ("| csga-kaiming | 15.00 (5.00) | - | 150.00 (50.00) | 62.83 | 89.00 | 25.00 | - | 39.64 | 2500.00 | 98.59 |"
+          in markdown)
+  assert "+-" not in markdown.split("\n\n")[0] and "mean (std) over 3 seeds (seeds 0-2)" in markdown
 
 
 def test_comparisons_of_asga_with_each_baseline():
@@ -46,10 +49,20 @@ def test_comparisons_of_asga_with_each_baseline():
   kaiming, xavier = rows
   assert kaiming["baseline"] == "csga-kaiming"
   assert kaiming["training_difference"] == pytest.approx(20.0)
+  # Paired by seed, every difference is 20: the interval is that point; the sign-flip p of 3 seeds is 1/8.
+  assert (kaiming["training_difference_low"], kaiming["training_difference_high"]) == pytest.approx((20.0, 20.0))
+  assert kaiming["training_p"] == pytest.approx(1 / 8)
   assert kaiming["training_p_improvement"] == 1.0 and kaiming["evaluation_p_improvement"] == 1.0
   assert kaiming["training_difference_low"] > 0
   assert xavier == {"baseline": "csga-xavier"}  # no scored run: nothing to compare
   assert report.comparison_rows({"csga-kaiming": results["csga-kaiming"]}) == []  # no asga
+
+
+def test_the_seeds_are_named():
+  assert report.seed_ranges([32, 33, 34, 40, 7]) == "7, 32-34, 40" and report.seed_ranges([]) == "none"
+  results = {"asga": _results([30.0, 31.0], [190.0, 195.0], first_seed=32)}
+  assert report.run_seeds(results["asga"]) == [32, 33]
+  assert "mean (std) over 2 seeds (seeds 32-33)" in report.table_markdown(report.table_rows(results))
 
 
 def test_write_table_writes_markdown_and_csv(tmp_path):

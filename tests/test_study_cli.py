@@ -136,3 +136,72 @@ def test_a_study_interrupted_twice_ends_as_an_uninterrupted_one(tmp_path):
   done = subprocess.run([sys.executable, "-m", "nnrl.study", "spec.toml", "--out", "study"], cwd=tmp_path,
                         capture_output=True, text=True, timeout=120)
   assert done.returncode == 0 and done.stderr.count("finished earlier, kept") == 2, done.stderr
+
+
+STAGED = """
+name = "staged"
+preset = "vectorised"
+methods = ["asga", "unconstrained"]
+seeds = 2
+episodes = 60
+
+[settings]
+num_envs = 8
+rollout_length = 16
+minibatch_size = 32
+update_epochs = 2
+updates_per_chunk = 2
+eval_episodes = 8
+cpu_devices = 1
+explain = false
+
+[cells.again]
+
+[[stages]]
+name = "screen"
+cells = ["base"]
+
+[[stages]]
+name = "confirm"
+cells = ["base"]
+first_seed = 2
+confirmatory = true
+"""
+HYPOTHESIS = """
+[[hypotheses]]
+cell = "base"
+score = "evaluation"
+direction = "greater"
+methods = ["unconstrained", "asga"]
+"""
+
+
+def test_a_study_in_stages_tests_its_hypotheses_on_fresh_seeds_and_keeps_them(tmp_path):
+  # (the waiting for hypotheses, the verdicts and every refusal are in tests/test_study_stages.py,
+  # on made-up cells; here the real command line trains two tiny stages.)
+  spec = tmp_path / "spec.toml"
+  spec.write_text(STAGED + HYPOTHESIS)
+  command = [sys.executable, "-m", "nnrl.study", "spec.toml", "--out", "study"]
+  done = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+  assert done.returncode == 0, done.stderr
+  assert "stage 'screen' cell 1/1 'base': finished in" in done.stderr and "1 hypotheses recorded in" in done.stderr
+  study = tmp_path / "study"
+  screen = json.load(open(study / "screen" / "cells" / "base" / "results" / "asga.json"))
+  confirm = json.load(open(study / "confirm" / "cells" / "base" / "results" / "asga.json"))
+  assert [r["seed"] for r in screen["runs"]] == [0, 1] and [r["seed"] for r in confirm["runs"]] == [2, 3]
+  assert confirm["evaluation_returns"] != screen["evaluation_returns"]  # other seeds, other runs
+  overview = (study / "study.md").read_text()
+  assert "## Confirmatory tests" in overview
+  assert "| H1 | unconstrained > asga | base | evaluation | mean | 2-3" in overview
+  assert "| H1 | unconstrained > asga | 2-3 | 2 |" in overview
+  assert (study / "hypotheses.json").is_file() and (study / "confirmatory.csv").is_file()
+  assert "(seeds 2-3)" in (study / "confirm" / "study.md").read_text()
+  assert "(seeds 2-3)" in (study / "confirm" / "cells" / "base" / "table.md").read_text()
+
+  # The hypothesis turned round after its seeds ran: one line, exit 2, nothing written.
+  spec.write_text(STAGED + HYPOTHESIS.replace('["unconstrained", "asga"]', '["asga", "unconstrained"]'))
+  record = (study / "hypotheses.json").read_text()
+  refused = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+  assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr
+  assert "the [[hypotheses]] changed after stage 'confirm' started (hypothesis 'H1' has methods" in refused.stderr
+  assert (study / "hypotheses.json").read_text() == record

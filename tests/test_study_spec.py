@@ -90,8 +90,8 @@ def test_commands_are_the_command_line_of_nnrl_train(tmp_path):
   spec = load_spec(_spec(tmp_path, TWO_FACTORS))
   cells = check_cells(spec, "out")
   assert train_command(spec, cells[1], "out", resume=False) == [
-      "--preset", "vectorised", "--methods", "asga", "unconstrained", "--seeds", "3", "--episodes=50",
-      "--eval-episodes=8", "--no-explain", "--actor-optimizer=adam", "--actor-lr=0.001",
+      "--preset", "vectorised", "--methods", "asga", "unconstrained", "--seeds", "3", "--first-seed", "0",
+      "--episodes=50", "--eval-episodes=8", "--no-explain", "--actor-optimizer=adam", "--actor-lr=0.001",
       "--out", os.path.join("out", "cells", "opt=adam"), "--no-render", "--no-progress"]
   assert train_command(spec, cells[1], "out", resume=True) == ["--resume", os.path.join("out", "cells", "opt=adam"),
                                                                 "--no-progress"]
@@ -136,7 +136,7 @@ def test_dry_run_lists_the_cells_and_writes_nothing(tmp_path, capsys):
   before = _snapshot(tmp_path)
   assert study.main([spec, "--out", str(tmp_path / "study"), "--dry-run"]) == 0
   out = capsys.readouterr().out
-  assert "study 's': 5 cells x 2 methods x 3 seeds, one-at-a-time" in out
+  assert "study 's': 5 cells x 2 methods x 3 seeds, one-at-a-time, seeds 0-2" in out
   assert "opt=adam [new]: opt = adam: actor_optimizer = \"adam\", actor_lr = 0.001" in out
   assert f"--out {tmp_path}/study/cells/start=wide --no-render --no-progress" in out
   assert _snapshot(tmp_path) == before

@@ -1,12 +1,13 @@
 """The paper's Table 1 (beside the paper's own numbers, with statistics) and Figure 1.
 
 Training = mean return of the last 100 training episodes of a run; evaluation = mean return
-of the greedy evaluation episodes of a run. Per method the table gives the mean and the
-variance over seeds (population variance, ddof=0: the paper's "mean +- variance"), the
-standard deviation, and the paper's reported values beside them, marked as the paper's.
-Below it, for every baseline, the difference ASGA - baseline with a 95% bootstrap interval,
-the probability of improvement P(ASGA > baseline) and a one-sided Mann-Whitney p-value
-(``nnrl.analysis.stats``). A run that went non-finite has no score: it is named, and left out.
+of the greedy evaluation episodes of a run. Per method the table gives the mean (std) over
+seeds, the variance in a column of its own (population variance, ddof=0, as the paper's Table
+1 gives it) beside the paper's, and the paper's means. Below it, for every baseline, the
+difference ASGA - baseline paired by seed with a 95% bootstrap interval, the probability of
+improvement P(ASGA > baseline) and a one-sided paired sign-flip p-value (``nnrl.analysis.stats``:
+the estimators and the bootstrap of ``study.md`` too). A run that went non-finite has no
+score: it is named, and left out.
 """
 
 import csv
@@ -75,6 +76,23 @@ def _failed_label(run: Mapping, sweep: bool) -> str:
   return f"seed {run['seed']}" + (f" (actor lr {run['actor_lr']:g})" if sweep else "") + f" at update {run['update']}"
 
 
+def run_seeds(results: Mapping) -> list[int]:
+  """The seeds of a method's runs, in run order (results from before they were recorded: 0..N-1)."""
+  runs = results.get("runs")
+  return [int(r["seed"]) for r in runs] if runs else list(range(len(results["training"])))
+
+
+def seed_ranges(seeds) -> str:
+  """``0-4``, ``32-63``, ``0-3, 8``: a person's name for a set of seeds."""
+  seeds, parts = sorted(set(seeds)), []
+  for seed in seeds:
+    if parts and seed == parts[-1][1] + 1:
+      parts[-1][1] = seed
+    else:
+      parts.append([seed, seed])
+  return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in parts) or "none"
+
+
 def table_rows(results: Mapping[str, Mapping]) -> list[dict]:
   """One row per method from ``{method: results}`` (``results/<method>.json``)."""
   rows = []
@@ -88,10 +106,12 @@ def table_rows(results: Mapping[str, Mapping]) -> list[dict]:
     rows.append({
         "method": name,
         "seeds": len(r["training"]),
+        "seed_list": seed_ranges(run_seeds(r)),
         "scored_seeds": len(train),
         "training_mean": describe(train, np.mean), "training_var": describe(train, np.var),
         "training_std": describe(train, np.std),
         "training_all_mean": describe(train_all, np.mean), "training_all_var": describe(train_all, np.var),
+        "training_all_std": describe(train_all, np.std),
         "evaluation_mean": describe(evaluation, np.mean), "evaluation_var": describe(evaluation, np.var),
         "evaluation_std": describe(evaluation, np.std),
         "paper_training_mean": paper.get("training", (float("nan"),) * 2)[0],
@@ -112,36 +132,43 @@ def proposed_method(results: Mapping[str, Mapping]) -> str | None:
 
 
 def comparison_rows(results: Mapping[str, Mapping]) -> list[dict]:
-  """Per baseline: ASGA - baseline (training and evaluation), with intervals and P(ASGA > baseline).
+  """Per baseline: ASGA - baseline (training and evaluation), with intervals, P(ASGA > baseline) and p.
 
-  Empty unless the proposed method (:func:`proposed_method`) is among the methods.
+  The difference is paired by seed (run i of both methods is one seed: the same PRNG key),
+  its interval and the sign-flip p-value over the seeds both scored. Empty unless the proposed
+  method (:func:`proposed_method`) is among the methods.
   """
   proposed = proposed_method(results)
   if proposed is None:
     return []
-  mine = {column: scored(results[proposed][column]) for column in ("training", "evaluation")}
   rows = []
   for name, r in results.items():
     if name == proposed:
       continue
     row = {"baseline": name}
     for column in ("training", "evaluation"):
-      theirs = scored(r[column])
-      if not len(mine[column]) or not len(theirs):
+      mine, theirs = results[proposed][column], r[column]
+      paired = len(mine) == len(theirs) and run_seeds(results[proposed]) == run_seeds(r)
+      if not paired or not len(scored(mine)) or not len(scored(theirs)):
         continue
-      difference = stats.mean_difference(mine[column], theirs)
-      improvement = stats.probability_of_improvement(mine[column], theirs)
-      row.update({f"{column}_difference": difference.value, f"{column}_difference_low": difference.low,
-                  f"{column}_difference_high": difference.high,
-                  f"{column}_p_improvement": improvement.value, f"{column}_p_improvement_low": improvement.low,
-                  f"{column}_p_improvement_high": improvement.high,
-                  f"{column}_mann_whitney_p": stats.mann_whitney_p(mine[column], theirs)})
+      if any(a is not None and b is not None for a, b in zip(mine, theirs)):
+        difference = stats.mean_difference(mine, theirs, paired=True)
+        row.update({f"{column}_difference": difference.value, f"{column}_difference_low": difference.low,
+                    f"{column}_difference_high": difference.high,
+                    f"{column}_p": stats.paired_permutation_p(mine, theirs, alternative="greater")})
+      improvement = stats.probability_of_improvement(mine, theirs)
+      row.update({f"{column}_p_improvement": improvement.value, f"{column}_p_improvement_low": improvement.low,
+                  f"{column}_p_improvement_high": improvement.high})
     rows.append(row)
   return rows
 
 
-def _mean_var(mean: float, var: float) -> str:
-  return "-" if np.isnan(mean) else f"{mean:.2f} +- {var:.2f}"
+def _mean_std(mean: float, std: float) -> str:
+  return "-" if np.isnan(mean) else f"{mean:.2f} ({std:.2f})"
+
+
+def _number(value: float) -> str:
+  return "-" if np.isnan(value) else f"{value:.2f}"
 
 
 def _estimate(row: Mapping, key: str) -> str:
@@ -154,41 +181,51 @@ def _estimate(row: Mapping, key: str) -> str:
 
 def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), preset: str | None = None,
                    proposed: str = "asga", network: str = "actor") -> str:
-  """The rows as the paper's Table 1 (mean +- variance), with std, seeds and the comparisons of ``proposed``.
+  """The rows as the paper's Table 1: mean (std), the variances in their own columns beside the
+  paper's, the seeds, and the comparisons of ``proposed``.
 
   ``network`` names the acting network in the minimum-parameter column: "actor", or "Q-network".
   """
   out = io.StringIO()
   out.write("| method | training | training, all episodes | evaluation | training (paper) | evaluation (paper) | "
-            f"training std | evaluation std | min {network} param |\n")
-  out.write("| --- | --- | --- | --- | --- | --- | --- | --- | --- |\n")
+            "training variance | training, all episodes variance | training variance (paper) | "
+            f"evaluation variance | evaluation variance (paper) | min {network} param |\n")
+  out.write("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n")
   for r in rows:
-    out.write(f"| {r['method']} | {_mean_var(r['training_mean'], r['training_var'])} | "
-              f"{_mean_var(r['training_all_mean'], r['training_all_var'])} | "
-              f"{_mean_var(r['evaluation_mean'], r['evaluation_var'])} | "
-              f"{_mean_var(r['paper_training_mean'], r['paper_training_var'])} | "
-              f"{_mean_var(r['paper_evaluation_mean'], r['paper_evaluation_var'])} | "
-              f"{r['training_std']:.2f} | {r['evaluation_std']:.2f} | {r['min_actor_param']:.3g} |\n")
+    out.write(f"| {r['method']} | {_mean_std(r['training_mean'], r['training_std'])} | "
+              f"{_mean_std(r['training_all_mean'], r.get('training_all_std', float('nan')))} | "
+              f"{_mean_std(r['evaluation_mean'], r['evaluation_std'])} | "
+              f"{_number(r['paper_training_mean'])} | {_number(r['paper_evaluation_mean'])} | "
+              f"{_number(r['training_var'])} | {_number(r['training_all_var'])} | {_number(r['paper_training_var'])} | "
+              f"{_number(r['evaluation_var'])} | {_number(r['paper_evaluation_var'])} | "
+              f"{r['min_actor_param']:.3g} |\n")
   seeds = sorted({r["seeds"] for r in rows})
-  out.write(f"\nThis run{f' (preset `{preset}`)' if preset else ''}: mean +- variance over "
-            f"{'/'.join(map(str, seeds))} seeds (ddof=0); maximum return {MAX_RETURN}. Training: last "
+  seed_lists = sorted({r.get("seed_list", "") for r in rows} - {""})
+  out.write(f"\nThis run{f' (preset `{preset}`)' if preset else ''}: mean (std) over "
+            f"{'/'.join(map(str, seeds))} seeds ({'; '.join(f'seeds {s}' for s in seed_lists) or 'seeds'}), std and "
+            "variance with ddof=0 (the paper's Table 1 gives the mean and the variance over 5 runs: its variances "
+            f"are in the (paper) columns); maximum return {MAX_RETURN}. Training: last "
             f"{TRAINING_WINDOW} training episodes; training, all episodes: every training episode (the paper does "
             "not say which it reports); evaluation: greedy episodes from random starts. "
             f"Columns marked (paper): {PAPER_NOTE}.\n")
   if comparisons:
     out.write(f"\n| {proposed} vs | training difference [95% CI] | P({proposed} > baseline), training | "
-              "Mann-Whitney p, training | evaluation difference [95% CI] | "
-              f"P({proposed} > baseline), evaluation | Mann-Whitney p, evaluation |\n")
+              "p, training | evaluation difference [95% CI] | "
+              f"P({proposed} > baseline), evaluation | p, evaluation |\n")
     out.write("| --- | --- | --- | --- | --- | --- | --- |\n")
     for c in comparisons:
       p = lambda column: f"{c[column]:.3g}" if column in c else "-"
       out.write(f"| {c['baseline']} | {_estimate(c, 'training_difference')} | "
-                f"{_estimate(c, 'training_p_improvement')} | {p('training_mann_whitney_p')} | "
+                f"{_estimate(c, 'training_p_improvement')} | {p('training_p')} | "
                 f"{_estimate(c, 'evaluation_difference')} | {_estimate(c, 'evaluation_p_improvement')} | "
-                f"{p('evaluation_mann_whitney_p')} |\n")
-    out.write(f"\nDifference: mean of {proposed} minus mean of the baseline over seeds; P: the chance that a "
+                f"{p('evaluation_p')} |\n")
+    out.write(f"\nDifference: the mean over seeds of {proposed}'s score minus the baseline's on the same seed "
+              "(paired: the methods of a seed train from its one PRNG key); P: the chance that a "
               f"{proposed} run scores more than a baseline run (ties half); intervals: 95% percentile bootstrap "
-              f"over seeds ({stats.RESAMPLES} resamples, scipy.stats); p: one-sided Mann-Whitney U.\n")
+              f"over seeds ({stats.RESAMPLES:,} resamples; rliable's estimators, nnrl.analysis.estimators); p: "
+              f"one-sided paired sign-flip test that {proposed} scores more (exact up to {stats.EXACT_SEEDS} seeds, "
+              f"else {stats.PERMUTATIONS:,} random sign flips), not corrected for the table's several "
+              "comparisons (a study's confirmatory stage is).\n")
   out.write("\n| method | training per seed | evaluation per seed | failed runs |\n| --- | --- | --- | --- |\n")
   for r in rows:
     out.write(f"| {r['method']} | {r['training_per_seed']} | {r['evaluation_per_seed']} | "

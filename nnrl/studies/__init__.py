@@ -1,7 +1,9 @@
 """Reproduction studies: a TOML spec of factors and levels, run as ordinary nnrl run folders.
 
-``spec`` parses and checks a spec and expands its design into cells; ``runner`` runs every
-cell through ``python -m nnrl.train`` (skipping finished cells, resuming the one in
-progress); ``aggregate`` holds rliable's estimators; ``report`` writes ``study.md``,
-``study.csv`` and the figures. The command line is ``python -m nnrl.study``.
+``spec`` parses and checks a spec and expands its design into cells; ``stages`` its
+``[[stages]]`` (ordered passes with seeds of their own) and ``[[hypotheses]]``; ``runner`` runs
+every cell through ``python -m nnrl.train`` (skipping finished cells, resuming the one in
+progress); ``hypotheses`` records the declared hypotheses and tests them; ``report`` writes
+``study.md``, ``study.csv``, ``variances.csv`` and the figures, with the statistics of
+``nnrl.analysis.estimators`` and ``nnrl.analysis.stats``. The command line is ``python -m nnrl.study``.
 """

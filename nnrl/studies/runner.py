@@ -4,9 +4,15 @@ A study folder holds only what ``nnrl.study`` writes::
 
   study.json          nnrl's study marker (FORMAT) and the normalised spec
   .lock               the lock of the one study process working in the folder
-  study.md, study.csv the statistics (nnrl.studies.report)
+  study.md, study.csv the statistics (nnrl.studies.report); variances.csv: claim (b) like for like
   *.png               the figures
   cells/<cell>/       one nnrl run folder per cell (nnrl.training.run_folder's layout)
+  hypotheses.json     the declared hypotheses, recorded when the confirmatory stage started
+  confirmatory.csv    their tests (nnrl.studies.hypotheses)
+
+A study in stages holds study.json, .lock, study.md, hypotheses.json and confirmatory.csv, and
+one folder per stage, ``<stage>/``, laid out as a study folder of its own (without
+hypotheses.json): the stage's spec, cells, statistics and figures.
 
 Each cell runs in a subprocess, ``python -m nnrl.train ... --out cells/<cell>``, or
 ``--resume cells/<cell>`` where an earlier start left it unfinished; a finished cell (every
@@ -36,13 +42,15 @@ import sys
 import time
 
 from nnrl.training import run_folder
-from nnrl.training.config import INVOCATION_SETTINGS, UsageError, config_to_json
-from nnrl.studies.spec import Cell, Spec, cell_dir, train_command, train_config
+from nnrl.training.config import INVOCATION_SETTINGS, TrainConfig, UsageError, config_to_json, json_settings
+from nnrl.studies.spec import Cell, Spec, Stage, cell_dir, train_command, train_config
 
 FORMAT = "nnrl-study/1"  # study.json's "format": the marker of a folder nnrl.study wrote
 STUDY_FILE = "study.json"
 CELLS = "cells"
-FILES = (STUDY_FILE, run_folder.LOCK_FILE, "study.md", "study.csv")
+FILES = (STUDY_FILE, run_folder.LOCK_FILE, "study.md", "study.csv", "variances.csv", "hypotheses.json",
+         "confirmatory.csv")
+STAGED_FILES = (STUDY_FILE, run_folder.LOCK_FILE, "study.md", "hypotheses.json", "confirmatory.csv")
 FILE_PATTERNS = ("*.png",)
 EXIT_FAILED, EXIT_USAGE, EXIT_IO, EXIT_BUSY = 1, 2, 74, 75
 PR_SET_PDEATHSIG = 1
@@ -70,6 +78,23 @@ def check_study_folder(study_dir: str, spec: Spec, cells: list[Cell], locked: bo
   live study process holds it (unless ``locked``: this process holds the lock).
   """
   where = f"--out {study_dir!r}"
+  if not _is_study(study_dir, where, locked):
+    return False
+  entries = set(os.listdir(study_dir)) - {run_folder.LOCK_FILE}
+  by_name = {cell.name: cell for cell in cells}
+  for name in sorted(entries):
+    path = os.path.join(study_dir, name)
+    if name == CELLS and os.path.isdir(path) and not os.path.islink(path):
+      for inner in sorted(os.listdir(path)):
+        _check_cell_folder(where, os.path.join(path, inner), inner, spec, by_name)
+    elif not (os.path.isfile(path) and (name.removesuffix(run_folder.TMP_SUFFIX) in FILES
+                                        or any(fnmatch.fnmatch(name.removesuffix(run_folder.TMP_SUFFIX), p) for p in FILE_PATTERNS))):
+      raise UsageError(f"{where} holds {name!r}, which nnrl.study does not write: choose another --out")
+  return True
+
+
+def _is_study(study_dir: str, where: str, locked: bool) -> bool:
+  """Whether ``study_dir`` holds a study (False: absent or empty); UsageError if it holds something else."""
   if os.path.lexists(study_dir) and not os.path.isdir(study_dir):
     raise UsageError(f"{where} exists and is not a folder")
   if not os.path.isdir(study_dir):
@@ -90,16 +115,30 @@ def check_study_folder(study_dir: str, spec: Spec, cells: list[Cell], locked: bo
                      "choose another --out") from None
   if not isinstance(record, dict) or record.get("format") != FORMAT:
     raise UsageError(f"{where}: its {STUDY_FILE} was not written by nnrl (no format {FORMAT!r}): choose another --out")
-  by_name = {cell.name: cell for cell in cells}
-  for name in sorted(entries):
-    path = os.path.join(study_dir, name)
-    if name == CELLS and os.path.isdir(path) and not os.path.islink(path):
-      for inner in sorted(os.listdir(path)):
-        _check_cell_folder(where, os.path.join(path, inner), inner, spec, by_name)
-    elif not (os.path.isfile(path) and (name.removesuffix(run_folder.TMP_SUFFIX) in FILES
-                                        or any(fnmatch.fnmatch(name.removesuffix(run_folder.TMP_SUFFIX), p) for p in FILE_PATTERNS))):
-      raise UsageError(f"{where} holds {name!r}, which nnrl.study does not write: choose another --out")
   return True
+
+
+def check_staged_folder(study_dir: str, spec: Spec, stages: list[tuple[Stage, list[Cell]]],
+                        locked: bool = False) -> bool:
+  """:func:`check_study_folder` for a study in stages: its own files, and each stage's folder."""
+  where = f"--out {study_dir!r}"
+  if not _is_study(study_dir, where, locked):
+    return False
+  by_name = {stage.name: (stage, cells) for stage, cells in stages}
+  for name in sorted(set(os.listdir(study_dir)) - {run_folder.LOCK_FILE}):
+    path = os.path.join(study_dir, name)
+    if name in by_name and os.path.isdir(path) and not os.path.islink(path):
+      stage, cells = by_name[name]
+      check_study_folder(path, spec.stage_spec(stage), cells)
+    elif not (os.path.isfile(path) and name.removesuffix(run_folder.TMP_SUFFIX) in STAGED_FILES):
+      raise UsageError(f"{where} holds {name!r}, which is neither a stage of this spec nor a file nnrl.study writes: "
+                       "choose another --out")
+  return True
+
+
+def stage_started(study_dir: str, cells: list[Cell]) -> bool:
+  """Whether any cell of a stage (in its folder ``study_dir``) has begun: a run folder with a config.json."""
+  return any(cell_state(cell_dir(study_dir, cell), ()) != "new" for cell in cells)
 
 
 def _check_cell_folder(where: str, path: str, name: str, spec: Spec, cells: dict[str, Cell]) -> None:
@@ -114,7 +153,9 @@ def _check_cell_folder(where: str, path: str, name: str, spec: Spec, cells: dict
     raise UsageError(f"{where}: {shown!r} is not an nnrl run ({problem}): nnrl will not write into it; "
                      "choose another --out")
   # The run in it must be the cell's: --resume would otherwise continue another run in its place.
-  saved = run_folder.load_config(path)
+  # A setting added since the run started is absent from its config.json: it ran with the default.
+  source = os.path.join(path, run_folder.CONFIG_FILE)
+  saved = config_to_json(TrainConfig(**json_settings(run_folder.load_config(path), source, require_all=False)))
   wanted = config_to_json(train_config(spec, cells[name].settings, path, f"{spec.path}: cell {name!r}"))
   for key, value in wanted.items():
     if key not in INVOCATION_SETTINGS + ("overwrite",) and saved.get(key) != value:
@@ -140,8 +181,11 @@ def check_physics(spec: Spec, cells: list[Cell], study_dir: str) -> None:
       raise UsageError(f"{where}: {error}") from None
 
 
-def start_study_folder(study_dir: str, spec: Spec) -> tuple[run_folder.RunLock, list[str]]:
-  """Creates the folder if needed, takes its lock, writes study.json; returns the lock, folders made."""
+def start_study_folder(study_dir: str, spec: Spec, cells_folder: bool = True) -> tuple[run_folder.RunLock, list[str]]:
+  """Creates the folder if needed, takes its lock, writes study.json; returns the lock, folders made.
+
+  ``cells_folder``: make ``cells/`` too (a study in stages has none of its own: its stages do).
+  """
   try:
     made = run_folder.make_folders(study_dir)
   except OSError as error:
@@ -166,7 +210,8 @@ def start_study_folder(study_dir: str, spec: Spec) -> tuple[run_folder.RunLock, 
         if json.load(f) != record:  # a grown spec (check_study_folder kept only what still fits)
           run_folder.write_json_atomic(path, record)
           say(f"the spec changed since this study started: its cells that still fit are kept")
-    os.makedirs(os.path.join(study_dir, CELLS), exist_ok=True)
+    if cells_folder:
+      os.makedirs(os.path.join(study_dir, CELLS), exist_ok=True)
   except BaseException:
     lock.release()
     raise
@@ -191,9 +236,11 @@ runpy.run_module("nnrl.train", run_name="__main__", alter_sys=True)
 class CellLoop:
   """Runs a study's cells one after another (module docstring)."""
 
-  def __init__(self, spec: Spec, cells: list[Cell], study_dir: str):
-    self.spec, self.cells, self.study_dir = spec, cells, study_dir
-    self.signal: int | None = None
+  def __init__(self, spec: Spec, cells: list[Cell], study_dir: str, label: str = "", signum: int | None = None):
+    """``label``: what the cells belong to, before "cell i/n" ("stage 'screen' "); ``signum``: a
+    signal an earlier loop of the same study received (this one then runs nothing)."""
+    self.spec, self.cells, self.study_dir, self.label = spec, cells, study_dir, label
+    self.signal: int | None = signum
     self.finishing = False  # set while the report is written: a signal then stops at once
     self._child: subprocess.Popen | None = None
 
@@ -221,7 +268,7 @@ class CellLoop:
         return self._interrupted(cell)
       path = cell_dir(self.study_dir, cell)
       state = cell_state(path, self.spec.methods)
-      head = f"cell {index}/{total} {cell.name!r}"
+      head = f"{self.label}cell {index}/{total} {cell.name!r}"
       if state == "finished":
         say(f"{head}: finished earlier, kept")
         continue

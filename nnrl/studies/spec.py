@@ -24,6 +24,36 @@ the empty table ``{}`` (the preset's own value)::
   reset_noise = 0.0
   actor_optimizer = "adam"
 
+A spec may run in stages, each an ordered pass over some of its cells with seeds of its own,
+and declare the hypotheses a confirmatory stage tests (``nnrl.studies.hypotheses``)::
+
+  first_seed = 0                 # the first seed of a stage that names none (default 0)
+
+  [[stages]]                     # run in order; each in <study>/<stage>/ (a study folder of its own)
+  name = "screen"                # every cell (cells = [...] picks some), the spec's seeds and episodes
+  [[stages]]
+  name = "confirm"
+  cells = ["authors-guess"]
+  first_seed = 32                # seeds 32..63: fresh, never run by an earlier stage
+  confirmatory = true            # its seeds test the [[hypotheses]]; it starts only once they are declared
+  [[stages]]
+  name = "budget"
+  cells = ["authors-guess"]
+  episodes = 30000
+  reuse = true                   # seeds 0..31 again: allowed only so marked, and the report says so
+
+  [[hypotheses]]
+  name = "order"                 # default H1, H2, ...
+  stage = "confirm"              # default: the only confirmatory stage
+  cell = "authors-guess"
+  score = "training"             # training | training-all | evaluation
+  statistic = "mean"             # mean (default) or variance, over the stage's seeds
+  direction = "greater"          # methods[0] > methods[1] > ... ("less": <)
+  methods = ["asga", "csga-kaiming", "csga-xavier"]   # two methods, or an ordered chain
+
+A stage whose seeds overlap an earlier stage's is refused unless it says ``reuse = true``.
+Without ``[[stages]]`` the study is one stage in the study folder itself.
+
 ``one-at-a-time`` gives the base cell (every factor at its base level) and one cell per
 other level, that factor changed alone; ``full-factorial`` gives every combination. A cell
 is named by its non-base levels, ``factor=level`` joined by ``+`` (``base`` for none).
@@ -37,22 +67,24 @@ import dataclasses
 import itertools
 import json
 import os
-import re
 import tomllib
 from typing import Any
 
+from nnrl.studies.stages import SCORES, Hypothesis, Stage, parse_hypotheses, parse_stages  # noqa: F401 (SCORES)
+from nnrl.studies.toml_checks import check_name, need, type_name
 from nnrl.training.config import TrainConfig, UsageError, config_from_json, config_to_json, make_plan
 
 DESIGNS = ("one-at-a-time", "full-factorial")
 BASE_CELL = "base"
-NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
-TOP_KEYS = ("name", "preset", "methods", "seeds", "episodes", "design", "proposed", "settings", "factors", "cells")
+TOP_KEYS = ("name", "preset", "methods", "seeds", "first_seed", "episodes", "design", "proposed", "settings", "factors",
+            "cells", "stages", "hypotheses")
 REQUIRED = ("name", "preset", "methods", "seeds", "episodes")
 # Settings a study decides for every cell, or that belong to one invocation: not a level's to set.
 STUDY_OWNED = {
     "preset": "the spec's top-level 'preset' is every cell's",
     "methods": "the spec's top-level 'methods' are every cell's",
-    "seeds": "the spec's top-level 'seeds' are every cell's",
+    "seeds": "the spec's top-level 'seeds' (or its stage's) are every cell's",
+    "first_seed": "the spec's top-level 'first_seed' (or its stage's) is every cell's",
     "out": "every cell's folder is <study>/cells/<cell>",
     "resume": "the study resumes its cells itself",
     "overwrite": "a study never replaces a cell",
@@ -109,46 +141,53 @@ class Spec:
   settings: dict[str, Any]
   factors: dict[str, dict[str, dict[str, Any]]]
   cells: dict[str, dict[str, Any]]
+  first_seed: int = 0
+  stages: tuple[Stage, ...] = ()
+  hypotheses: tuple[Hypothesis, ...] = ()
 
   def normalised(self) -> dict:
-    """The spec as JSON data with every default filled in: what ``study.json`` records."""
-    return {"name": self.name, "preset": self.preset, "methods": list(self.methods), "seeds": self.seeds,
-            "episodes": self.episodes, "design": self.design, "proposed": self.proposed,
-            "settings": self.settings, "factors": self.factors, "cells": self.cells}
+    """The spec as JSON data with every default filled in: what ``study.json`` records.
+
+    (``first_seed``, ``stages`` and ``hypotheses`` only where the spec has them, so that the
+    record of a study started before they existed stays the same.)
+    """
+    record = {"name": self.name, "preset": self.preset, "methods": list(self.methods), "seeds": self.seeds,
+              "episodes": self.episodes, "design": self.design, "proposed": self.proposed,
+              "settings": self.settings, "factors": self.factors, "cells": self.cells}
+    if self.first_seed:
+      record["first_seed"] = self.first_seed
+    if self.stages:
+      record["stages"] = [stage.normalised() for stage in self.stages]
+    if self.hypotheses:
+      record["hypotheses"] = [h.normalised() for h in self.hypotheses]
+    return record
+
+  def run_stages(self) -> tuple[Stage, ...]:
+    """The stages in order; a spec without [[stages]] is one, in the study folder itself."""
+    return self.stages or (Stage("", None, self.seeds, self.first_seed, self.episodes,
+                                 confirmatory=bool(self.hypotheses)),)
+
+  def stage_spec(self, stage: Stage) -> "Spec":
+    """The spec of one stage's folder: its seeds and episodes, no stages, no hypotheses."""
+    return dataclasses.replace(self, seeds=stage.seeds, first_seed=stage.first_seed, episodes=stage.episodes,
+                               stages=(), hypotheses=())
 
   @property
   def baselines(self) -> tuple[str, ...]:
     return tuple(m for m in self.methods if m != self.proposed)
 
 
-def _type_name(value) -> str:
-  return {bool: "a boolean", int: "an integer", float: "a number", str: "a string", list: "a list",
-          dict: "a table"}.get(type(value), type(value).__name__)
-
-
-def _need(where: str, key: str, value, kind, what: str):
-  if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-    raise UsageError(f"{where}: {key!r} must be {what}, got {_type_name(value)} {json.dumps(value, default=str)}")
-  return value
-
-
-def _check_name(where: str, kind: str, name: str) -> None:
-  if not NAME_PATTERN.fullmatch(name):
-    raise UsageError(f"{where}: {kind} name {name!r} must be 1-64 letters, digits, '_' or '-', starting with a "
-                     "letter or digit (it names a folder)")
-
-
 def _settings_table(where: str, table) -> dict[str, Any]:
   """A table of nnrl.train settings: a table whose keys a level may set, values of TOML's scalar types."""
   if not isinstance(table, dict):
-    raise UsageError(f"{where} must be a table of python -m nnrl.train settings, got {_type_name(table)}")
+    raise UsageError(f"{where} must be a table of python -m nnrl.train settings, got {type_name(table)}")
   for key, value in table.items():
     if key in STUDY_OWNED:
       raise UsageError(f"{where}: {key!r} cannot be set here: {STUDY_OWNED[key]}")
     if "-" in key and key.replace("-", "_") in {f.name for f in dataclasses.fields(TrainConfig)}:
       raise UsageError(f"{where}: unknown setting {key!r}: write it {key.replace('-', '_')!r} (_ for -)")
     if isinstance(value, (dict, list)) or not isinstance(value, (bool, int, float, str)):
-      raise UsageError(f"{where}: {key!r} must be a number, a string or a boolean, got {_type_name(value)}")
+      raise UsageError(f"{where}: {key!r} must be a number, a string or a boolean, got {type_name(value)}")
   return dict(table)
 
 
@@ -173,34 +212,37 @@ def load_spec(path: str) -> Spec:
   missing = [k for k in REQUIRED if k not in data]
   if missing:
     raise UsageError(f"{path}: key {missing[0]!r} is missing")
-  name = _need(path, "name", data["name"], str, "a string")
-  _check_name(path, "study", name)
-  preset = _need(path, "preset", data["preset"], str, "a string (a preset of python -m nnrl.train)")
-  methods = _need(path, "methods", data["methods"], list, "a list of method names")
+  name = need(path, "name", data["name"], str, "a string")
+  check_name(path, "study", name)
+  preset = need(path, "preset", data["preset"], str, "a string (a preset of python -m nnrl.train)")
+  methods = need(path, "methods", data["methods"], list, "a list of method names")
   if not methods or not all(isinstance(m, str) for m in methods):
     raise UsageError(f"{path}: 'methods' must be a non-empty list of method names")
-  seeds = _need(path, "seeds", data["seeds"], int, "an integer")
-  episodes = _need(path, "episodes", data["episodes"], int, "an integer")
-  design = _need(path, "design", data.get("design", DESIGNS[0]), str, "a string")
+  seeds = need(path, "seeds", data["seeds"], int, "an integer")
+  first_seed = need(path, "first_seed", data.get("first_seed", 0), int, "an integer")
+  if first_seed < 0:
+    raise UsageError(f"{path}: 'first_seed' must be >= 0, got {first_seed}")
+  episodes = need(path, "episodes", data["episodes"], int, "an integer")
+  design = need(path, "design", data.get("design", DESIGNS[0]), str, "a string")
   if design not in DESIGNS:
     raise UsageError(f"{path}: unknown design {design!r}: choose from {', '.join(DESIGNS)}")
-  proposed = _need(path, "proposed", data.get("proposed", methods[0]), str, "a string")
+  proposed = need(path, "proposed", data.get("proposed", methods[0]), str, "a string")
   if proposed not in methods:
     raise UsageError(f"{path}: 'proposed' {proposed!r} is not one of the methods ({', '.join(methods)})")
   settings = _settings_table(f"{path}: [settings]", data.get("settings", {}))
 
   factors_data = data.get("factors", {})
   if not isinstance(factors_data, dict):
-    raise UsageError(f"{path}: 'factors' must be a table of factors, got {_type_name(factors_data)}")
+    raise UsageError(f"{path}: 'factors' must be a table of factors, got {type_name(factors_data)}")
   factors = {}
   for factor, levels in factors_data.items():
     where = f"{path}: [factors.{factor}]"
-    _check_name(path, "factor", factor)
+    check_name(path, "factor", factor)
     if not isinstance(levels, dict) or not levels:
       raise UsageError(f"{where} must be a table of named levels (one of them the base level, {{}})")
     factors[factor] = {}
     for level, table in levels.items():
-      _check_name(where, "level", level)
+      check_name(where, "level", level)
       factors[factor][level] = _settings_table(f"{where} level {level!r}", table)
     base = [level for level, table in factors[factor].items() if not table]
     if len(base) != 1:
@@ -217,17 +259,21 @@ def load_spec(path: str) -> Spec:
 
   cells_data = data.get("cells", {})
   if not isinstance(cells_data, dict):
-    raise UsageError(f"{path}: 'cells' must be a table of named cells, got {_type_name(cells_data)}")
+    raise UsageError(f"{path}: 'cells' must be a table of named cells, got {type_name(cells_data)}")
   cells = {}
   for cell, table in cells_data.items():
-    _check_name(path, "cell", cell)
+    check_name(path, "cell", cell)
     if cell == BASE_CELL:
       raise UsageError(f"{path}: [cells.{cell}]: {BASE_CELL!r} is the name of the design's base cell")
     cells[cell] = _settings_table(f"{path}: [cells.{cell}]", table)
   if not factors and not cells:
     raise UsageError(f"{path}: the spec has no factors and no cells: nothing to compare")
-  return Spec(path=path, name=name, preset=preset, methods=tuple(methods), seeds=seeds, episodes=episodes,
-              design=design, proposed=proposed, settings=settings, factors=factors, cells=cells)
+  spec = Spec(path=path, name=name, preset=preset, methods=tuple(methods), seeds=seeds, episodes=episodes,
+              design=design, proposed=proposed, settings=settings, factors=factors, cells=cells,
+              first_seed=first_seed)
+  names = [cell.name for cell in design_cells(spec)]
+  spec = dataclasses.replace(spec, stages=parse_stages(path, data.get("stages", []), spec, names))
+  return dataclasses.replace(spec, hypotheses=parse_hypotheses(path, data.get("hypotheses", []), spec, names))
 
 
 def _combinations(spec: Spec) -> list[tuple[tuple[str, str], ...]]:
@@ -260,8 +306,8 @@ def design_cells(spec: Spec) -> list[Cell]:
 def train_config(spec: Spec, settings: dict[str, Any], out: str, source: str) -> TrainConfig:
   """The TrainConfig of a cell, its settings type-checked as a config.json's are."""
   data = config_to_json(TrainConfig())
-  data.update(preset=spec.preset, methods=list(spec.methods), seeds=spec.seeds, out=out, progress=False,
-              render=False, **settings)
+  data.update(preset=spec.preset, methods=list(spec.methods), seeds=spec.seeds, first_seed=spec.first_seed, out=out,
+              progress=False, render=False, **settings)
   return config_from_json(data, source)
 
 
@@ -290,8 +336,30 @@ def _plan(spec: Spec, settings: dict[str, Any], out: str, where: str) -> None:
     raise UsageError(f"{where}: {error}") from None
 
 
-def cell_dir(study_dir: str, cell: Cell) -> str:
-  return os.path.join(study_dir, "cells", cell.name)
+def stage_cells(spec: Spec, stage: Stage) -> list[Cell]:
+  """The cells of one stage, with its episodes (``spec.stage_spec(stage)``'s cells it names)."""
+  return [cell for cell in design_cells(spec.stage_spec(stage)) if stage.cells is None or cell.name in stage.cells]
+
+
+def stage_dir(study_dir: str, stage: Stage) -> str:
+  """A stage's folder: ``<study>/<stage>``, or the study folder for a spec without [[stages]]."""
+  return os.path.join(study_dir, stage.name) if stage.name else study_dir
+
+
+def check_stage_cells(spec: Spec, stage: Stage, study_dir: str) -> list[Cell]:
+  """:func:`check_cells` of one stage's spec, keeping the stage's cells; an error names the stage."""
+  try:
+    cells = check_cells(spec.stage_spec(stage), stage_dir(study_dir, stage))
+  except UsageError as error:
+    if not stage.name:
+      raise
+    raise UsageError(str(error).replace(f"{spec.path}: ", f"{spec.path}: [[stages]] {stage.name!r}: ", 1)) from None
+  return [cell for cell in cells if stage.cells is None or cell.name in stage.cells]
+
+
+def cell_dir(study_dir: str, cell: Cell | str) -> str:
+  """A cell's run folder, ``<study or stage folder>/cells/<cell>`` (a Cell or its name)."""
+  return os.path.join(study_dir, "cells", cell if isinstance(cell, str) else cell.name)
 
 
 def flag_arguments(settings: dict[str, Any]) -> list[str]:
@@ -312,4 +380,5 @@ def train_command(spec: Spec, cell: Cell, study_dir: str, resume: bool) -> list[
   if resume:
     return ["--resume", out, "--no-progress"]
   return ["--preset", spec.preset, "--methods", *spec.methods, "--seeds", str(spec.seeds),
-          *flag_arguments(cell.settings), "--out", out, "--no-render", "--no-progress"]
+          "--first-seed", str(spec.first_seed), *flag_arguments(cell.settings), "--out", out, "--no-render",
+          "--no-progress"]

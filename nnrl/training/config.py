@@ -46,7 +46,10 @@ class TrainConfig:
   the paper ran on), vectorised (fast stand-in), tuned (every method balances), dqn (the
   non-negative DQN)."""
   seeds: int = 5
-  """Independent runs per method (vmapped: one compile for all); seeds are 0..N-1."""
+  """Independent runs per method (vmapped: one compile for all); seeds are first-seed..first-seed+N-1."""
+  first_seed: int = 0
+  """The first run's seed: the runs are seeds K..K+N-1, seed k trained from PRNGKey(k), so seed 40 of a
+  run started at 32 is seed 40 of a run started at 0 (fresh seeds for a confirmatory run)."""
   episodes: int | None = None
   """Training episodes per seed (default: the preset's: 10^4, or 3000 for dqn)."""
   out: str | None = None
@@ -180,9 +183,14 @@ class Plan:
   def num_runs(self) -> int:
     return len(self.actor_lrs) * self.config.seeds
 
+  @property
+  def seeds(self) -> range:
+    """The seeds of the runs: ``first_seed .. first_seed + seeds - 1``."""
+    return range(self.config.first_seed, self.config.first_seed + self.config.seeds)
+
   def run_labels(self) -> list[tuple[float, int]]:
-    """(actor lr, seed) of each run along the vmapped axis."""
-    return [(lr, seed) for lr in self.actor_lrs for seed in range(self.config.seeds)]
+    """(actor lr, seed) of each run along the vmapped axis; run k's PRNG key is PRNGKey(seed)."""
+    return [(lr, seed) for lr in self.actor_lrs for seed in self.seeds]
 
   def run_label(self, index: int) -> str:
     """A person's name for run ``index``: "seed 3", or "seed 3 (actor lr 0.1)" in a sweep."""
@@ -230,6 +238,11 @@ def make_plan(config: TrainConfig) -> Plan:
   for name in ("learning_starts", "epsilon_start", "epsilon_end", "max_grad_norm", "actor_bias_init"):
     _check_number(name, getattr(config, name), positive=False)
   _check_number("reset_noise", config.reset_noise, positive=False)
+  if config.first_seed < 0:
+    raise UsageError(f"--first-seed must be >= 0, got {config.first_seed}")
+  if config.first_seed > INT32_MAX - config.seeds + 1:  # a PRNG key's seed is an int32
+    raise UsageError(f"--first-seed {config.first_seed:,} with --seeds {config.seeds:,} goes past seed "
+                     f"{INT32_MAX:,}: the last seed must be at most {INT32_MAX:,}")
   if config.observation_range not in (None, *OBSERVATION_RANGE_CHOICES):
     raise UsageError(f"--observation-range {config.observation_range!r} is not one of "
                      f"{', '.join(OBSERVATION_RANGE_CHOICES)}")
@@ -310,7 +323,7 @@ INVOCATION_SETTINGS = ("out", "resume", "progress", "coordinator", "num_processe
                        "coordinator_timeout")
 # Settings added after runs were first recorded: a config.json without one is a run from
 # before it existed, which trained with its default (the old behaviour).
-ADDED_SETTINGS = ("observation_range", "advantage", "max_grad_norm", "actor_bias_init")
+ADDED_SETTINGS = ("observation_range", "advantage", "max_grad_norm", "actor_bias_init", "first_seed")
 # What config.json holds besides the settings: nnrl's marker and the derived plan.
 RECORD_KEYS = ("format", "plan")
 

@@ -68,6 +68,7 @@ def method_results(plan, method: str, state, acting, outcome: MethodOutcome, eva
   return {
       "method": method,
       "agent": plan.agent,
+      "first_seed": plan.config.first_seed,
       "runs": [{"actor_lr": lr, "seed": seed} for lr, seed in labels],
       # A run that went non-finite has no score: its last episodes are not training.
       "training": [score(i, report.training_score(log[:c, RETURN]) if c else None)

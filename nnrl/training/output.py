@@ -55,7 +55,8 @@ def resolve(config: TrainConfig) -> tuple[Plan, bool]:
 def plan_record(plan: Plan) -> dict:
   """What decides a run's training state, as config.json's ``plan`` records it (JSON types)."""
   return {"agent": plan.agent, "agent_config": dataclasses.asdict(plan.agent_config), "runs": plan.num_runs,
-          "actor_lrs": list(plan.actor_lrs), "critic_lr": plan.critic_lr, "exponential_rate": plan.exponential_rate}
+          "first_seed": plan.config.first_seed, "actor_lrs": list(plan.actor_lrs), "critic_lr": plan.critic_lr,
+          "exponential_rate": plan.exponential_rate}
 
 
 def _check_agrees_with_record(plan: Plan, record, source: str) -> None:
@@ -74,8 +75,10 @@ def _check_agrees_with_record(plan: Plan, record, source: str) -> None:
   # A setting the agent gained later is absent from older runs, which trained with its default.
   defaults = {f.name: f.default for f in dataclasses.fields(plan.agent_config)}
   pairs = [(f"agent_config.{k}", v, was_config.get(k, defaults.get(k))) for k, v in now.pop("agent_config").items()]
-  pairs += [(k, v, record.get(k)) for k, v in now.items() if k != "runs" or "runs" in record]
-  # ("runs" is absent from runs started before it was recorded: the checkpoints' shapes still are checked.)
+  pairs += [(k, v, record.get(k)) for k, v in now.items() if k not in ("runs", "first_seed") or k in record]
+  # ("runs" is absent from runs started before it was recorded: the checkpoints' shapes still are checked;
+  # "first_seed" from runs started before it existed, which trained seeds 0..N-1.)
+  pairs += [("first_seed", plan.config.first_seed, 0)] if "first_seed" not in record else []
   pairs += [("env.model", plan.config.env_model, env.get("model")),
             ("env.reset_noise", plan.reset_noise, env.get("reset_noise")),
             ("env.observation_range", plan.observation_range, env.get("observation_range", "unit"))]

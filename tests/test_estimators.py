@@ -1,4 +1,4 @@
-"""The study's estimators (nnrl.studies.aggregate) against rliable and against cases worked by hand.
+"""The estimators of table.md and study.md (nnrl.analysis.estimators) against rliable and by hand.
 
 The reference values were computed once, in a throwaway virtual environment (never a
 dependency of nnrl), with rliable 1.2.0, arch 7.2.0, pandas 2.3.3, numpy 2.4.6, scipy 1.17.1:
@@ -8,6 +8,9 @@ dependency of nnrl), with rliable 1.2.0, arch 7.2.0, pandas 2.3.3, numpy 2.4.6, 
                              metrics.aggregate_mean(x)]), reps=50000)          # for X and A
   rly.get_interval_estimates({k: [x, y]}, metrics.probability_of_improvement, reps=50000)  # X,Y; A,B
   rly.create_performance_profile({"B": B, "X": X}, [20.0, 25.0, 30.0, 40.0], reps=50000)
+  rly.StratifiedBootstrap(x, y).conf_int(lambda x, y: metrics.aggregate_mean(x) - metrics.aggregate_mean(y),
+                                         reps=50000, method="percentile")   # paired: A,B; C,A
+  # (and np.mean(np.var(x, axis=0)) - np.mean(np.var(y, axis=0)) for the difference of variances)
 
 (percentile intervals, 95%; the data below are the arrays given to it). The point estimates
 must agree exactly; the intervals are Monte-Carlo estimates on both sides (rliable's
@@ -17,7 +20,7 @@ arch bootstrap and ours draw different resamples), so they agree to within its n
 import numpy as np
 import pytest
 
-from nnrl.studies import aggregate as ag
+from nnrl.analysis import estimators as ag
 
 X = np.array([[43.0, 5.0, 32.0], [17.0, 28.0, 51.0], [6.0, 92.0, 127.0], [13.0, 52.0, 16.0], [30.0, 37.0, 17.0],
               [48.0, 11.0, 49.0], [45.0, 40.0, 38.0], [25.0, 13.0, 9.0], [35.0, 27.0, 85.0], [74.0, 18.0, 36.0]])
@@ -28,6 +31,9 @@ A = np.array([22.6, 21.3, 22.8, 19.9, 24.3, 18.7, 20.2, 18.9, 24.6, 22.1, 18.1, 
 B = np.array([30.1, 30.1, 25.4, 24.3, 27.1, 33.6, 26.3, 36.1, 22.1, 24.6, 33.3, 26.2, 31.9, 23.6, 24.0, 23.3, 35.2,
               22.2, 27.6, 27.9, 23.9, 25.1, 31.3, 24.0, 26.8, 26.1, 20.7, 30.1, 40.7, 25.2, 49.5, 22.6])[:, None]
 TAUS = [20.0, 25.0, 30.0, 40.0]
+# C: A plus a small per-seed change, so that C and A are paired by seed (a paired interval is narrow).
+C = A + np.array([0.4, -0.3, 1.1, 0.2, 0.9, -0.5, 0.3, 0.7, 1.2, 0.1, -0.2, 0.6, 0.8, 0.5, -0.1, 1.0, 0.3,
+                  0.2, 0.9, -0.4, 0.6, 0.7, 0.1, 0.5, 1.3, -0.2, 0.4, 0.8, 0.0, 0.3, 0.6, 0.2])[:, None]
 
 # rliable's output: (point, [low, high]).
 RLIABLE = {
@@ -43,7 +49,14 @@ RLIABLE_PROFILES = {
     "X": ([2 / 3, 0.6333333333333333, 0.5333333333333333, 1 / 3], [0.5, 0.4666666666666667, 0.36666666666666664, 1 / 6],
           [0.8333333333333334, 0.8, 0.7, 0.5]),
 }
-DATA = {"X": (X,), "A": (A,), "XY": (X, Y), "AB": (A, B)}
+# rliable's StratifiedBootstrap over two arrays (one draw of runs for both): (point, [low, high]).
+RLIABLE_PAIRED = {
+    ("mean", "AB"): (-7.371875, (-9.803125, -5.171875)),
+    ("variance", "AB"): (-31.333466796875, (-61.039275390625, -8.28134765625)),
+    ("mean", "CA"): (0.40625, (0.24375, 0.565625)),
+    ("variance", "CA"): (1.2701953125, (0.43591455078125, 2.0971904296875)),
+}
+DATA = {"X": (X,), "A": (A,), "XY": (X, Y), "AB": (A, B), "CA": (C, A)}
 STATISTICS = {"iqm": ag.iqm, "mean": ag.mean, "poi": ag.probability_of_improvement}
 
 
@@ -59,6 +72,40 @@ def test_against_rliable(key):
   width = high - low
   assert got.low == pytest.approx(low, abs=0.06 * width)
   assert got.high == pytest.approx(high, abs=0.06 * width)
+
+
+@pytest.mark.parametrize("key", list(RLIABLE_PAIRED), ids=lambda k: "-".join(k))
+def test_paired_against_rliable(key):
+  name, data = key
+  point, (low, high) = RLIABLE_PAIRED[key]
+  statistic = {"mean": ag.mean_difference, "variance": ag.variance_difference}[name]
+  got = ag.estimate(statistic, *DATA[data], reps=20_000, paired=True)
+  assert got.value == pytest.approx(point, abs=1e-9)
+  width = high - low
+  assert got.low == pytest.approx(low, abs=0.06 * width) and got.high == pytest.approx(high, abs=0.06 * width)
+  if data == "CA":  # resampled apart, C - A's interval is several times wider: pairing matters here
+    apart = ag.estimate(statistic, *DATA[data], reps=5000)
+    assert apart.high - apart.low > 3 * width
+
+
+def test_against_rliable_itself_where_it_imports():
+  # rliable 1.2.0 imports with arch 7.2.0 and pandas < 3 (pip install rliable==1.2.0 'pandas<3'); not a
+  # dependency of nnrl (README, statistics): skipped where it is not installed.
+  library = pytest.importorskip("rliable.library")
+  metrics = pytest.importorskip("rliable.metrics")
+  difference = lambda x, y: metrics.aggregate_mean(x) - metrics.aggregate_mean(y)
+  theirs = library.StratifiedBootstrap(C, A, random_state=np.random.RandomState(0)).conf_int(
+      difference, reps=20_000, method="percentile", size=0.95).ravel()
+  ours = ag.estimate(ag.mean_difference, C, A, reps=20_000, paired=True)
+  width = theirs[1] - theirs[0]
+  assert ours.value == pytest.approx(difference(C, A))
+  assert ours.low == pytest.approx(theirs[0], abs=0.06 * width)
+  assert ours.high == pytest.approx(theirs[1], abs=0.06 * width)
+  intervals = library.get_interval_estimates({"X": X}, lambda x: np.array([metrics.aggregate_iqm(x)]), reps=20_000)[1]
+  low, high = intervals["X"][:, 0]
+  got = ag.estimate(ag.iqm, X, reps=20_000)
+  assert got.low == pytest.approx(low, abs=0.06 * (high - low))
+  assert got.high == pytest.approx(high, abs=0.06 * (high - low))
 
 
 @pytest.mark.parametrize("name", list(RLIABLE_PROFILES))

@@ -1,0 +1,222 @@
+"""A study's stages and its declared hypotheses: the ``[[stages]]`` and ``[[hypotheses]]`` of a spec.
+
+A stage is one ordered pass over some of the spec's cells with seeds of its own; a stage whose
+seeds overlap an earlier stage's is refused unless it is marked ``reuse = true``. A
+hypothesis names a cell, a score, a statistic, a direction and two methods or an ordered chain,
+and is tested on the seeds of a stage marked ``confirmatory = true`` (the format, with an
+example, is in ``nnrl.studies.spec``; the record, the tests and the report section are
+``nnrl.studies.hypotheses``). Everything is checked when the spec is read, before anything
+runs: a bad table raises ``UsageError`` naming the file, the table and the value.
+"""
+
+import dataclasses
+import json
+from collections.abc import Sequence
+
+from nnrl.studies.toml_checks import check_name, need, table_list
+from nnrl.training.config import UsageError
+
+STAGE_KEYS = ("name", "cells", "seeds", "first_seed", "episodes", "confirmatory", "reuse")
+HYPOTHESIS_KEYS = ("name", "stage", "cell", "score", "statistic", "direction", "methods")
+# The scores of a cell's runs that a study reports and a hypothesis may name (nnrl.studies.report).
+SCORES = {
+    "training": "training (mean return of the last 100 training episodes)",
+    "training-all": "training, all episodes (mean return of every training episode)",
+    "evaluation": "evaluation (mean return of the greedy evaluation episodes)",
+}
+HYPOTHESIS_STATISTICS = ("mean", "variance")
+DIRECTIONS = {"greater": ">", "less": "<"}
+
+
+@dataclasses.dataclass(frozen=True)
+class Stage:
+  """One pass of a study over some of its cells, with its own seeds (module docstring).
+
+  Attributes:
+    name: its folder under the study folder ("" for the one stage of a spec without [[stages]]:
+      the study folder itself).
+    cells: the names of its cells, in the spec's order (None: every cell).
+    seeds, first_seed, episodes: its runs are seeds first_seed .. first_seed + seeds - 1 of
+      every method, each of ``episodes`` training episodes.
+    confirmatory: its seeds test the spec's [[hypotheses]].
+    reuse: its seeds may overlap an earlier stage's.
+  """
+
+  name: str
+  cells: tuple[str, ...] | None
+  seeds: int
+  first_seed: int
+  episodes: int
+  confirmatory: bool = False
+  reuse: bool = False
+
+  @property
+  def seed_range(self) -> range:
+    return range(self.first_seed, self.first_seed + self.seeds)
+
+  def normalised(self) -> dict:
+    return {"name": self.name, "cells": None if self.cells is None else list(self.cells), "seeds": self.seeds,
+            "first_seed": self.first_seed, "episodes": self.episodes, "confirmatory": self.confirmatory,
+            "reuse": self.reuse}
+
+
+@dataclasses.dataclass(frozen=True)
+class Hypothesis:
+  """A declared, directional claim about one cell's methods, tested on a confirmatory stage's seeds.
+
+  Attributes:
+    name: its name in the report.
+    stage: the stage whose seeds test it ("" for a spec without [[stages]]).
+    cell: the cell whose runs it compares.
+    score: a key of :data:`SCORES`.
+    statistic: "mean" or "variance" (ddof=0) of the score over the seeds.
+    direction: "greater" (methods[0] > methods[1] > ...) or "less" (<).
+    methods: two methods, or an ordered chain of more: each adjacent pair is one test.
+    first_seed, seeds, episodes: the stage's (part of what was declared).
+  """
+
+  name: str
+  stage: str
+  cell: str
+  score: str
+  statistic: str
+  direction: str
+  methods: tuple[str, ...]
+  first_seed: int
+  seeds: int
+  episodes: int
+
+  @property
+  def pairs(self) -> list[tuple[str, str]]:
+    """The adjacent pairs of the chain: the tests that together make the hypothesis."""
+    return list(zip(self.methods, self.methods[1:]))
+
+  def claim(self) -> str:
+    """``asga > csga-kaiming > csga-xavier``."""
+    return f" {DIRECTIONS[self.direction]} ".join(self.methods)
+
+  def normalised(self) -> dict:
+    """What was declared, every default filled in: what the record and its digest hold."""
+    return {"name": self.name, "stage": self.stage, "cell": self.cell, "score": self.score,
+            "statistic": self.statistic, "direction": self.direction, "methods": list(self.methods),
+            "first_seed": self.first_seed, "seeds": self.seeds, "episodes": self.episodes}
+
+
+def parse_stages(path: str, data, spec, cell_names: list[str]) -> tuple[Stage, ...]:
+  """The [[stages]], checked: names, cells, seeds that are fresh unless marked ``reuse = true``.
+
+  ``spec``: the spec without its stages (its seeds, first seed and episodes are the defaults).
+  """
+  stages = []
+  for index, table in enumerate(table_list(path, "stages", data), 1):
+    where = f"{path}: [[stages]] {index}"
+    unknown = [k for k in table if k not in STAGE_KEYS]
+    if unknown:
+      raise UsageError(f"{where}: unknown key {unknown[0]!r}: a stage has {', '.join(STAGE_KEYS)}")
+    if "name" not in table:
+      raise UsageError(f"{where}: key 'name' is missing (it names the stage's folder)")
+    name = need(where, "name", table["name"], str, "a string")
+    check_name(where, "stage", name)
+    where = f"{path}: [[stages]] {name!r}"
+    if any(stage.name == name for stage in stages):
+      raise UsageError(f"{where}: a second stage of that name: each stage needs its own (it names a folder)")
+    cells = table.get("cells")
+    if cells is not None:
+      if not isinstance(cells, list) or not cells or not all(isinstance(c, str) for c in cells):
+        raise UsageError(f"{where}: 'cells' must be a non-empty list of cell names, got {json.dumps(cells)}")
+      unknown = [c for c in cells if c not in cell_names]
+      if unknown:
+        raise UsageError(f"{where}: {unknown[0]!r} is not a cell of the spec: its cells are {', '.join(cell_names)}")
+      cells = tuple(c for c in cell_names if c in cells)
+    seeds = need(where, "seeds", table.get("seeds", spec.seeds), int, "an integer")
+    first_seed = need(where, "first_seed", table.get("first_seed", spec.first_seed), int, "an integer")
+    episodes = need(where, "episodes", table.get("episodes", spec.episodes), int, "an integer")
+    confirmatory = need(where, "confirmatory", table.get("confirmatory", False), bool, "true or false")
+    reuse = need(where, "reuse", table.get("reuse", False), bool, "true or false")
+    for key, value, least in (("seeds", seeds, 1), ("first_seed", first_seed, 0), ("episodes", episodes, 1)):
+      if value < least:
+        raise UsageError(f"{where}: {key!r} must be >= {least}, got {value}")
+    stage = Stage(name, cells, seeds, first_seed, episodes, confirmatory, reuse)
+    for earlier in stages:
+      if reused_from([earlier], stage) and not reuse:
+        raise UsageError(f"{where}: seeds {_seeds(stage.seed_range)} overlap stage {earlier.name!r}'s seeds "
+                         f"{_seeds(earlier.seed_range)}: a stage's seeds must be fresh (never run by an earlier "
+                         "stage of the study), or mark the stage reuse = true (its report says so)")
+    stages.append(stage)
+  return tuple(stages)
+
+
+def reused_from(earlier: Sequence[Stage], stage: Stage) -> list[str]:
+  """The names of the ``earlier`` stages whose seeds ``stage`` runs again."""
+  return [other.name for other in earlier
+          if max(stage.first_seed, other.first_seed) < min(stage.seed_range.stop, other.seed_range.stop)]
+
+
+def _seeds(seeds: range) -> str:
+  return f"{seeds.start}" if len(seeds) == 1 else f"{seeds.start}-{seeds.stop - 1}"
+
+
+def parse_hypotheses(path: str, data, spec, cell_names: list[str]) -> tuple[Hypothesis, ...]:
+  """The [[hypotheses]], checked against the stages, cells, scores and methods of ``spec`` (with its stages)."""
+  stages = {stage.name: stage for stage in spec.run_stages()}
+  confirmatory = [stage.name for stage in spec.stages if stage.confirmatory]
+  hypotheses = []
+  for index, table in enumerate(table_list(path, "hypotheses", data), 1):
+    where = f"{path}: [[hypotheses]] {index}"
+    unknown = [k for k in table if k not in HYPOTHESIS_KEYS]
+    if unknown:
+      raise UsageError(f"{where}: unknown key {unknown[0]!r}: a hypothesis has {', '.join(HYPOTHESIS_KEYS)}")
+    name = need(where, "name", table.get("name", f"H{index}"), str, "a string")
+    check_name(where, "hypothesis", name)
+    where = f"{path}: [[hypotheses]] {name!r}"
+    if any(h.name == name for h in hypotheses):
+      raise UsageError(f"{where}: a second hypothesis of that name: each needs its own")
+    missing = [k for k in ("cell", "score", "direction", "methods") if k not in table]
+    if missing:
+      raise UsageError(f"{where}: key {missing[0]!r} is missing")
+    if not spec.stages:
+      if "stage" in table:
+        raise UsageError(f"{where}: 'stage' names a stage, but the spec has no [[stages]]: leave it out (the "
+                         "study's seeds test it)")
+      stage = stages[""]
+    else:
+      if "stage" not in table and len(confirmatory) != 1:
+        raise UsageError(f"{where}: key 'stage' is missing: name the confirmatory stage whose seeds test it ("
+                         + (f"one of {', '.join(confirmatory)})" if confirmatory else "no stage is confirmatory = "
+                            "true)"))
+      stage_name = need(where, "stage", table.get("stage", confirmatory[0] if confirmatory else ""), str,
+                         "a string")
+      if stage_name not in stages:
+        raise UsageError(f"{where}: stage {stage_name!r} is not a stage of the spec: its stages are "
+                         f"{', '.join(stages)}")
+      stage = stages[stage_name]
+      if not stage.confirmatory:
+        raise UsageError(f"{where}: stage {stage_name!r} is not confirmatory: a hypothesis is tested on a stage "
+                         "marked confirmatory = true, whose seeds did not choose it")
+    cell = need(where, "cell", table["cell"], str, "a string")
+    in_stage = cell_names if stage.cells is None else stage.cells
+    if cell not in in_stage:
+      raise UsageError(f"{where}: cell {cell!r} is not a cell of " + (f"stage {stage.name!r}" if stage.name else
+                       "the spec") + f": its cells are {', '.join(in_stage)}")
+    score = need(where, "score", table["score"], str, "a string")
+    if score not in SCORES:
+      raise UsageError(f"{where}: unknown score {score!r}: choose from {', '.join(SCORES)}")
+    statistic = need(where, "statistic", table.get("statistic", "mean"), str, "a string")
+    if statistic not in HYPOTHESIS_STATISTICS:
+      raise UsageError(f"{where}: unknown statistic {statistic!r}: choose from {', '.join(HYPOTHESIS_STATISTICS)}")
+    direction = need(where, "direction", table["direction"], str, "a string")
+    if direction not in DIRECTIONS:
+      raise UsageError(f"{where}: unknown direction {direction!r}: choose from {', '.join(DIRECTIONS)} "
+                       "(methods[0] > methods[1] > ..., or <)")
+    methods = table["methods"]
+    if not isinstance(methods, list) or len(methods) < 2 or not all(isinstance(m, str) for m in methods):
+      raise UsageError(f"{where}: 'methods' must be a list of two methods or an ordered chain of more, got "
+                       f"{json.dumps(methods)}")
+    unknown = [m for m in methods if m not in spec.methods]
+    if unknown:
+      raise UsageError(f"{where}: {unknown[0]!r} is not one of the spec's methods ({', '.join(spec.methods)})")
+    if len(set(methods)) != len(methods):
+      raise UsageError(f"{where}: 'methods' names a method twice: {' '.join(methods)}")
+    hypotheses.append(Hypothesis(name, stage.name, cell, score, statistic, direction, tuple(methods),
+                                 stage.first_seed, stage.seeds, stage.episodes))
+  return tuple(hypotheses)
