@@ -50,8 +50,9 @@ def main(argv=None) -> int:
   parser = _Parser(
       prog="python -m nnrl.explain",
       description="Part-based representation (Figure 2), input optimisation (Figure 3), cancellation, "
-                  "and the faithfulness and compactness of the part-based explanation of the trained "
-                  "actors of an nnrl run.")
+                  "and how faithful and how compact each explanation of the trained actors of an nnrl run "
+                  "is (the paper's parts, parts against the baseline, integrated gradients, exact Shapley "
+                  "values).")
   parser.add_argument("run_dir", help="the run folder, e.g. runs/<name>")
   parser.add_argument("--out", default=None, help="output folder (default: RUN_DIR/explain)")
   parser.add_argument("--methods", nargs="+", default=None, help="methods to analyse (default: all)")
@@ -62,7 +63,8 @@ def main(argv=None) -> int:
   parser.add_argument("--baseline", type=_unit, nargs="+", default=[DEFAULT_BASELINE], metavar="X",
                       help="the faithfulness measures' baseline in [0, 1]: one value for every input, or "
                            "one per input (cart position, cart velocity, pole angle, pole angular velocity); "
-                           f"default {DEFAULT_BASELINE}, centred, still, upright")
+                           f"default {DEFAULT_BASELINE}, centred, still, upright (a run on [-1, 1] observations "
+                           "is read on (x + 1) / 2, so the same values mean the same states)")
   args = parser.parse_args(argv)
   if len(args.baseline) not in (1, NUM_INPUTS):
     parser.error(f"argument --baseline: give 1 or {NUM_INPUTS} values (one per input), got {len(args.baseline)}")

@@ -13,6 +13,7 @@ import os
 import sys
 from collections.abc import Sequence
 
+from nnrl.analysis.attribution import DEFAULT_BASELINE
 from nnrl.analysis.trained_run import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE, Refused, check_free
 from nnrl.video.render import DEFAULT_HEIGHT, DEFAULT_WIDTH, plan_videos, write_videos
 from nnrl.video.scene import one_line
@@ -50,6 +51,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                       help=f"frame height in pixels (default {DEFAULT_HEIGHT})")
   parser.add_argument("--width", type=_whole, default=DEFAULT_WIDTH,
                       help=f"frame width in pixels (default {DEFAULT_WIDTH}); the scene takes the left 3/7")
+  parser.add_argument("--reference", choices=("0", "baseline"), default="0",
+                      help="what each input's part is measured against: 0 (default, the paper's parts, input x "
+                           f"weight path) or baseline ({DEFAULT_BASELINE}, centred, still, upright: (input - "
+                           f"{DEFAULT_BASELINE}) x weight path, the reading deletion tests in nnrl.explain)")
   args = parser.parse_args(argv)
   try:
     written = _render(args)
@@ -69,7 +74,8 @@ def _render(args) -> list[str]:
   with run.locked("nnrl.render"):
     try:
       return write_videos(run, videos, fmt=args.fmt, height=args.height, width=args.width,
-                          episodes=args.episodes, max_steps=args.max_steps, env=None, key=0)
+                          episodes=args.episodes, max_steps=args.max_steps, env=None, key=0,
+                          reference=None if args.reference == "0" else DEFAULT_BASELINE)
     except KeyboardInterrupt:
       raise Refused("interrupted; the videos written before are complete, the run is otherwise unchanged",
                     EXIT_INTERRUPTED) from None

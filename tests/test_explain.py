@@ -1,7 +1,11 @@
 """Tests for the explainability analysis (nnrl.explain, nnrl.analysis.plots)."""
 
+import contextlib
+import io
 import json
 import os
+import re
+import shutil
 
 import jax
 import jax.numpy as jnp
@@ -11,7 +15,7 @@ import pytest
 
 import nnrl
 from nnrl import explain as explain_cli
-from nnrl.analysis import explain
+from nnrl.analysis import explain, faithfulness
 from nnrl.training import run_folder
 from nnrl.analysis.trained_run import TrainedRun
 from nnrl.networks import Actor
@@ -165,10 +169,19 @@ def fake_run(tmp_path_factory):
   return run_dir
 
 
-def test_explain_run_writes_all_outputs_and_skips_missing_method(fake_run, capsys):
+@pytest.fixture(scope="module")
+def explained(fake_run):
+  """explain_run on the fake run's given states, once for the tests that read its outputs: (results, stderr)."""
+  stderr = io.StringIO()
+  with contextlib.redirect_stderr(stderr):
+    results = explain.explain_run(fake_run, states=_states(32), steps=50)
+  return results, stderr.getvalue()
+
+
+def test_explain_run_writes_all_outputs_and_skips_missing_method(fake_run, explained):
   run_dir = fake_run
-  results = explain.explain_run(run_dir, states=_states(32), steps=50)
-  assert "skipping csga-kaiming" in capsys.readouterr().err
+  results, stderr = explained
+  assert "skipping csga-kaiming" in stderr
   out = os.path.join(run_dir, "explain")
   for name in OUTPUTS:
     assert os.path.getsize(os.path.join(out, name)) > 1000, name
@@ -188,22 +201,98 @@ def test_explain_run_writes_all_outputs_and_skips_missing_method(fake_run, capsy
   with open(os.path.join(out, "explain.md")) as f:
     table = f.read()
   assert "| asga | 2 |" in table and "| unconstrained | 1 |" in table
-  # The faithfulness and compactness of the explanation, per seed and over seeds.
+  # The faithfulness and compactness of every explanation, per seed and over seeds.
   for method in ("asga", "unconstrained"):
     numbers = results["methods"][method]["mean"]["faithfulness"]
     assert 0.0 <= numbers["state_share"] <= 1.0 and 0.0 <= numbers["parts_for_90pct"] <= 4.0
-    assert set(numbers["deletion_curves"]) == {"part-based", "integrated gradients", "random"}
-    assert all(len(curve) == 5 for curve in numbers["deletion_curves"].values())
+    assert set(numbers["explanations"]) == set(faithfulness.EXPLANATIONS)
+    for name, curves in numbers["explanations"].items():
+      assert all(len(curves[f"{kind}_curve{norm}"]) == 5 for kind in ("deletion", "insertion") for norm in ("", "_normalised"))
+      np.testing.assert_allclose(curves["deletion_curve_normalised"][0], 0.0, atol=1e-6)
     assert numbers["ig_completeness_error_max"] < 0.05  # IG's own check, up to its Riemann sum
-  assert results["methods"]["asga"]["per_seed"][1]["faithfulness"]["aopc_random"] == pytest.approx(
-      np.mean([results["methods"]["asga"]["per_seed"][1]["faithfulness"]["deletion_curves"]["random"][0] - c
-               for c in results["methods"]["asga"]["per_seed"][1]["faithfulness"]["deletion_curves"]["random"]]),
-      abs=1e-5)
-  difference = results["faithfulness_comparisons"]["unconstrained"]["state share"]
-  assert difference[1] <= difference[0] <= difference[2] or np.isnan(difference[1])  # one unconstrained seed
+    assert numbers["shapley_efficiency_error_max"] < 1e-4
+  random = results["methods"]["asga"]["per_seed"][1]["faithfulness"]["explanations"]["random"]
+  assert random["aopc"] == pytest.approx(np.mean([random["deletion_curve"][0] - c for c in random["deletion_curve"]]),
+                                         abs=1e-5)
+  difference = results["faithfulness_comparisons"]["unconstrained"]["state_share"]
+  assert difference[1] <= difference[0] <= difference[2] or np.isnan(difference[1])
+  assert results["faithfulness_comparisons"]["unconstrained"]["seeds"] == 2  # seed 0 with 0, 1 with 1
+  assert "faithfulness_comparisons_balanced_seeds" not in results  # given states: no episodes to balance
   _assert_png(os.path.join(out, "deletion.png"))
-  assert "## Faithfulness and compactness of the part-based explanation" in table
-  assert "asga minus each method" in table
+  assert "## Faithfulness and compactness of the explanations" in table
+  assert "asga minus each method" in table and "## Figure 3 over seeds" in table
+
+
+def _numbers(tree):
+  """Every number in a JSON tree."""
+  if isinstance(tree, dict):
+    return [x for v in tree.values() for x in _numbers(v)]
+  if isinstance(tree, list):
+    return [x for v in tree for x in _numbers(v)]
+  return [float(tree)] if isinstance(tree, (int, float)) and not isinstance(tree, bool) else []
+
+
+def test_every_number_explain_md_reports_is_in_explain_json(fake_run, explained):
+  with open(os.path.join(fake_run, "explain", "explain.json")) as f:
+    results = json.load(f)
+  with open(os.path.join(fake_run, "explain", "explain.md")) as f:
+    report = f.read()
+  section = report[report.index("## Figure 3 over seeds"):report.index("## Per seed")]
+  comparisons = [results[k] for k in results if k.startswith("faithfulness_comparisons")]
+  shown = 0
+  for row in (line for line in section.splitlines() if line.startswith("| ") and not line.startswith("| ---")):
+    method = row.split("|")[1].strip()
+    # A row's numbers come from its method's entry, or from the comparisons with it.
+    known = np.asarray([x for x in _numbers([results["methods"].get(method, {})] + [c.get(method, {}) for c in comparisons])
+                        if np.isfinite(x)] or [np.nan])
+    for text in re.findall(r"(?<![\w.])[+-]?\d+\.\d+(?:e[+-]\d+)?", row):
+      value, decimals = float(text), len(text.split("e")[0].split(".")[1])
+      tolerance = 0.5 * 10.0 ** -decimals * (abs(value) if "e" in text else 1.0) * 1.0001
+      assert np.any(np.abs(known - value) <= tolerance + 1e-12), f"{text} in explain.md ({method}) is not in explain.json"
+      shown += 1
+  assert shown > 200  # every explanation of both methods, their differences, Figure 3
+  # And every explanation carries every number, per seed and over seeds.
+  for method in results["methods"].values():
+    for numbers in [method["mean"]["faithfulness"]] + [n["faithfulness"] for n in method["per_seed"]]:
+      for name, values in numbers["explanations"].items():
+        expected = {"aopc", "aopc_deletion_normalised", "aopc_insertion_normalised", "deletion_curve",
+                    "insertion_curve", "deletion_curve_normalised", "insertion_curve_normalised"}
+        expected |= {"parts_for_90pct"} if name != "random" else set()
+        expected |= {"rank_agreement_with_shapley"} if name not in ("random", faithfulness.REFERENCE) else set()
+        assert set(values) == expected, name
+    assert set(method["explanation_differences"]) == set(faithfulness.EXPLANATIONS) - {"paper_parts"}
+    optimisation = method["mean"]["input_optimisation"]["forward"]
+    assert sum(optimisation["most_moved_counts"].values()) == len(method["per_seed"])
+    assert 0.0 <= optimisation["agreement_with_shapley_share"] <= 1.0
+
+
+def test_a_symmetric_range_run_is_read_on_the_unit_range(fake_run, tmp_path, capsys):
+  # The actors trained on [-1, 1] are read as the same actors on (x + 1) / 2: their numbers are
+  # those of a unit-range run of the rewritten actors on the mapped states, and a non-negative
+  # actor cancels nothing (on [-1, 1] inputs its first layer would).
+  from nnrl.analysis import attribution
+  symmetric_run, unit_run = str(tmp_path / "symmetric"), str(tmp_path / "unit")
+  for run_dir in (symmetric_run, unit_run):
+    shutil.copytree(fake_run, run_dir, ignore=shutil.ignore_patterns("explain"))
+  config_path = os.path.join(symmetric_run, "config.json")
+  with open(config_path) as f:
+    config = json.load(f)
+  config["plan"]["env"]["observation_range"] = "symmetric"
+  with open(config_path, "w") as f:
+    json.dump(config, f)
+  saved = run_folder.load_params(fake_run, "asga")
+  run_folder.save_params(unit_run, "asga", {**saved, "actor": jax.vmap(attribution.unit_range_params)(saved["actor"])})
+  states = 2 * _states(32) - 1
+  read = explain.explain_run(symmetric_run, states=states, methods=["asga"], steps=50)
+  assert "warning" not in capsys.readouterr().err
+  unit = explain.explain_run(unit_run, states=(states + 1) / 2, methods=["asga"], steps=50)
+  assert read["settings"]["observation_range"] == "symmetric" and "(x + 1) / 2" in read["settings"]["inputs_read_as"]
+  mine, theirs = read["methods"]["asga"]["mean"], unit["methods"]["asga"]["mean"]
+  assert mine["cancellation_ratio"] == 0.0 and mine["min_param"] >= 0.0
+  assert float(explain.cancellation_ratio(jax.tree.map(lambda x: x[0], saved["actor"]), states)["total"]) > 0.0
+  np.testing.assert_allclose(_numbers(mine["faithfulness"]), _numbers(theirs["faithfulness"]), rtol=1e-4, atol=1e-5)
+  with open(os.path.join(symmetric_run, "explain", "explain.md")) as f:
+    assert "(x + 1) / 2" in f.read()
 
 
 def test_explain_run_rolls_out_the_env(fake_run, tmp_path):
@@ -214,6 +303,7 @@ def test_explain_run_rolls_out_the_env(fake_run, tmp_path):
   per_seed = results["methods"]["unconstrained"]["per_seed"]
   assert all(0 < s["num_states"] <= 2 * 30 for s in per_seed)
   assert all(0 < s["greedy_return"] <= 30 for s in per_seed)
+  assert results["faithfulness_comparisons_balanced_seeds"] == {}  # one method: nothing to compare
 
 
 def _env_settings(config):

@@ -140,6 +140,20 @@ def test_parts_add_up_to_the_outputs_and_are_gradient_times_input():
     assert (values["parts"].min() >= 0) == non_negative
 
 
+def test_parts_against_the_baseline_add_up_to_the_outputs_and_are_labelled():
+  params = _actor(nnrl.exponential(3.0), seed=3)
+  obs = np.asarray(jax.random.uniform(jax.random.key(2), (8, 4)))
+  paper, against = panel.decision_values(params, obs), panel.decision_values(params, obs, reference=0.5)
+  np.testing.assert_allclose(against["parts"].sum(1) + against["rest"], against["output"], rtol=1e-9, atol=1e-9)
+  # The same weight paths (x's linear piece), measured from 0.5 instead of 0: x J - 0.5 J.
+  np.testing.assert_allclose(against["parts"], paper["parts"] * (obs - 0.5)[:, :, None] / obs[:, :, None],
+                             rtol=1e-9, atol=1e-12)
+  drawer = panel.ExplanationPanel(150, 210, OBSERVATION_NAMES, ACTION_NAMES, [10, 10], title="t", reference=0.5)
+  assert any("(input - 0.5)" in text for _, text in drawer._sections)
+  drawer.fit(against)
+  assert drawer.draw({k: v[0] for k, v in against.items()}, 0, 0, 1, 1.0).shape == (150, 210, 3)
+
+
 @pytest.mark.parametrize("outputs", ["logits", "q_values", "advantages"])
 def test_panel_has_the_size_and_shows_the_decision(outputs):
   params = _actor(nnrl.exponential(3.0))

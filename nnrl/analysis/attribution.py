@@ -1,50 +1,50 @@
-"""How faithful and how compact a part-based explanation is: exact parts, deletion, IG.
+"""Explanations of one decision of a ReLU2 network: exact parts, parts against a baseline, IG, Shapley.
 
 On one state an actor of ReLU2 layers is affine in its input: each hidden unit is in one of
 ReLU2's three pieces (0 below 0, the identity between 0 and the cap, the cap above it), so
 ``output_a = sum_i x_i * J_ia + rest_a``, where ``J`` is the product of the kernels through the
 units in the linear piece and ``rest`` gathers the biases and the constant outputs of the units
-at 0 or at the cap. :func:`decompose` computes these parts; they sum to the output to float
-precision. The *decision margin* of the chosen action ``c`` against the other ``o``,
-``output_c - output_o``, then splits into one part per input, ``x_i (J_ic - J_io)``, and a rest,
-the part of the decision that does not depend on the state (:func:`margin_parts`).
+at 0 or at the cap. The *decision margin* of the chosen action ``c`` against the other ``o`` is
+``output_c - output_o``. The explanations, each an attribution of the margin to the inputs:
 
-Numbers on top of the parts, each named after the metric it follows:
-
-* **compactness** (:func:`compactness`): how many input parts, largest first, hold 90% of the
-  inputs' absolute mass, and the share of the margin's absolute mass that the state holds
-  (``sum_i |p_i| / (sum_i |p_i| + |rest|)``; its complement is "the decision without the
-  state": biases and saturated units);
-* **deletion faithfulness** (:func:`deletion_curve`, :func:`aopc`): the AOPC of Samek et al.
-  (2017), "Evaluating the visualization of what a deep neural network has learned" (most
-  relevant first): the inputs are replaced one at a time by a baseline in the order an
-  explanation ranks them, and the drop of the chosen action's probability is averaged over the
-  steps ``k = 0..L``; beside it the same for every order at random (the mean over all
-  permutations: with four inputs there are 24) and for the order integrated gradients gives;
+* **the paper's parts** (:func:`decompose`, :func:`margin_parts`): ``x_i (J_ic - J_io)``, an input
+  measured against 0, the lower edge of its range; with the rest they sum to the margin to
+  float precision. In a non-negative actor each logit's parts are >= 0; the margin's parts are
+  differences of two logits' parts and can be negative.
+* **parts against a baseline** (:func:`baseline_parts`, :func:`margin_parts_against`):
+  ``(x_i - b_i) J_i``, the same linear piece (that of ``x``), the input measured against the
+  baseline ``b`` that deletion and IG use. They sum to ``f_x(b)``'s distance from ``f(x)``, where
+  ``f_x`` is the affine function of x's piece; the *change of piece* ``f_x(b) - f(b)`` is the rest:
+  ``f(x) - f(b) = sum_i parts_i + piece_change`` exactly. Where ``b`` lies in x's piece (every unit
+  in the same ReLU2 piece at both), ``piece_change`` is 0 and, the piece being convex, the whole
+  segment from ``b`` to ``x`` is in it: the parts are then integrated gradients' exact values.
 * **integrated gradients** (:func:`integrated_gradients`; Sundararajan et al. 2017, "Axiomatic
-  attribution for deep networks") of the margin from the same baseline, and the rank agreement
-  of the two rankings (:func:`rank_agreement`, Spearman's rho, as Quantus'
-  ``RankCorrelation``).
+  attribution for deep networks") from a reference, a midpoint Riemann sum.
+* **exact baseline Shapley values** (:func:`baseline_shapley`; Sundararajan and Najmi 2020, "The
+  many Shapley values for model explanation"): a coalition ``S`` of inputs takes ``x`` there and
+  ``b`` elsewhere; all ``2^n`` coalitions are evaluated (16 for the cart-pole's four inputs), no
+  sampling. They sum to ``f(x) - f(b)`` (efficiency) and give a linear model ``(x - b) * w``.
 
-Quantus, the toolkit researchers know for these metrics, wraps PyTorch and TensorFlow models
-only; these few functions compute the same definitions in JAX on the actor's own parameters.
-For a Q-network (a DQN's advantage stream) the "probability" is replaced by the margin itself:
-its outputs are no policy.
+How faithful and how compact each explanation is: ``nnrl.analysis.faithfulness``.
+
+Inputs in [-1, 1] (a run trained with ``--observation-range symmetric``): the part-based reading
+needs non-negative inputs (a negative input times a non-negative path weight is negative
+evidence). :func:`unit_range_params` writes the same network for ``x' = (x + 1) / 2`` in [0, 1]:
+the first kernel doubles and its bias takes ``-sum_i W_ij``, so every decision is unchanged,
+every kernel keeps its sign, and the parts read as on the paper's range (0 = the lower edge).
 """
 
-import itertools
 import math
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.stats
 
 from nnrl.networks import ACTOR_LAYERS, RELU_CAP
 
 DEFAULT_BASELINE = 0.5  # observations in [0, 1]: centred, still, upright
 IG_STEPS = 64
-COVERAGE = 0.9
+MAX_SHAPLEY_INPUTS = 12  # 2^12 = 4096 evaluations of the network per state
 
 
 def decompose(params: dict, obs, xp=jnp) -> dict:
@@ -60,10 +60,11 @@ def decompose(params: dict, obs, xp=jnp) -> dict:
 
   Returns:
     {"output": [..., A], "parts": [..., inputs, A] (``x_i * J_ia``), "rest": [..., A] (biases and
-    the constants of the saturated units: ``output - sum_i parts``), and each hidden layer's
-    response by its name}.
+    the constants of the saturated units: ``output - sum_i parts``), "jacobian": [..., inputs, A]
+    (``J``), "linear": [..., units of every hidden layer] (True where a unit is in its linear
+    piece), and each hidden layer's response by its name}.
   """
-  x, jacobian, responses = obs, None, {}  # jacobian [..., inputs, units] of the layer reached so far
+  x, jacobian, responses, linear_units = obs, None, {}, []  # jacobian [..., inputs, units] so far
   for name in ACTOR_LAYERS:
     kernel, bias = params[name]["kernel"], params[name]["bias"]
     pre = x @ kernel + bias
@@ -72,14 +73,29 @@ def decompose(params: dict, obs, xp=jnp) -> dict:
       x = pre
     else:
       linear = (pre > 0) & (pre < RELU_CAP)  # the unit passes changes of its input on
+      linear_units.append(linear)
       jacobian = jacobian * linear[..., None, :]
       x = responses[name] = xp.clip(pre, 0.0, RELU_CAP)
   parts = obs[..., :, None] * jacobian
-  return {**responses, "output": x, "parts": parts, "rest": x - parts.sum(axis=-2)}
+  return {**responses, "output": x, "parts": parts, "rest": x - parts.sum(axis=-2), "jacobian": jacobian,
+          "linear": xp.concatenate(linear_units, axis=-1)}
+
+
+def pick(values, action):
+  """``values[..., action]`` for actions [...] (broadcast against values' leading axes)."""
+  action = jnp.broadcast_to(jnp.asarray(action), values.shape[:-1])
+  return jnp.take_along_axis(values, action[..., None], axis=-1)[..., 0]
+
+
+def chosen_and_other(output: jax.Array, chosen: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+  """(the chosen actions [...], by default the greedy ones; the best other action [...]) of outputs [..., A]."""
+  chosen = jnp.argmax(output, axis=-1) if chosen is None else jnp.asarray(chosen)
+  others = jnp.where(jax.nn.one_hot(chosen, output.shape[-1], dtype=bool), -jnp.inf, output)
+  return chosen, jnp.argmax(others, axis=-1)
 
 
 def margin_parts(params: dict, obs: jax.Array, chosen: jax.Array | None = None) -> dict[str, jax.Array]:
-  """The decision margin of the chosen action against the best other one, in parts.
+  """The decision margin of the chosen action against the best other one, in the paper's parts.
 
   Args:
     params: the acting network's params.
@@ -91,35 +107,56 @@ def margin_parts(params: dict, obs: jax.Array, chosen: jax.Array | None = None) 
     with ``margin == parts.sum(-1) + rest``.
   """
   values = decompose(params, obs)
-  output = values["output"]
-  chosen = jnp.argmax(output, axis=-1) if chosen is None else jnp.asarray(chosen)
-  others = jnp.where(jax.nn.one_hot(chosen, output.shape[-1], dtype=bool), -jnp.inf, output)
-  other = jnp.argmax(others, axis=-1)
-  pick = lambda tree, a: jnp.take_along_axis(tree, a[..., None], axis=-1)[..., 0]
+  chosen, other = chosen_and_other(values["output"], chosen)
   parts = pick(values["parts"], chosen[..., None]) - pick(values["parts"], other[..., None])
-  rest = pick(values["rest"], chosen) - pick(values["rest"], other)
-  return {"chosen": chosen, "other": other, "margin": pick(output, chosen) - pick(output, other),
-          "parts": parts, "rest": rest}
+  return {"chosen": chosen, "other": other, "margin": pick(values["output"], chosen) - pick(values["output"], other),
+          "parts": parts, "rest": pick(values["rest"], chosen) - pick(values["rest"], other)}
 
 
-def compactness(parts: jax.Array, rest: jax.Array, coverage: float = COVERAGE) -> dict[str, jax.Array]:
-  """How few parts explain a margin.
+def baseline_parts(params: dict, obs, baseline, xp=jnp) -> dict:
+  """The outputs' change from the baseline to ``obs`` in parts ``(x_i - b_i) J_ia`` on x's linear piece.
 
   Args:
-    parts: the margin's input parts [..., inputs]; rest: its rest [...].
-    coverage: the share of the inputs' absolute mass to cover.
+    params: the acting network's params; obs: [..., inputs]; baseline: [inputs] or as obs.
+    xp: the array module, as :func:`decompose`.
 
   Returns:
-    {"parts_for_coverage": [...] the number of input parts, largest first, holding ``coverage``
-    of ``sum_i |p_i|`` (0 when the state holds nothing), "state_share": [...]
-    ``sum_i |p_i| / (sum_i |p_i| + |rest|)`` (0 when the margin has no mass at all)}.
+    {"output": [..., A] ``f(x)``, "at_baseline": [..., A] ``f(b)``, "parts": [..., inputs, A],
+    "piece_change": [..., A] ``f_x(b) - f(b)`` (module docstring), "rest": [..., A]
+    ``f(b) + piece_change`` (so that ``output == parts.sum(-2) + rest``, as :func:`decompose`'s),
+    "same_piece": [...] True where every unit is in the same ReLU2 piece at ``x`` and ``b``
+    (``piece_change`` is then 0)}. ``output - at_baseline == parts.sum(-2) + piece_change``.
   """
-  magnitude = jnp.sort(jnp.abs(parts), axis=-1)[..., ::-1]
-  inputs_mass = magnitude.sum(-1)
-  covered = jnp.cumsum(magnitude, axis=-1) >= coverage * inputs_mass[..., None] * (1 - 1e-6)
-  count = jnp.where(inputs_mass > 0, jnp.argmax(covered, axis=-1) + 1, 0)
-  total = inputs_mass + jnp.abs(rest)
-  return {"parts_for_coverage": count, "state_share": jnp.where(total > 0, inputs_mass / jnp.maximum(total, 1e-30), 0.0)}
+  baseline = xp.broadcast_to(xp.asarray(baseline, dtype=obs.dtype), obs.shape)
+  at_x, at_b = decompose(params, obs, xp), decompose(params, baseline, xp)
+  parts = (obs - baseline)[..., :, None] * at_x["jacobian"]
+  rest = at_x["output"] - parts.sum(axis=-2)
+  same_piece = xp.all(at_x["linear"] == at_b["linear"], axis=-1)
+  for name in ACTOR_LAYERS[:-1]:  # and the same saturated units: 0 at both or the cap at both
+    same_piece = same_piece & xp.all((at_x[name] > 0) == (at_b[name] > 0), axis=-1)
+  return {"output": at_x["output"], "at_baseline": at_b["output"], "parts": parts,
+          "piece_change": rest - at_b["output"], "rest": rest, "same_piece": same_piece}
+
+
+def margin_parts_against(params: dict, obs: jax.Array, baseline: jax.Array,
+                         chosen: jax.Array | None = None) -> dict[str, jax.Array]:
+  """The margin's change from the baseline in parts against it (:func:`baseline_parts`).
+
+  The margin compares the same two actions at ``x`` and at ``b``: the chosen one and the best
+  other at ``x``.
+
+  Returns:
+    {"chosen", "other", "margin": [...] at x, "margin_change": [...] ``m(x) - m(b)``, "parts":
+    [..., inputs], "piece_change": [...], "same_piece": [...]}, with ``margin_change ==
+    parts.sum(-1) + piece_change``.
+  """
+  values = baseline_parts(params, obs, baseline)
+  chosen, other = chosen_and_other(values["output"], chosen)
+  margin_of = lambda v: pick(v, chosen) - pick(v, other)
+  return {"chosen": chosen, "other": other, "margin": margin_of(values["output"]),
+          "margin_change": margin_of(values["output"]) - margin_of(values["at_baseline"]),
+          "parts": pick(values["parts"], chosen[..., None]) - pick(values["parts"], other[..., None]),
+          "piece_change": margin_of(values["piece_change"]), "same_piece": values["same_piece"]}
 
 
 def integrated_gradients(params: dict, obs: jax.Array, baseline: jax.Array, chosen: jax.Array,
@@ -155,175 +192,57 @@ def integrated_gradients(params: dict, obs: jax.Array, baseline: jax.Array, chos
   return result.reshape(obs.shape)
 
 
-def _score(params: dict, obs: jax.Array, chosen: jax.Array, other: jax.Array, probability: bool) -> jax.Array:
-  """What deletion watches: the chosen action's probability (a policy), else its margin."""
-  output = decompose(params, obs)["output"]
-  pick = lambda values, a: jnp.take_along_axis(values, a[..., None], axis=-1)[..., 0]
-  if probability:
-    return pick(jax.nn.softmax(output, axis=-1), chosen)
-  return pick(output, chosen) - pick(output, other)
+def shapley_weights(inputs: int) -> tuple[np.ndarray, np.ndarray]:
+  """Every coalition of ``inputs`` players and each one's weight in each player's Shapley value.
+
+  Returns:
+    (coalitions [2^inputs, inputs] bool, weights [2^inputs, inputs]): ``phi = values @ weights``
+    for the game's values [2^inputs] on the coalitions, with ``weights[S, i] = w(|S| - 1)`` if
+    ``i`` is in ``S``, else ``-w(|S|)``, ``w(s) = s! (n - 1 - s)! / n!``: the classic sum over
+    ``S`` not holding ``i`` of ``w(|S|) (v(S + i) - v(S))``, regrouped by coalition.
+
+  Raises:
+    ValueError: fewer than 1 or more than `MAX_SHAPLEY_INPUTS` inputs.
+  """
+  if not 1 <= inputs <= MAX_SHAPLEY_INPUTS:
+    raise ValueError(f"exact Shapley values need 1 to {MAX_SHAPLEY_INPUTS} inputs (2^n evaluations), got {inputs}")
+  coalitions = (np.arange(2 ** inputs)[:, None] >> np.arange(inputs)) & 1 == 1
+  size = coalitions.sum(1, keepdims=True)
+  w = lambda s: math.factorial(s) * math.factorial(inputs - 1 - s) / math.factorial(inputs)
+  weight_in = np.vectorize(lambda s: w(s - 1) if s > 0 else 0.0)(size)
+  weight_out = np.vectorize(lambda s: w(s) if s < inputs else 0.0)(size)
+  return coalitions, np.where(coalitions, weight_in, -weight_out)
 
 
-def deletion_curve(params: dict, obs: jax.Array, order: jax.Array, baseline: jax.Array,
-                   chosen: jax.Array, probability: bool = True) -> jax.Array:
-  """The score after replacing the first k inputs of ``order`` by the baseline, k = 0..inputs.
+def baseline_shapley(value, x: jax.Array, baseline: jax.Array) -> jax.Array:
+  """Exact baseline Shapley values of ``value`` at one point ``x`` [n] against ``baseline`` [n].
+
+  Vmap it over states (and seeds); ``n`` may be any small number of inputs (`shapley_weights`).
 
   Args:
-    params: the acting network's params; obs: [N, inputs]; order: [N, inputs] input indices,
-      most relevant first; baseline: [inputs]; chosen: [N] the actions explained.
-    probability: watch the chosen action's probability (a policy's logits) or, if False, the
-      margin (a Q-network's outputs).
+    value: a function of one input [n] to a scalar, e.g. the decision margin.
+    x, baseline: [n].
 
   Returns:
-    [N, inputs + 1]: the score with 0, 1, ..., all inputs replaced.
+    [n], summing to ``value(x) - value(baseline)``.
   """
-  n, inputs = obs.shape
-  other = margin_parts(params, obs, chosen)["other"]
-  baseline = jnp.broadcast_to(jnp.asarray(baseline, obs.dtype), (inputs,))
-  removed = jnp.cumsum(jax.nn.one_hot(order, inputs, dtype=jnp.int32), axis=1) > 0  # [N, inputs(k), inputs]
-  removed = jnp.concatenate([jnp.zeros((n, 1, inputs), bool), removed], axis=1)  # k = 0 first
-  deleted = jnp.where(removed, baseline, obs[:, None, :])  # [N, inputs + 1, inputs]
-  scores = _score(params, deleted, jnp.repeat(chosen[:, None], inputs + 1, 1),
-                  jnp.repeat(other[:, None], inputs + 1, 1), probability)
-  return scores
+  coalitions, weights = shapley_weights(x.shape[-1])
+  hybrids = jnp.where(coalitions, x, jnp.broadcast_to(jnp.asarray(baseline, x.dtype), x.shape))  # [2^n, n]
+  return jax.vmap(value)(hybrids) @ jnp.asarray(weights, x.dtype)
 
 
-def aopc(curve: jax.Array) -> jax.Array:
-  """Samek et al.'s AOPC of deletion curves [..., L + 1]: ``mean_k (f(x) - f(x^(k)))``, k = 0..L."""
-  return jnp.mean(curve[..., :1] - curve, axis=-1)
+def unit_range_params(params: dict) -> dict:
+  """The same network for inputs ``x' = (x + 1) / 2`` in [0, 1] instead of ``x`` in [-1, 1].
 
-
-def random_order_curve(params: dict, obs: jax.Array, baseline: jax.Array, chosen: jax.Array,
-                       probability: bool = True) -> jax.Array:
-  """The deletion curve of an order drawn at random: the mean over every permutation [N, L + 1]."""
-  n, inputs = obs.shape
-  orders = jnp.asarray(list(itertools.permutations(range(inputs))))  # [inputs!, inputs]
-  # One vmapped curve rather than inputs! copies of it: a smaller program to compile.
-  curves = jax.vmap(lambda order: deletion_curve(params, obs, jnp.broadcast_to(order, (n, inputs)), baseline,
-                                                 chosen, probability))(orders)
-  return jnp.mean(curves, axis=0)
-
-
-def ranking(attributions: jax.Array) -> jax.Array:
-  """Inputs by decreasing attribution (most evidence for the chosen action first) [..., inputs]."""
-  return jnp.argsort(-attributions, axis=-1, stable=True)
-
-
-def rank_agreement(a: np.ndarray, b: np.ndarray) -> float:
-  """Mean Spearman rank correlation of two attributions [N, inputs] over the states.
-
-  States where either attribution is constant (no ranking) are left out; NaN if all are.
+  ``x = 2 x' - 1``, so the first layer's ``x @ W + c`` is ``x' @ (2 W) + (c - sum_i W_i)``: the
+  decisions are unchanged and every kernel keeps its sign (a non-negative actor stays one; its
+  first bias need not). See the module docstring for why explain reads [-1, 1] runs this way.
   """
-  a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-  rhos = [scipy.stats.spearmanr(x, y).statistic for x, y in zip(a, b) if np.ptp(x) > 0 and np.ptp(y) > 0]
-  return float(np.mean(rhos)) if rhos else math.nan
+  first = params[ACTOR_LAYERS[0]]
+  return {**params, ACTOR_LAYERS[0]: {**first, "kernel": 2 * first["kernel"],
+                                      "bias": first["bias"] - first["kernel"].sum(axis=0)}}
 
 
-def faithfulness_arrays(params: dict, states: jax.Array, baseline: jax.Array, probability: bool = True,
-                        ig_steps: int = IG_STEPS) -> dict[str, jax.Array]:
-  """Every per-state array of the module docstring on states [N, inputs] of one network (jittable).
-
-  Returns:
-    {"margin", "state_share", "parts_for_coverage", "ig_completeness_error": [N]; "parts", "ig":
-    [N, inputs] the part-based and integrated-gradients attributions of the margin;
-    "curve_parts", "curve_ig", "curve_random": [N, inputs + 1] the deletion curves of the
-    part-based order, IG's order and a random order}. ``ig_completeness_error`` is
-    ``|sum IG - (margin(x) - margin(baseline))|``, IG's own check (0 up to its Riemann sum).
-  """
-  split = margin_parts(params, states)
-  chosen = split["chosen"]
-  ig = integrated_gradients(params, states, baseline, chosen, ig_steps)
-  at_baseline = jnp.broadcast_to(jnp.asarray(baseline, states.dtype), states.shape)
-  base_margin = _score(params, at_baseline, chosen, split["other"], False)
-  return {"margin": split["margin"], "parts": split["parts"], "ig": ig,
-          **compactness(split["parts"], split["rest"]),
-          "ig_completeness_error": jnp.abs(ig.sum(-1) - (split["margin"] - base_margin)),
-          "curve_parts": deletion_curve(params, states, ranking(split["parts"]), baseline, chosen, probability),
-          "curve_ig": deletion_curve(params, states, ranking(ig), baseline, chosen, probability),
-          "curve_random": random_order_curve(params, states, baseline, chosen, probability)}
-
-
-def summarise(arrays: dict, weight: np.ndarray) -> dict:
-  """Per-network numbers from :func:`faithfulness_arrays`' arrays, over the states of weight > 0.
-
-  Returns (floats): "state_share" and "parts_for_90pct" (means), "aopc_part_based",
-  "aopc_integrated_gradients", "aopc_random" (AOPC of the mean deletion curves, i.e. the mean
-  AOPC), "rank_agreement_with_ig", "ig_completeness_error_max", and "deletion_curves" {"part-based",
-  "integrated gradients", "random": the mean curves [inputs + 1]}.
-  """
-  keep = np.asarray(weight).reshape(-1) > 0
-  flat = {k: np.asarray(v).reshape((-1,) + np.shape(v)[np.ndim(weight):])[keep] for k, v in arrays.items()}
-  if not keep.any():
-    return {}
-  curves = {name: flat[f"curve_{key}"].mean(0) for name, key in
-            (("part-based", "parts"), ("integrated gradients", "ig"), ("random", "random"))}
-  aopcs = {name: float(np.asarray(aopc(jnp.asarray(curve)))) for name, curve in curves.items()}
-  return {"state_share": float(flat["state_share"].mean()),
-          "parts_for_90pct": float(flat["parts_for_coverage"].mean()),
-          "aopc_part_based": aopcs["part-based"], "aopc_integrated_gradients": aopcs["integrated gradients"],
-          "aopc_random": aopcs["random"], "rank_agreement_with_ig": rank_agreement(flat["parts"], flat["ig"]),
-          "ig_completeness_error_max": float(flat["ig_completeness_error"].max()),
-          "deletion_curves": {name: curve.round(6).tolist() for name, curve in curves.items()}}
-
-
-def faithfulness(params: dict, states: jax.Array, baseline: jax.Array, probability: bool = True,
-                 ig_steps: int = IG_STEPS) -> dict[str, np.ndarray]:
-  """:func:`faithfulness_arrays` in numpy, with each curve's AOPC per state ("aopc_parts",
-  "aopc_ig", "aopc_random") and "rank_agreement" (a float)."""
-  result = {k: np.asarray(v) for k, v in faithfulness_arrays(params, states, baseline, probability, ig_steps).items()}
-  for name in ("parts", "ig", "random"):
-    result[f"aopc_{name}"] = np.asarray(aopc(jnp.asarray(result[f"curve_{name}"])))
-  result["rank_agreement"] = rank_agreement(result["parts"], result["ig"])
-  return result
-
-
-def mean_over_seeds(per_seed: list[dict]) -> dict:
-  """The seed mean of :func:`summarise`'s numbers (the maximum of a ``*_max``; seeds with no state
-  left out)."""
-  seeds = [n for n in per_seed if n]
-  if not seeds:
-    return {}
-  def over_seeds(key):
-    values = np.asarray([n[key] for n in seeds])
-    if key.endswith("_max"):
-      return float(values.max())
-    return float(values[~np.isnan(values)].mean()) if (~np.isnan(values)).any() else float("nan")
-
-  mean = {k: over_seeds(k) for k, v in seeds[0].items() if isinstance(v, float)}
-  mean["deletion_curves"] = {name: np.mean([n["deletion_curves"][name] for n in seeds], 0).round(6).tolist()
-                             for name in seeds[0]["deletion_curves"]}
-  return mean
-
-
-# What compare sets side by side: (name, the proposed method's number, the other's).
-COMPARED = (("state share", "state_share", "state_share"),
-            ("parts for 90%", "parts_for_90pct", "parts_for_90pct"),
-            ("AOPC part-based", "aopc_part_based", "aopc_part_based"),
-            ("AOPC part-based vs the other's integrated gradients", "aopc_part_based", "aopc_integrated_gradients"))
-
-
-def compare(methods: dict) -> dict:
-  """The first method's explanation against each other method's, over seeds (explain.json's methods).
-
-  For each number of `COMPARED`: the first method's seed mean minus the other's, with a 95%
-  percentile-bootstrap interval over seeds (``nnrl.analysis.stats``). Empty with fewer than two
-  methods. Returns {other method: {name: [difference, low, high]}}.
-  """
-  from nnrl.analysis import stats
-  names = list(methods)
-  if len(names) < 2:
-    return {}
-  seeds_of = lambda m: [n["faithfulness"] for n in methods[m]["per_seed"] if n.get("faithfulness")]
-  proposed = seeds_of(names[0])
-  comparisons = {}
-  for other in names[1:]:
-    theirs = seeds_of(other)
-    if not proposed or not theirs:
-      continue
-    comparisons[other] = {label: list(stats.mean_difference([n[mine] for n in proposed],
-                                                            [n[their] for n in theirs]))
-                          for label, mine, their in COMPARED}
-  return comparisons
-
-
-
+def to_unit_range(obs):
+  """Observations in [-1, 1] mapped to [0, 1] (the inputs of :func:`unit_range_params`' network)."""
+  return (obs + 1) / 2

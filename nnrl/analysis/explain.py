@@ -11,11 +11,13 @@ under ``runs/<name>/explain/``:
   actor's input optimised toward each action, from 0.5 everywhere and two N(0.5, 0.2) starts.
 * ``explain.json`` and ``explain.md``: per method and seed, the minimum actor parameter,
   the share of exactly-zero actor parameters, the cancellation ratio on greedy-rollout
-  states, the input the optimisation moves most for each action, and how faithful and how
-  compact the part-based explanation is (``nnrl.analysis.attribution``: the state's share of
-  the decision margin, the parts that hold 90% of it, deletion AOPC beside a random order and
-  integrated gradients' order, the rank agreement with integrated gradients).
-* ``deletion.png``: per method, the deletion curves of the three orders.
+  states, the input the optimisation moves most for each action and whether it is the input
+  with the largest Shapley values, and how faithful and how compact each explanation is
+  (``nnrl.analysis.faithfulness``: the paper's parts, the parts against the baseline,
+  integrated gradients from 0 and from the baseline, exact Shapley values, a random order;
+  deletion and insertion, normalised AOPC, compactness, rank agreement with Shapley; methods
+  and explanations compared paired over seeds).
+* ``deletion.png``: per method, every explanation's normalised deletion and insertion curves.
 
 Definitions (also written into explain.md):
 
@@ -31,6 +33,12 @@ Definitions (also written into explain.md):
   down settles where ``|x - lr * g| = x``, at ``lr * g / 2``. The default is a fixed
   `INPUT_STEPS` steps at `INPUT_LR` (the paper: 5 epochs); explain.md reports the loss after
   5 steps and after all of them, and the figure draws the loss curves.
+* A run trained on observations in [-1, 1] (``--observation-range symmetric``) is read as the
+  same actor on ``(x + 1) / 2`` in [0, 1] (``attribution.unit_range_params``): the part-based
+  reading, the cancellation ratio and the input optimisation's box all assume non-negative
+  inputs (an input below 0 turns a non-negative weight's evidence negative), and with the map
+  the decisions, the weights' signs, the baseline 0.5 (= 0, centred) and the figures' states
+  keep their meaning. The rollouts run the trained actor in the run's own env.
 
 References:
   Kirtas et al., "Using Part-based Representations for Explainable Deep Reinforcement
@@ -51,7 +59,7 @@ import numpy as np
 import optax
 
 from nnrl import policy
-from nnrl.analysis import attribution
+from nnrl.analysis import attribution, faithfulness
 from nnrl.analysis.trained_run import TrainedRun
 from nnrl.training import run_folder
 from nnrl.networks import ACTOR_LAYERS, Actor, relu2
@@ -225,15 +233,17 @@ def greedy_rollout_states(env, actor_params: dict, key: jax.Array, episodes: int
   return trajectory.obs, trajectory.alive
 
 
-@functools.partial(jax.jit, static_argnames=("num_actions", "steps", "probability"))
-def _method_arrays(actor_params, states, mask, starts, lr, baseline, num_actions, steps, probability):
+@functools.partial(jax.jit, static_argnames=("num_actions", "steps", "probability", "symmetric"))
+def _method_arrays(actor_params, states, mask, starts, lr, baseline, num_actions, steps, probability, symmetric):
   """All the arrays of `analyse_method` in one compiled program, vmapped over seeds."""
-  def one_seed(params, seed_states, seed_mask):
-    return {"stats": parameter_stats(params),
+  def one_seed(trained, seed_states, seed_mask):
+    params = attribution.unit_range_params(trained) if symmetric else trained
+    seed_states = attribution.to_unit_range(seed_states) if symmetric else seed_states
+    return {"stats": parameter_stats(trained),
             "ratios": cancellation_ratio(params, seed_states, seed_mask),
             "ratios_with_biases": cancellation_ratio(params, seed_states, seed_mask, True),
             "optimised": input_optimisation(params, starts, num_actions, steps, lr),
-            "faithfulness": attribution.faithfulness_arrays(
+            "faithfulness": faithfulness.faithfulness_arrays(
                 params, seed_states.reshape(-1, seed_states.shape[-1]), baseline, probability)}
   return jax.vmap(one_seed)(actor_params, states, mask)
 
@@ -245,9 +255,22 @@ def _most_moved(mean_abs_change: np.ndarray, observation_names) -> str:
   return observation_names[int(np.argmax(mean_abs_change))]
 
 
+def _against_shapley(moved: np.ndarray, importance: np.ndarray, observation_names) -> dict[str, Any]:
+  """Figure 3's most moved input [inputs] of one seed and action beside its Shapley ranking [inputs].
+
+  Returns {"shapley_top_input": the input of the largest mean |Shapley value of the margin|,
+  "agrees_with_shapley": whether it is the most moved one, "rank_agreement_with_shapley":
+  Spearman's rho of the mean |change| and the mean |Shapley value| over the inputs}.
+  """
+  top = observation_names[int(np.argmax(importance))]
+  return {"shapley_top_input": top, "agrees_with_shapley": _most_moved(moved, observation_names) == top,
+          "rank_agreement_with_shapley": faithfulness.rank_agreement(moved[None], np.asarray(importance)[None])}
+
+
 def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, starts: jax.Array,
                    steps: int, lr: float, observation_names, action_names,
-                   baseline=attribution.DEFAULT_BASELINE, outputs: str = "logits") -> dict[str, Any]:
+                   baseline=attribution.DEFAULT_BASELINE, outputs: str = "logits",
+                   symmetric: bool = False) -> dict[str, Any]:
   """Numbers of one method, every leaf of actor_params with a leading seed axis [S, ...].
 
   Args:
@@ -256,14 +279,17 @@ def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, start
     baseline: the deletion and integrated-gradients baseline, one value or one per input.
     outputs: the network's output kind (``TrainedRun.acting_params``): deletion watches the
       chosen action's probability for "logits", the decision margin otherwise.
+    symmetric: the states are in [-1, 1]: read the actor on [0, 1] (module docstring); starts
+      and baseline are in [0, 1] either way.
 
   Returns:
-    {"per_seed": [one dict per seed], "mean": the seed mean}, and "_optimisation" (the raw
-    arrays of `input_optimisation`, leading seed axis) for the figures.
+    {"per_seed": [one dict per seed], "mean": the seed mean, "explanation_differences"
+    (``faithfulness.explanation_differences``)}, and "_optimisation" (the raw arrays of
+    `input_optimisation`, leading seed axis) for the figures.
   """
   baseline = jnp.broadcast_to(jnp.asarray(baseline, jnp.float32), (len(observation_names),))
   arrays = jax.tree.map(np.asarray, _method_arrays(actor_params, states, mask, starts, lr, baseline,
-                                                   len(action_names), steps, outputs == "logits"))
+                                                   len(action_names), steps, outputs == "logits", symmetric))
   faithful = arrays["faithfulness"]
   flat_mask = np.asarray(mask).reshape(np.shape(mask)[0], -1)
   stats, ratios, optimised = arrays["stats"], arrays["ratios"], arrays["optimised"]
@@ -277,6 +303,8 @@ def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, start
   states_used = np.asarray(jnp.sum(mask.reshape(mask.shape[0], -1), -1))
 
   def seed_numbers(s):
+    faithful_numbers = faithfulness.summarise(jax.tree.map(lambda v: v[s], faithful), flat_mask[s])
+    importance = faithful_numbers.get("shapley_importance")
     return {
         "seed": s, "min_param": float(stats["min_param"][s]),
         "zero_share": float(stats["zero_share"][s]),
@@ -284,7 +312,7 @@ def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, start
         "cancellation_ratio_per_layer": {k: float(ratios[k][s]) for k in ACTOR_LAYERS},
         "cancellation_ratio_with_biases": float(ratios_with_biases["total"][s]),
         "num_states": int(states_used[s]),
-        "faithfulness": attribution.summarise({k: v[s] for k, v in faithful.items()}, flat_mask[s]),
+        "faithfulness": faithful_numbers,
         "input_optimisation": {
             action: {
                 "most_moved_input": _most_moved(moved[s, a], observation_names),
@@ -294,28 +322,37 @@ def analyse_method(actor_params: dict, states: jax.Array, mask: jax.Array, start
                 f"loss_after_{PAPER_EPOCHS}_steps": float(losses[s, :, a, PAPER_EPOCHS].mean()),
                 "loss_final": float(losses[s, :, a, -1].mean()),
                 "converged_by_step": int(last_big[s, :, a].max()),
+                **(_against_shapley(moved[s, a], importance, observation_names) if importance else {}),
             } for a, action in enumerate(action_names)},
     }
 
   per_seed = [seed_numbers(s) for s in range(len(states_used))]
   mean = {key: float(np.mean([n[key] for n in per_seed])) for key in per_seed[0]
           if isinstance(per_seed[0][key], float)}
-  mean["faithfulness"] = attribution.mean_over_seeds([n["faithfulness"] for n in per_seed])
+  mean["faithfulness"] = faithfulness.mean_over_seeds([n["faithfulness"] for n in per_seed])
   mean["cancellation_ratio_per_layer"] = {
       k: float(np.mean([n["cancellation_ratio_per_layer"][k] for n in per_seed])) for k in ACTOR_LAYERS}
   mean["input_optimisation"] = {}
+  count = lambda names: {name: names.count(name) for name in (*observation_names, "none") if name in names}
   for a, action in enumerate(action_names):
     seeds = [n["input_optimisation"][action] for n in per_seed]
-    mean["input_optimisation"][action] = {
+    summary = mean["input_optimisation"][action] = {
         key: float(np.mean([x[key] for x in seeds])) for key in seeds[0]
-        if isinstance(seeds[0][key], float)}
-    mean["input_optimisation"][action]["converged_by_step"] = max(x["converged_by_step"] for x in seeds)
-    mean["input_optimisation"][action]["mean_abs_change"] = dict(
-        zip(observation_names, moved[:, a].mean(0).round(6).tolist()))
+        if isinstance(seeds[0][key], float) and key != "rank_agreement_with_shapley"}
+    summary["converged_by_step"] = max(x["converged_by_step"] for x in seeds)
+    summary["mean_abs_change"] = dict(zip(observation_names, moved[:, a].mean(0).round(6).tolist()))
     # Most moved over starts and seeds together, not the mode of the per-seed names.
-    mean["input_optimisation"][action]["most_moved_input"] = _most_moved(
-        moved[:, a].mean(0), observation_names)
-  return {"per_seed": per_seed, "mean": mean, "_optimisation": optimised}
+    summary["most_moved_input"] = _most_moved(moved[:, a].mean(0), observation_names)
+    # Figure 3 over seeds: how often each input is the most moved, and how often that is Shapley's first.
+    summary["most_moved_counts"] = count([x["most_moved_input"] for x in seeds])
+    compared = [x for x in seeds if "agrees_with_shapley" in x]
+    if compared:
+      summary["shapley_top_counts"] = count([x["shapley_top_input"] for x in compared])
+      summary["agreement_with_shapley_share"] = float(np.mean([x["agrees_with_shapley"] for x in compared]))
+      summary["rank_agreement_with_shapley"] = float(faithfulness.nan_mean(
+          [x["rank_agreement_with_shapley"] for x in compared]))
+  return {"per_seed": per_seed, "mean": mean,
+          "explanation_differences": faithfulness.explanation_differences(per_seed), "_optimisation": optimised}
 
 
 def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, states=None,
@@ -328,14 +365,15 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     out_dir: where to write; default ``<run_dir>/explain``.
     methods: the methods to analyse; default all of the run's ``config["methods"]``.
       A method without a params folder is skipped with a warning line on stderr.
-    states: observations [N, 4] on which to measure the cancellation ratio of every actor;
+    states: observations [N, 4] in the run's observation range on which to measure every actor;
       None (default) rolls out each actor greedily in the run's env instead.
     seed: the seed whose actor the figures show.
     episodes: greedy rollout episodes per actor (each up to the run's episode length).
     steps, lr: input optimisation steps and learning rate.
     key: PRNG seed of the rollouts and of the random input-optimisation starts.
-    baseline: the faithfulness measures' baseline (nnrl.analysis.attribution), one value in
-      [0, 1] or one per input; default 0.5, the centred, still, upright state.
+    baseline: the faithfulness measures' baseline (nnrl.analysis.faithfulness), one value in
+      [0, 1] or one per input; default 0.5, the centred, still, upright state (on a [-1, 1]
+      run: in its inputs mapped to [0, 1], so 0.5 is still that state).
 
   Returns:
     The content of ``explain.json`` ({} if no method had parameters; nothing is written).
@@ -344,10 +382,8 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     nnrl.analysis.trained_run.Refused: ``run_dir`` is not an nnrl run folder.
   """
   run = TrainedRun.open(run_dir)
-  if run.env_settings()[0].get("observation_range") == "symmetric":
-    # Not adapted: the part-based reading itself assumes non-negative inputs.
-    print("nnrl.explain: warning: this run's observations are in [-1, 1]; the input optimisation, its starts and "
-          "the default baseline assume [0, 1] (the paper's range)", file=sys.stderr)
+  # [-1, 1] inputs are read as the same actor on [0, 1] (module docstring), not refused or warned about.
+  symmetric = run.env_settings()[0].get("observation_range") == "symmetric"
   methods = list(run.methods) if methods is None else list(methods)
   actors, outputs_of = {}, {}
   for method in methods:
@@ -378,7 +414,9 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
       "input_optimisation_lr": lr, "input_optimisation_starts": np.asarray(starts).round(4).tolist(),
       "paper_epochs": PAPER_EPOCHS, "figure_seed": seed,
       "faithfulness_baseline": np.broadcast_to(np.asarray(baseline, np.float64), (len(observation_names),)).tolist(),
-      "integrated_gradients_steps": attribution.IG_STEPS,
+      "integrated_gradients_steps": attribution.IG_STEPS, "near_zero_change": faithfulness.NEAR_ZERO,
+      "observation_range": "symmetric" if symmetric else "unit",
+      "inputs_read_as": "(x + 1) / 2 in [0, 1], the first layer rewritten to match" if symmetric else "x in [0, 1]",
       "figure_states": {STATE_LABELS[0]: FALLING_FRONT, STATE_LABELS[1]: FALLING_REAR}},
       "methods": {}}
   for index, (method, actor_params) in enumerate(actors.items()):
@@ -389,7 +427,7 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
       method_states = jnp.broadcast_to(jnp.asarray(states, jnp.float32), (num_seeds,) + np.shape(states))
       mask = jnp.ones(method_states.shape[:-1])
     numbers = analyse_method(actor_params, method_states, mask, starts, steps, lr,
-                             observation_names, action_names, baseline, outputs_of[method])
+                             observation_names, action_names, baseline, outputs_of[method], symmetric)
     optimised = numbers.pop("_optimisation")
     if states is None:
       lengths = np.asarray(jnp.sum(mask, -1))  # [S, episodes]: the greedy episode returns
@@ -400,6 +438,7 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
 
     shown = min(seed, num_seeds - 1)
     seed_params = jax.tree.map(lambda leaf: leaf[shown], actor_params)
+    seed_params = attribution.unit_range_params(seed_params) if symmetric else seed_params  # the figures' [0, 1] states
     figure_states = jnp.asarray([FALLING_FRONT, FALLING_REAR])
     responses = jax.tree.map(np.asarray, layer_responses(seed_params, figure_states))
     names = {"observation_names": observation_names, "action_names": action_names}
@@ -415,7 +454,9 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
       for path in paths:
         shutil.copyfile(path, path.replace(f"_{method}.png", ".png"))
 
-  results["faithfulness_comparisons"] = attribution.compare(results["methods"])
+  results["faithfulness_comparisons"] = faithfulness.compare(results["methods"])
+  if states is None:  # only the seeds whose every greedy episode lasts the whole episode, in both methods
+    results["faithfulness_comparisons_balanced_seeds"] = faithfulness.compare(results["methods"], max_steps)
   plot_deletion_curves(results, os.path.join(out_dir, "deletion.png"))
   run_folder.write_json_atomic(os.path.join(out_dir, "explain.json"), results)
   run_folder.write_atomic(os.path.join(out_dir, "explain.md"), markdown_report(results, action_names))

@@ -192,35 +192,117 @@ def plot_input_optimisation(optimised: dict, path: str, observation_names: Seque
 
 
 def plot_deletion_curves(results: dict, path: str) -> None:
-  """Per method, the deletion curves (seed mean) of the part-based, IG and random orders.
+  """Per method, every explanation's normalised deletion and insertion curves (seed means).
 
   Args:
-    results: explain.json's content; each method's ``mean["faithfulness"]["deletion_curves"]``.
+    results: explain.json's content; each method's ``mean["faithfulness"]["explanations"]``.
     path: PNG file to write (nothing is written when no method has curves).
   """
-  methods = {m: n["mean"].get("faithfulness", {}).get("deletion_curves") for m, n in results["methods"].items()}
+  from nnrl.analysis.faithfulness import EXPLANATIONS
+  methods = {m: n["mean"].get("faithfulness", {}).get("explanations") for m, n in results["methods"].items()}
   methods = {m: c for m, c in methods.items() if c}
   if not methods:
     return
-  fig = Figure(figsize=(3.6 * len(methods), 3.2), layout="constrained")
-  axes = fig.subplots(1, len(methods), squeeze=False)[0]
-  styles = {"part-based": ("tab:green", "-"), "integrated gradients": ("tab:purple", "--"), "random": ("0.5", ":")}
-  for ax, (method, curves) in zip(axes, methods.items()):
-    for name, curve in curves.items():
-      colour, line = styles[name]
-      ax.plot(np.arange(len(curve)), curve, color=colour, ls=line, marker="o", ms=3, label=name)
-    ax.set_title(method, fontsize=10)
-    ax.set_xlabel("inputs replaced by the baseline")
-    ax.set_xticks(np.arange(len(next(iter(curves.values())))))
-  axes[0].set_ylabel("chosen action's probability\n(a Q-network: its margin)")
-  axes[0].legend(fontsize=7)
-  fig.suptitle("Deletion: the most relevant inputs first (a faster fall is a more faithful order)", fontsize=11)
+  fig = Figure(figsize=(3.6 * len(methods), 6.0), layout="constrained")
+  axes = fig.subplots(2, len(methods), squeeze=False, sharey="row")
+  styles = {"paper_parts": ("tab:green", "-"), "baseline_parts": ("tab:olive", "-"),
+            "ig_zero": ("tab:purple", ":"), "ig_baseline": ("tab:purple", "--"),
+            "shapley_margin": ("tab:red", "-"), "shapley_probability": ("tab:pink", "--"), "random": ("0.5", ":")}
+  for column, (method, explanations) in enumerate(methods.items()):
+    for row, kind in enumerate(("deletion", "insertion")):
+      ax = axes[row, column]
+      for name, numbers in explanations.items():
+        curve = numbers[f"{kind}_curve_normalised"]
+        colour, line = styles.get(name, ("k", "-"))
+        ax.plot(np.arange(len(curve)), curve, color=colour, ls=line, marker="o", ms=3, label=EXPLANATIONS.get(name, name))
+      ax.set_title(f"{method}: {kind}", fontsize=10)
+      ax.set_xlabel(f"inputs {'replaced by the baseline' if kind == 'deletion' else 'put back from the state'}")
+      ax.set_xticks(np.arange(len(curve)))
+  axes[0, 0].set_ylabel("mean drop of the chosen action's probability\n/ mean |f(x) - f(baseline)|")
+  axes[1, 0].set_ylabel("mean rise from the baseline\n/ mean |f(x) - f(baseline)|")
+  axes[0, 0].legend(fontsize=6)
+  fig.suptitle("Deletion and insertion, most evidence first (a faster rise is a more faithful order; "
+               "a Q-network: its margin)", fontsize=10)
   save_figure(fig, path, dpi=110)
 
 
 def _table(header: Sequence[str], rows: list[Sequence]) -> list[str]:
   lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
   return lines + ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
+
+
+def _interval(d: Sequence[float]) -> str:
+  return "-" if not np.isfinite(d[0]) else f"{d[0]:+.3f}" + (f" [{d[1]:+.3f}, {d[2]:+.3f}]" if np.isfinite(d[1]) else "")
+
+
+def _faithfulness_lines(results: dict) -> list[str]:
+  """explain.md's section on the explanations' faithfulness and compactness (nnrl.analysis.faithfulness)."""
+  from nnrl.analysis.faithfulness import COMPARED, EXPLANATIONS, REFERENCE_BY_EXPLANATION
+  methods = results["methods"]
+  faithful = {m: n["mean"].get("faithfulness") for m, n in methods.items() if n["mean"].get("faithfulness")}
+  if not faithful:
+    return []
+  number = lambda x, digits=3: "-" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+  lines = ["", "## Faithfulness and compactness of the explanations", "",
+           f"Mean over seeds, on each actor's own states, the same for every explanation; baseline "
+           f"{results['settings'].get('faithfulness_baseline')}; observations read as "
+           f"{results['settings'].get('inputs_read_as', 'x in [0, 1]')}.", ""]
+  lines += _table(["method", "state share", "parts for 90% (paper)", "mean |f(x) - f(b)|", "near-zero share",
+                   "b in x's piece",
+                   "piece-change share", "IG error (max)", "IG from 0 error (max)", "Shapley error (max)"],
+                  [[m, number(x["state_share"]), number(x["parts_for_90pct"], 2), number(x["mean_abs_change"]),
+                    number(x["near_zero_share"]),
+                    number(x["same_piece_share"]), number(x["piece_change_share"]),
+                    f"{x['ig_completeness_error_max']:.1e}", f"{x['ig_zero_completeness_error_max']:.1e}",
+                    f"{x['shapley_efficiency_error_max']:.1e}"] for m, x in faithful.items()])
+  lines += ["", "Every explanation (normalised AOPC: the mean drop or rise at k = 1..3 of 4 inputs divided "
+            "by the mean |f(x) - f(b)|; higher is more faithful):", ""]
+  lines += _table(["method", "explanation", "deletion (normalised)", "insertion (normalised)", "AOPC (unnormalised)",
+                   "parts for 90%", "rank agreement with Shapley"],
+                  [[m, EXPLANATIONS[e], number(y["aopc_deletion_normalised"]), number(y["aopc_insertion_normalised"]),
+                    number(y["aopc"], 4), number(y.get("parts_for_90pct"), 2), number(y.get("rank_agreement_with_shapley"))]
+                   for m, x in faithful.items() for e, y in x["explanations"].items()])
+  lines += ["", "Reference x explanation (normalised deletion / insertion AOPC):", ""]
+  columns = list(next(iter(REFERENCE_BY_EXPLANATION.values())))
+  lines += _table(["method", "reference"] + columns,
+                  [[m, reference] + [f"{number(x['explanations'][key]['aopc_deletion_normalised'])} / "
+                                     f"{number(x['explanations'][key]['aopc_insertion_normalised'])}"
+                                     for key in keys.values()]
+                   for m, x in faithful.items() for reference, keys in REFERENCE_BY_EXPLANATION.items()])
+  lines += ["", "Each explanation minus the paper's parts, paired over seeds, 95% bootstrap intervals "
+            "(normalised deletion; insertion):", ""]
+  lines += _table(["method", "explanation", "deletion", "insertion"],
+                  [[m, EXPLANATIONS[e], _interval(d["aopc_deletion_normalised"]), _interval(d["aopc_insertion_normalised"])]
+                   for m, n in methods.items() for e, d in n.get("explanation_differences", {}).items()])
+  first = next(iter(methods))
+  for key, which in (("faithfulness_comparisons", "every seed"),
+                     ("faithfulness_comparisons_balanced_seeds", "only the seeds that balance in both")):
+    comparisons = results.get(key) or {}
+    if not comparisons:
+      continue
+    lines += ["", f"{first} minus each method, the same explanation, paired over seeds ({which}), "
+              "95% bootstrap intervals:", ""]
+    rows = [[m, x["seeds"], "state share", _interval(x["state_share"]), "", "", ""] for m, x in comparisons.items()]
+    rows += [[m, x["seeds"], EXPLANATIONS[e]] + [_interval(d[k]) if k in d else "-" for k in COMPARED]
+             for m, x in comparisons.items() for e, d in x["explanations"].items()]
+    lines += _table([f"{first} vs", "seeds", "explanation", "deletion (normalised)", "insertion (normalised)",
+                     "parts for 90%", "rank agreement with Shapley"], rows)
+  return lines
+
+
+def _optimisation_lines(methods: dict, action_names: Sequence[str]) -> list[str]:
+  """explain.md's Figure 3 over seeds: the most moved input against Shapley's first."""
+  counts = lambda c: ", ".join(f"{name} {n}" for name, n in sorted(c.items(), key=lambda kv: -kv[1]))
+  rows = [[m, a, counts(x["most_moved_counts"]), counts(x["shapley_top_counts"]),
+           f"{x['agreement_with_shapley_share']:.3f}", f"{x['rank_agreement_with_shapley']:.3f}"]
+          for m, n in methods.items() for a in action_names
+          for x in [n["mean"]["input_optimisation"][a]] if "shapley_top_counts" in x]
+  if not rows:
+    return []
+  return ["", "## Figure 3 over seeds: the most moved input and the Shapley ranking", "",
+          "Seeds per input (the most moved per seed; the largest mean |Shapley value of the margin| on the "
+          "actor's states), the share of seeds where the two agree, and their mean rank agreement over the inputs:", ""
+          ] + _table(["method", "target", "most moved", "Shapley's first", "agreement", "rank agreement"], rows)
 
 
 def markdown_report(results: dict, action_names: Sequence[str]) -> str:
@@ -260,25 +342,8 @@ def markdown_report(results: dict, action_names: Sequence[str]) -> str:
                    x["converged_by_step"] if x["converged_by_step"] < steps else f"not within {steps}"])
   lines += _table(["method", "target", "p(target) start -> end", f"loss after {epochs} steps",
                    f"loss after {steps} steps", "converged by step"], rows)
-  faithful = {m: n["mean"].get("faithfulness") for m, n in methods.items()}
-  if any(faithful.values()):
-    baseline = settings.get("faithfulness_baseline")
-    lines += ["", "## Faithfulness and compactness of the part-based explanation", "",
-              f"Mean over seeds, on the same states; baseline {baseline}.", ""]
-    lines += _table(["method", "state share", "parts for 90%", "AOPC part-based", "AOPC integrated gradients",
-                     "AOPC random", "rank agreement with IG", "IG completeness error (max)"],
-                    [[m, f"{x['state_share']:.3f}", f"{x['parts_for_90pct']:.2f}", f"{x['aopc_part_based']:.4f}",
-                      f"{x['aopc_integrated_gradients']:.4f}", f"{x['aopc_random']:.4f}",
-                      f"{x['rank_agreement_with_ig']:.3f}", f"{x['ig_completeness_error_max']:.1e}"]
-                     for m, x in faithful.items() if x])
-  comparisons = results.get("faithfulness_comparisons") or {}
-  if comparisons:
-    first = next(iter(methods))
-    labels = list(next(iter(comparisons.values())))
-    lines += ["", f"{first} minus each method, seed means, with 95% bootstrap intervals over seeds:", ""]
-    lines += _table([f"{first} vs"] + labels,
-                    [[m] + [f"{d[0]:+.3f} [{d[1]:+.3f}, {d[2]:+.3f}]" for d in (x[k] for k in labels)]
-                     for m, x in comparisons.items()])
+  lines += _optimisation_lines(methods, action_names)
+  lines += _faithfulness_lines(results)
   lines += ["", "## Per seed", ""]
   lines += _table(["method", "seed"] + header,
                   [[m, n["seed"]] + numbers_row(n) for m, x in methods.items() for n in x["per_seed"]])
@@ -295,18 +360,38 @@ def markdown_report(results: dict, action_names: Sequence[str]) -> str:
             "(reflection at 0) and clipping at 1, minimising the MSE between the policy and the "
             "one-hot action. An input pushed toward 0 settles at lr * gradient / 2 (the "
             "reflection's fixed point), not at 0.",
-            "- *state share*, *parts for 90%*: the decision margin (the chosen action's output "
-            "minus the other's) is, on a state, exactly a sum of one part per input and a rest "
+            "- *state share*, *parts for 90% (paper)*: the decision margin (the chosen action's output "
+            "minus the other's) is, on a state, exactly a sum of one part `x_i J_i` per input and a rest "
             "(biases and the constants of units at 0 or at ReLU2's cap); the state share is "
-            "`sum |input parts| / (sum |input parts| + |rest|)` (0: the decision ignores the state), "
-            "*parts for 90%* how many input parts, largest first, hold 90% of the inputs' mass.",
-            "- *AOPC* (Samek et al. 2017, most relevant first): inputs replaced one at a time by the "
-            "baseline in the order an explanation ranks them; the mean drop of the chosen action's "
-            "probability (a Q-network: of its margin) over 0..4 inputs replaced. Higher: the order "
-            "finds what the decision rests on. *random*: the mean over all 24 orders; *integrated "
-            "gradients* (Sundararajan et al. 2017) ranks by IG of the margin from the same baseline.",
-            "- *rank agreement with IG*: Spearman's rho between the part-based and the IG attributions "
-            "of the inputs, mean over states (states where either is constant left out).",
+            "`sum |input parts| / (sum |input parts| + |rest|)` (0: the decision ignores the state). "
+            "*Parts for 90%* of an explanation: how many attributions, largest |.| first, hold 90% of "
+            "their absolute mass. The margin's parts are differences of two logits' parts: they can be "
+            "negative even in a non-negative actor.",
+            "- *parts against the baseline*: `(x_i - b_i) J_i` on x's linear piece; with the *piece change* "
+            "`f_x(b) - f(b)` (x's affine piece extrapolated to b, less the network at b) they sum to "
+            "`m(x) - m(b)` exactly. *b in x's piece*: the share of states where every unit is in the same "
+            "ReLU2 piece at x and b (the piece change is 0 and the parts are IG's exact values); "
+            "*piece-change share*: `|piece change| / (sum |parts| + |piece change|)`.",
+            "- *Shapley values*: exact baseline Shapley values (all 16 coalitions; a coalition takes x's "
+            "inputs, the rest the baseline's) of the margin and of the chosen action's probability; they "
+            "sum to `f(x) - f(b)` (*Shapley error*: the largest miss). *IG*: integrated gradients of the "
+            "margin (64 midpoint steps) from 0 and from the baseline; *IG error*: `|sum IG - (m(x) - m(ref))|`.",
+            "- *deletion* (Samek et al. 2017) and *insertion*, most evidence for the chosen action first: "
+            "the first k inputs replaced by the baseline, or put back from the state into the baseline; "
+            "the chosen action's probability is watched (a Q-network: its margin). *Normalised*: the "
+            "mean drop (rise) over the states divided by their mean |f(x) - f(b)|, averaged over k = 1..3 "
+            "(k = 0 and 4 are the same for every order): a ratio of means, so a state that hardly differs "
+            "from the baseline weighs little instead of dividing by a number near 0; NaN where the mean "
+            f"|f(x) - f(b)| is below {settings.get('near_zero_change', 0.01)} (*near-zero share*: the states "
+            "whose own change is below it). "
+            "*AOPC (unnormalised)*: the mean drop over k = 0..4, the earlier number. *random*: the mean "
+            "over all 24 orders, exact.",
+            "- *rank agreement with Shapley*: Spearman's rho between an explanation and the Shapley values "
+            "of the margin, mean over states (states where either is constant left out).",
+            "- Inputs in [-1, 1] (`--observation-range symmetric`) are read as `(x + 1) / 2` with the "
+            "first layer rewritten to match (`2 W`, `c - sum_i W_i`): the same decisions and weight "
+            "signs, and non-negative inputs, which the part-based reading and the cancellation ratio "
+            "need (a negative input makes a non-negative weight's evidence negative).",
             "- Figure 2 states: " + "; ".join(f"{k} = {tuple(v)}" for k, v in
                                               settings["figure_states"].items())
             + " (cart position, cart velocity, pole angle, pole angular velocity).", ""]

@@ -8,6 +8,11 @@ computes each part ``x_i * J_ia``; :class:`ExplanationPanel` draws them with the
 hidden responses and the outputs (action probabilities, or a DQN's Q-values). In a
 non-negative actor every factor of ``J`` is >= 0, so every part is: the decision is a sum of
 parts, each only adding evidence for an action (the paper's Figure 2, animated).
+
+With a ``reference`` (``nnrl.render --reference baseline``) the parts are measured against the
+baseline instead, ``(x_i - b_i) J_ia`` (``nnrl.analysis.attribution.baseline_parts``), the
+reading that deletion and insertion test (``nnrl.analysis.faithfulness``); the rest is then
+the output at the baseline plus the change of linear piece. The panel's titles say which.
 """
 
 from __future__ import annotations
@@ -23,26 +28,36 @@ ACTION_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), 
 
 
 
-def decision_values(params: dict, obs: np.ndarray) -> dict[str, np.ndarray]:
+def decision_values(params: dict, obs: np.ndarray, reference: float | None = None) -> dict[str, np.ndarray]:
   """What the panel shows of the network's decisions on states obs [T, inputs].
 
   Args:
     params: the acting network's params (an actor, or a DQN's Q-network: the same MLP).
     obs: observations [T, inputs].
+    reference: None for the paper's parts (against 0), else the baseline (one value or one per
+      input) that the parts are measured against.
 
   Returns:
     `nnrl.explain.layer_responses` (numpy; "output" [T, A] the logits or Q-values), and
-    "parts" [T, inputs, A]: ``x_i * J_ia``; "rest" [T, A]: the output less its parts
-    (biases and saturated units; see the module docstring).
+    "parts" [T, inputs, A]: ``x_i * J_ia`` (or ``(x_i - b_i) J_ia``); "rest" [T, A]: the output
+    less its parts (biases and saturated units, or the output at the baseline and the change
+    of piece; see the module docstring).
   """
-  from nnrl.analysis.attribution import decompose
+  from nnrl.analysis.attribution import baseline_parts, decompose
   from nnrl.analysis.explain import layer_responses
   from nnrl.networks import ACTOR_LAYERS
   responses = {k: np.asarray(v, np.float64) for k, v in layer_responses(params, obs).items()}
   params64 = {name: {k: np.asarray(v, np.float64) for k, v in params[name].items()} for name in ACTOR_LAYERS}
-  split = decompose(params64, responses["observation"], xp=np)
+  split = (decompose(params64, responses["observation"], xp=np) if reference is None
+           else baseline_parts(params64, responses["observation"], np.asarray(reference, np.float64), xp=np))
   responses.update(parts=split["parts"], rest=responses[ACTOR_LAYERS[-1]] - split["parts"].sum(axis=1))
   return responses
+
+
+def _reference_text(reference) -> str:
+  """A baseline for a label: "0.5", or "(0.5, 0.5, 0.4, 0.5)" when the inputs differ."""
+  values = np.ravel(np.asarray(reference, np.float64))
+  return f"{values[0]:g}" if np.all(values == values[0]) else "(" + ", ".join(f"{v:g}" for v in values) + ")"
 
 
 def _font(size: int, bold: bool = False):
@@ -83,13 +98,15 @@ class ExplanationPanel:
       "advantages" (a dueling DQN's non-negative stream A(s, a): Q = V + A - mean A, so its
       order is the Q-values' order; drawn as Q-values are).
     title: the first line, e.g. "asga, seed 1".
+    reference: the baseline the parts are measured against (`decision_values`), for the
+      labels; None: the paper's parts, against 0.
   """
 
   DESIGN_HEIGHT, DESIGN_WIDTH = 360, 480
 
   def __init__(self, height: int, width: int, observation_names: Sequence[str],
                action_names: Sequence[str], hidden_sizes: Sequence[int],
-               outputs: str = "logits", title: str = ""):
+               outputs: str = "logits", title: str = "", reference: float | None = None):
     from PIL import Image, ImageDraw
     if outputs not in OUTPUT_NAMES:
       raise ValueError(f"outputs must be one of {', '.join(map(repr, OUTPUT_NAMES))}, got {outputs!r}")
@@ -114,7 +131,8 @@ class ExplanationPanel:
     self._sections.append((y, "hidden responses (ReLU2, 0 to 2)"))
     self._hidden_rows = [y + 16 + 22 * k for k in range(len(self.hidden_sizes))]
     y = self._hidden_rows[-1] + 30
-    self._sections.append((y, f"parts of each {output_name}: input x weight path"))
+    self._sections.append((y, f"parts of each {output_name}: input x weight path" if reference is None
+                           else f"parts of each {output_name}: (input - {_reference_text(reference)}) x weight path"))
     self._part_y = y
     self._part_rows = [y + 16 + 15 * i for i in range(len(self.observation_names) + 1)]
     y = self._part_rows[-1] + 22
@@ -140,7 +158,8 @@ class ExplanationPanel:
       draw.line(self._box(middle, row_y - 1, middle, row_y + 13), fill=(150, 150, 150))
     for k, row_y in enumerate(self._hidden_rows):
       draw.text(self._xy(self._label_x, row_y + 4), f"layer {k + 1}", font=self._fonts[10], fill=(0, 0, 0))
-    for row_y, name in zip(self._part_rows, self.observation_names + ["rest: biases, saturated units"]):
+    rest = "rest: biases, saturated units" if reference is None else "rest: output at baseline, piece change"
+    for row_y, name in zip(self._part_rows, self.observation_names + [rest]):
       draw.text(self._xy(self._label_x, row_y), name, font=self._fonts[9], fill=(0, 0, 0))
     for row_y in self._output_rows:
       draw.rectangle(self._box(self._track[0], row_y + 1, self._track[1], row_y + 12), outline=(200, 200, 200))

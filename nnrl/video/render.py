@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from nnrl.analysis.attribution import to_unit_range, unit_range_params
 from nnrl.analysis.trained_run import TrainedRun
 from nnrl.training import run_folder
 from nnrl.video.panel import ExplanationPanel, decision_values
@@ -187,10 +188,12 @@ def _rollout_fn(env, num_episodes: int, max_steps: int):
 
 
 def render_video(env, video: Video, *, fmt: str, height: int, width: int, episodes: int,
-                 max_steps: int, key: int = 0) -> dict[str, float]:
+                 max_steps: int, key: int = 0, reference: float | None = None) -> dict[str, float]:
   """Rolls out one agent and writes its video; returns seconds per stage and the frame count.
 
-  Each episode shows its steps up to its termination (or ``max_steps``).
+  Each episode shows its steps up to its termination (or ``max_steps``). ``reference``: the
+  baseline the panel's parts are measured against, None for the paper's parts (against 0).
+  An env with observations in [-1, 1] is explained on (x + 1) / 2, as nnrl.explain reads it.
   """
   import jax
   from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES
@@ -202,7 +205,10 @@ def render_video(env, video: Video, *, fmt: str, height: int, width: int, episod
   scene_width = max(1, round(width * SCENE_SHARE))
   hidden_sizes = [np.shape(video.params[name]["bias"])[0] for name in ACTOR_LAYERS[:-1]]
   panel = ExplanationPanel(height, width - scene_width, OBSERVATION_NAMES, ACTION_NAMES, hidden_sizes,
-                           outputs=video.outputs, title=f"{video.method}, seed {video.seed}")
+                           outputs=video.outputs, title=f"{video.method}, seed {video.seed}", reference=reference)
+  explained, observations = video.params, np.asarray(trajectory.obs)
+  if getattr(env, "observation_range", "unit") == "symmetric":  # the parts need inputs >= 0 (nnrl.analysis.attribution)
+    explained, observations = unit_range_params(explained), to_unit_range(observations)
   frames = []
   for e in range(episodes):
     steps = int(np.asarray(trajectory.alive[e]).sum())  # alive is 1 up to the termination
@@ -210,7 +216,7 @@ def render_video(env, video: Video, *, fmt: str, height: int, width: int, episod
     scene = scene_frames(env, np.asarray(trajectory.qpos[e, :steps]), height, scene_width)
     timings["scene"] += time.perf_counter() - start
     start = time.perf_counter()
-    values = decision_values(video.params, np.asarray(trajectory.obs[e, :steps]))
+    values = decision_values(explained, observations[e, :steps], reference)
     panel.fit(values)
     returns = np.cumsum(np.asarray(trajectory.reward[e, :steps]) * np.asarray(trajectory.alive[e, :steps]))
     for t in range(steps):
@@ -228,7 +234,7 @@ def render_video(env, video: Video, *, fmt: str, height: int, width: int, episod
 def render_run(run_dir: str, methods: Sequence[str] | None = None, seed: int | None = None,
                episodes: int = 1, fmt: str = "gif", height: int = DEFAULT_HEIGHT,
                width: int = DEFAULT_WIDTH, max_steps: int | None = None, *, env=None,
-               key: int = 0) -> list[str]:
+               key: int = 0, reference: float | None = None) -> list[str]:
   """Writes ``<run_dir>/videos/<method>_seed<k>.<fmt>`` for each method; returns the paths.
 
   Takes no lock: the caller holds the run folder (the trainer, or ``python -m nnrl.render``).
@@ -244,17 +250,20 @@ def render_run(run_dir: str, methods: Sequence[str] | None = None, seed: int | N
     max_steps: steps per episode at most; default the run's episode length.
     env: the env to roll out in; default built from the run's config (as nnrl.explain).
     key: PRNG seed of the episodes' start states.
+    reference: the baseline the panel's parts are measured against; None (default): the
+      paper's parts, against 0.
 
   Raises:
     ValueError: a bad request (see `plan_videos`); nothing is written.
   """
   run, videos = plan_videos(run_dir, methods, seed, fmt, height, width, episodes, max_steps)
   return write_videos(run, videos, fmt=fmt, height=height, width=width, episodes=episodes,
-                       max_steps=max_steps, env=env, key=key)
+                       max_steps=max_steps, env=env, key=key, reference=reference)
 
 
 def write_videos(run: TrainedRun, videos: Sequence[Video], *, fmt: str, height: int,
-                  width: int, episodes: int, max_steps: int | None, env, key: int) -> list[str]:
+                  width: int, episodes: int, max_steps: int | None, env, key: int,
+                  reference: float | None = None) -> list[str]:
   """Renders the planned videos (`plan_videos`), one line on stderr each; returns the paths.
 
   A failure leaves the videos written before it, and no videos/ folder if there are none.
@@ -267,7 +276,7 @@ def write_videos(run: TrainedRun, videos: Sequence[Video], *, fmt: str, height: 
   try:
     for video in videos:
       t = render_video(env, video, fmt=fmt, height=height, width=width, episodes=episodes,
-                       max_steps=max_steps or episode_length, key=key)
+                       max_steps=max_steps or episode_length, key=key, reference=reference)
       written.append(video.path)
       per_frame = lambda stage: 1000 * t[stage] / max(t["frames"], 1)
       print(f"nnrl.render: wrote {video.path} ({t['frames']} frames; rollout {t['rollout']:.1f} s, "
