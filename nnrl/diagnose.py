@@ -16,7 +16,7 @@ import sys
 from nnrl.analysis.diagnostics import CHOSEN_THRESHOLD, HIDDEN_LAYERS, diagnose_run
 from nnrl.analysis.trained_run import EXIT_IO, Refused, TrainedRun
 from nnrl.networks import ACTOR_LAYERS
-from nnrl.training import run_folder
+from nnrl.training import devices, run_folder
 
 
 class _Parser(argparse.ArgumentParser):
@@ -59,6 +59,7 @@ def markdown(run_dir: str, found: dict[str, dict], threshold: float) -> str:
 
 
 def main(argv=None) -> int:
+  devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
   parser = _Parser(prog="python -m nnrl.diagnose",
                    description="Why an episodic PPO run learned or did not: first-update gradients, when the "
                                "policy turned deterministic, hidden units that carry nothing.")

@@ -17,7 +17,7 @@ import numpy as np
 from nnrl.analysis.attribution import DEFAULT_BASELINE
 from nnrl.analysis.explain import INPUT_LR, INPUT_STEPS, explain_run
 from nnrl.analysis.trained_run import EXIT_INTERRUPTED, EXIT_IO, Refused, TrainedRun
-from nnrl.training import run_folder
+from nnrl.training import devices, run_folder
 
 
 NUM_INPUTS = 4  # the cart-pole's observation
@@ -47,6 +47,7 @@ def _unit(text):
 
 
 def main(argv=None) -> int:
+  devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
   parser = _Parser(
       prog="python -m nnrl.explain",
       description="Part-based representation (Figure 2), input optimisation (Figure 3), cancellation, "

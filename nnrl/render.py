@@ -17,6 +17,7 @@ from nnrl.analysis.attribution import DEFAULT_BASELINE
 from nnrl.analysis.trained_run import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE, Refused, check_free
 from nnrl.video.render import DEFAULT_HEIGHT, DEFAULT_WIDTH, plan_videos, write_videos
 from nnrl.video.scene import one_line
+from nnrl.training import devices
 
 
 class _Parser(argparse.ArgumentParser):
@@ -34,6 +35,7 @@ def _whole(text: str) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+  devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
   parser = _Parser(prog="python -m nnrl.render",
                    description="Videos of an nnrl run's trained agents, the part-based explanation of "
                                "each decision beside the scene: RUN_DIR/videos/<method>_seed<k>.<format>.")

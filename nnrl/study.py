@@ -33,6 +33,7 @@ import signal
 import sys
 
 from nnrl.training.config import UsageError
+from nnrl.training import devices
 from nnrl.training.run_folder import FolderInUse
 
 PROG = "python -m nnrl.study"
@@ -179,6 +180,7 @@ def _run_stages(spec, stages, study_dir: str, options: str, loops: list) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+  devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
   from nnrl.studies import runner
   loops = []
   try:

@@ -1,4 +1,4 @@
-"""Shared test set-up: an XLA compilation cache for this test session only.
+"""Shared test set-up: an XLA compilation cache for this test session only, and nnrl's vector-ISA cap.
 
 Many tests compile the same small training program (in this process and in subprocesses of
 ``python -m nnrl.train``); the cache makes the second compile of an identical program a disk
@@ -20,6 +20,12 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
   atexit.register(shutil.rmtree, _CACHE, ignore_errors=True)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+
+# What nnrl's command lines do first (nnrl.training.devices.cap_vector_isa), before JAX starts:
+# the tests that train in this process must compute as `python -m nnrl.train` does.
+from nnrl.training import devices  # noqa: E402
+
+devices.cap_vector_isa()
 
 # The test files that take longest (compiles and training subprocesses), longest first. pytest-xdist
 # hands each worker whole files in collection order (pyproject: --dist loadfile

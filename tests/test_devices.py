@@ -37,6 +37,38 @@ def test_pad_runs_repeats_the_last_run():
   np.testing.assert_array_equal(padded["x"], [[1, 2], [3, 4], [3, 4], [3, 4]])
 
 
+@pytest.mark.parametrize("flags, expected", [
+    ("", "--xla_cpu_max_isa=AVX"),
+    ("--xla_cpu_max_isa=AVX2", "--xla_cpu_max_isa=AVX"),  # higher: capped
+    ("--xla_cpu_max_isa=SSE4_2", "--xla_cpu_max_isa=SSE4_2"),  # lower: kept
+    ("--xla_cpu_max_isa=AVX", "--xla_cpu_max_isa=AVX"),
+    ("--xla_dump_to=/tmp/x --xla_cpu_max_isa=avx512", "--xla_dump_to=/tmp/x --xla_cpu_max_isa=AVX"),
+    ("--xla_force_host_platform_device_count=2", "--xla_force_host_platform_device_count=2 --xla_cpu_max_isa=AVX"),
+])
+def test_the_vector_isa_cap_keeps_a_lower_one_and_every_other_flag(flags, expected):
+  assert devices.capped_xla_flags(flags) == expected
+
+
+def _in_a_fresh_process(code: str, xla_flags: str | None) -> str:
+  import os
+  import subprocess
+  import sys
+  env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+  if xla_flags is not None:
+    env["XLA_FLAGS"] = xla_flags
+  done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120, check=True)
+  return done.stdout.strip() + done.stderr.strip()
+
+
+@pytest.mark.skipif(__import__("platform").machine().lower() not in devices.X86_MACHINES, reason="x86 only")
+def test_the_cap_is_set_before_jax_starts_and_said_when_too_late():
+  set_first = "import os; from nnrl.training import devices; print(devices.cap_vector_isa(), os.environ['XLA_FLAGS'])"
+  assert _in_a_fresh_process(set_first, "--xla_cpu_max_isa=AVX2") == "True --xla_cpu_max_isa=AVX"
+  too_late = "import jax; jax.numpy.ones(1); from nnrl.training import devices; print(devices.cap_vector_isa())"
+  said = _in_a_fresh_process(too_late, None)
+  assert said.startswith("False") and "JAX started before the vector-ISA cap could be set" in said
+
+
 def test_xla_accepts_the_compiler_options():
   # An option this jaxlib does not know fails the compile: the name must be XLA's. What the
   # options are for is tested below (a run does not depend on the runs beside it).

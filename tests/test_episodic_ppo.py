@@ -18,6 +18,7 @@ from nnrl.agents import EpisodicPPOConfig, HParams, make_episodic_ppo
 from nnrl.agents.episodic_ppo import Episode
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
+from nnrl.training import devices
 
 CONFIG = EpisodicPPOConfig(episode_length=30, episodes=24, updates_per_chunk=6)
 
@@ -187,7 +188,7 @@ def _train(agent, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):
   n = len(seeds)
   hparams = HParams(jnp.asarray(actor_lrs, jnp.float32), jnp.full((n,), 0.003), jnp.full((n,), 100.0))
   state = jax.jit(jax.vmap(agent.init))(keys, hparams)
-  chunk = jax.jit(jax.vmap(agent.run_chunk))
+  chunk = jax.jit(jax.vmap(agent.run_chunk), compiler_options=devices.compiler_options())
   metrics = []
   for _ in range(agent.config.max_chunks if chunks is None else chunks):
     state, m = chunk(state)

@@ -1,21 +1,23 @@
-"""Bit for bit: a short run of every preset writes exactly what it wrote before the restructure.
+"""A short run of every preset writes what it wrote when tests/golden/restructure.json was recorded.
 
-The commands and the digests are in ``tests/golden/restructure.json`` (recorded with the code
-before issue 19 moved it, by ``tests/golden/restructure.py --write``). Every case runs
-``python -m nnrl.train`` in a subprocess, as a user does, and compares the sha256 of each
-file it writes (parameters, metrics, table, results without timings, explain.json and its
-figures, Figure 1, videos, checkpoints, config.json) with the recorded one.
+Every case runs ``python -m nnrl.train`` in a subprocess, as a user does (tests/golden/
+restructure.py has the commands and how the record is made). Two checks:
 
-The digests are of this machine's XLA:CPU build: bitwise results can differ on another CPU
-or another jaxlib. If only that changed, regenerate the file there from a known-good commit:
-``python tests/golden/restructure.py --write``; ``python tests/golden/restructure.py``
-compares without writing. The ``paper`` case is in the default suite (about a minute); the
-other presets are slow-marked.
+* always, on any machine: its numbers (every parameter, every episode's return, length and
+  chosen-action probability, every evaluation return) equal the recorded ones to
+  ``restructure.RTOL`` (relative) / ``ATOL``;
+* where this machine's fingerprint (CPU, vector extensions, jaxlib, nnrl's XLA flags) has
+  recorded digests: every file it writes, bit for bit. Elsewhere the test says so in a
+  warning naming the fingerprint, and ``python tests/golden/restructure.py --add-machine``
+  records this machine's digests once its numbers hold.
+
+The ``paper`` case is in the default suite (about a minute); the other presets are slow-marked.
 """
 
 import json
 import os
 import sys
+import warnings
 
 import pytest
 
@@ -35,6 +37,28 @@ with open(restructure.GOLDEN) as _f:
 def test_a_short_run_writes_what_it_wrote_before(preset, tmp_path):
   recorded = GOLDEN[preset]
   assert recorded["command"][3:] == [*restructure.COMMON, *restructure.CASES[preset]]
-  digests = restructure.run_case(preset, str(tmp_path / preset))
-  changed = sorted(k for k in set(digests) | set(recorded["digests"]) if digests.get(k) != recorded["digests"].get(k))
-  assert not changed, f"{preset}: these outputs differ from the recorded ones: {changed}"
+  digests, values = restructure.run_case(preset, str(tmp_path / preset))
+  problems = restructure.compare_values(recorded["values"], values)
+  assert not problems, f"{preset}: the numbers differ from the recorded ones: {problems}"
+  machine = restructure.fingerprint()
+  key = restructure.fingerprint_key(machine)
+  if key not in recorded["digests"]:
+    warnings.warn(f"{preset}: numbers checked to rtol {restructure.RTOL}; no digests recorded for this machine "
+                  f"({key}: {machine}), so files were not compared bit for bit "
+                  f"(recorded: {', '.join(recorded['digests'])})")
+    return
+  expected = recorded["digests"][key]
+  changed = sorted(k for k in set(digests) | set(expected) if digests.get(k) != expected.get(k))
+  assert not changed, f"{preset}: these outputs differ from the ones recorded on this machine ({key}): {changed}"
+
+
+def test_the_value_check_can_fail():
+  # The tolerance check is what other machines rely on: a change beyond it must be caught.
+  recorded = GOLDEN["paper"]["values"]
+  method = next(iter(recorded))
+  moved = {m: dict(v) for m, v in recorded.items()}
+  moved[method]["params"] = [p * (1 + 10 * restructure.RTOL) + restructure.ATOL for p in moved[method]["params"]]
+  assert restructure.compare_values(recorded, recorded) == []
+  n = len(moved[method]["params"])
+  problems = restructure.compare_values(recorded, moved)
+  assert len(problems) == 1 and problems[0].startswith(f"{method} params: {n} of {n} differ"), problems

@@ -125,7 +125,8 @@ def test_writes_every_output(reference_run):
   assert all(leaf.shape[0] == 2 for leaf in jax.tree.leaves(params))
   assert min(float(np.min(x)) for x in jax.tree.leaves(params["actor"])) >= 0
   table = open(os.path.join(out, "table.md")).read()
-  assert "| asga |" in table and "+-" in table and "89.45 +- 1.04" in table  # the paper's value beside
+  # mean (std) over seeds; the paper's mean and its variance (its Table 1 prints mean +- variance) beside
+  assert "| asga |" in table and "+-" not in table and "| 89.45 | 140.40 |" in table and "| 1.04 |" in table
   results = json.load(open(os.path.join(out, "results", "asga.json")))
   assert len(results["evaluation_returns"][0]) == 8
   assert all(1 <= r <= 195 for r in results["evaluation"])
@@ -307,7 +308,7 @@ def test_paper_preset_trains_every_episode_and_compares_with_the_paper(paper_run
     assert [int(r["update"]) for r in rows] == list(range(40))  # an update after every episode
     assert results["env_steps"][0] == sum(int(r["length"]) for r in rows)
   table = open(os.path.join(paper_run, "table.md")).read()
-  assert "| asga | " in table and "62.83 +- 39.64" in table and "| csga-kaiming | " in table
+  assert "| asga | " in table and "| 62.83 | 89.00 |" in table and "| 39.64 |" in table and "| csga-kaiming | " in table
   assert "asga vs" in table and "[95% CI]" in table
   with open(os.path.join(paper_run, "table.csv")) as f:
     rows = {r["method"]: r for r in csv.DictReader(f)}
@@ -337,6 +338,27 @@ def test_paper_preset_on_two_devices_gives_the_one_device_results(paper_run, tmp
   one, two = run_folder.load_params(paper_run, "asga"), run_folder.load_params(out, "asga")
   for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
+
+
+@pytest.mark.parametrize("xla_flags", [None, "--xla_cpu_max_isa=AVX2"])
+def test_seeds_0_and_1_train_the_same_beside_3_more(paper_run, tmp_path, xla_flags):
+  # A run is a function of its settings and its seed, not of the runs beside it (issue 25):
+  # --seeds 5 on one device gives seeds 0 and 1 the bits of --seeds 2. On an FMA CPU that needs
+  # nnrl's vector-ISA cap, which the command line sets itself whatever the user's XLA_FLAGS
+  # (unset, or AVX2: what an AVX-512 CPU runs when told to take the AVX2 code path).
+  env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+  if xla_flags:
+    env["XLA_FLAGS"] = xla_flags
+  out = str(tmp_path / "five")
+  result = subprocess.run([sys.executable, "-m", "nnrl.train", *TINY_PAPER[:3], "--seeds", "5", *TINY_PAPER[5:],
+                           "--out", out], capture_output=True, text=True, timeout=600, env=env)
+  assert result.returncode == 0, result.stderr
+  config = run_folder.load_config(out)
+  assert config["seeds"] == 5
+  for method in ("asga", "csga-kaiming"):
+    two, five = run_folder.load_params(paper_run, method), run_folder.load_params(out, method)
+    for a, b in zip(jax.tree.leaves(two), jax.tree.leaves(five), strict=True):
+      np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
 
 
 # -- the dqn preset -----------------------------------------------------------------------------
