@@ -54,9 +54,9 @@ CASES: dict[str, tuple[str, ...]] = {
 # Wall-clock fields of results/<method>.json: the only outputs that differ between two runs.
 TIMINGS = ("compile_s", "train_s", "steps_per_s")
 # How far another machine's numbers may be from the recorded ones: relative, and absolute for
-# values near 0. Measured: an AVX run of these cases against an SSE4.2 one (different vector
-# code, the same arithmetic up to rounding) differs by at most ~1e-6 relative in the
-# parameters; a 6-episode run is too short for that to change an episode's length.
+# values near 0. Measured on the AMD EPYC of the record: the paper case compiled for SSE4.2
+# instead of AVX (other vector code, so other last bits) holds, its largest relative difference
+# 1.6e-05 on a value within ATOL of 0; a 6-episode run is too short for an episode's length to move.
 RTOL, ATOL = 1e-5, 1e-6
 # The /proc/cpuinfo flags that change XLA:CPU's code for the host.
 VECTOR_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "amx_tile")
@@ -104,6 +104,17 @@ def values_of_run(run_dir: str) -> dict[str, dict[str, list[float]]]:
         "episodes": [float(row[k]) for row in rows for k in ("return", "length", "chosen_prob")],
         "evaluation": np.ravel(evaluation).astype(float).tolist()}
   return values
+
+
+def largest_difference(recorded, actual) -> float:
+  """The largest relative difference of any value from its recorded one (ATOL below 1)."""
+  largest = 0.0
+  for method in set(recorded) & set(actual):
+    for part in ("params", "episodes", "evaluation"):
+      a, r = (np.asarray(x.get(method, {}).get(part, []), float) for x in (actual, recorded))
+      if a.shape == r.shape and a.size:
+        largest = max(largest, float(np.max(np.abs(a - r) / np.maximum(np.abs(r), ATOL))))
+  return largest
 
 
 def compare_values(recorded, actual) -> list[str]:
@@ -207,7 +218,9 @@ def main() -> int:
           recorded["digests"][key] = digests
         continue
       same = recorded.get("digests", {}).get(key)
-      print(f"{preset}: numbers {'hold' if not problems else 'DIFFER: ' + '; '.join(problems)}; digests "
+      largest = largest_difference(recorded.get("values", {}), values)
+      print(f"{preset}: numbers {'hold' if not problems else 'DIFFER: ' + '; '.join(problems)} (largest relative "
+            f"difference {largest:.2g}); digests "
             + ("not recorded for this machine" if same is None else "identical" if same == digests else "DIFFERENT"))
       status |= bool(problems) or (same is not None and same != digests)
   if args.write or args.add_machine:

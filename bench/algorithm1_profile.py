@@ -1,0 +1,129 @@
+"""Algorithm 1's speed, before and after a change: env steps/s and ops per loop body, per cell.
+
+``python bench/algorithm1_profile.py [--trees OLD NEW] [--seeds 32] [--episodes 200] [--no-append]``
+
+For the ``base`` cell (the ``paper`` preset) and the ``authors-guess`` cell of
+studies/readings.toml (Monte-Carlo advantage, the whole episode as one minibatch, rest starts,
+zero actor biases), one method (asga) and ``--seeds`` runs on one device: compiles one chunk
+of ``--episodes`` episodes from each run's initial state, runs it twice, and reports
+
+* env steps/s of the second call (the first warms the caches);
+* the instructions of the rollout's and the minibatch step's while bodies in the compiled
+  HLO (the two loops whose fixed cost per op bounds Algorithm 1 on a CPU), and their copies;
+* the mean episode length of the chunk.
+
+Each tree (a checkout of nnrl: by default this one and, with ``--trees``, others such as a
+``git worktree`` of an earlier commit) runs in a child process of its own, its nnrl first on
+``sys.path``, with that tree's own process set-up (its vector-ISA cap, if it has one), so
+the ratio is of the code as a user would run each. Children run one after another, never
+two at once (2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+CELLS = {
+    "base": {},
+    "authors-guess": {"advantage": "mc", "minibatch_size": 195, "reset_noise": 0.0, "actor_bias_init": 0.0},
+}
+
+
+def child(cell: str, seeds: int, episodes: int) -> dict:
+  from nnrl.training import devices  # pylint: disable=g-import-not-at-top
+  if hasattr(devices, "cap_vector_isa"):
+    devices.cap_vector_isa()
+  import dataclasses  # pylint: disable=g-import-not-at-top
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  from nnrl.agents import make_episodic_ppo  # pylint: disable=g-import-not-at-top
+  from nnrl.envs import WheeledCartPole  # pylint: disable=g-import-not-at-top
+  from nnrl.methods import METHODS  # pylint: disable=g-import-not-at-top
+  from nnrl.training.presets import PRESETS  # pylint: disable=g-import-not-at-top
+  settings = dict(CELLS[cell])
+  reset_noise = settings.pop("reset_noise", None)
+  preset = PRESETS["paper"]
+  config = dataclasses.replace(preset.config, **settings, episodes=10_000, updates_per_chunk=episodes)
+  env = WheeledCartPole(**({} if reset_noise is None else {"reset_noise": reset_noise}))
+  agent = make_episodic_ppo(config, env, METHODS["asga"])
+  layout = devices.run_layout(seeds, jax.devices()[:1])
+  keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(seeds))
+  hparams = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,)), preset.hparams())
+  state = layout.place(jax.jit(jax.vmap(agent.init))(keys, hparams))
+  compiled = jax.jit(layout.vmap(agent.run_chunk), compiler_options=devices.compiler_options()).lower(state).compile()
+  hlo = compiled.as_text()
+  first, _ = jax.block_until_ready(compiled(state))
+  start = time.perf_counter()
+  second, _ = jax.block_until_ready(compiled(first))
+  seconds = time.perf_counter() - start
+  steps = int(jnp.sum(second.env_steps - first.env_steps))
+  return {"steps_per_s": steps / seconds, "seconds": seconds, "mean_length": steps / (seeds * episodes),
+          "loops": while_bodies(hlo)}
+
+
+def while_bodies(hlo: str) -> list[dict]:
+  """Instructions and copies of every while body of a compiled HLO module, largest first."""
+  computations = {}
+  for match in re.finditer(r"\n(%[\w.\-]+) [^\n]*\{\n(.*?)\n\}", hlo, re.S):
+    computations[match.group(1)] = match.group(2).splitlines()
+  bodies = set(re.findall(r"body=(%[\w.\-]+)", hlo))
+  rows = []
+  for name in bodies:
+    lines = computations.get(name, [])
+    ops = [l for l in lines if " = " in l and " parameter(" not in l and " get-tuple-element(" not in l
+           and " tuple(" not in l and " constant(" not in l and " bitcast(" not in l]
+    rows.append({"body": name, "ops": len(ops), "copies": sum(" copy(" in l or "copy_fusion" in l for l in ops),
+                 "fusions": sum(" fusion(" in l for l in ops)})
+  return sorted(rows, key=lambda r: -r["ops"])
+
+
+def run_child(tree: str, cell: str, args) -> dict:
+  env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+  env["PYTHONPATH"] = os.path.abspath(tree)
+  command = [sys.executable, os.path.join(HERE, "algorithm1_profile.py"), "--child", cell, "--seeds", str(args.seeds),
+             "--episodes", str(args.episodes)]
+  done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True)
+  if done.returncode:
+    raise RuntimeError(f"{tree} {cell}: {done.stderr[-2000:]}")
+  return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main():
+  parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  parser.add_argument("--trees", nargs="+", default=[os.path.dirname(HERE)], help="nnrl checkouts, the baseline first")
+  parser.add_argument("--cells", nargs="+", default=list(CELLS), choices=list(CELLS))
+  parser.add_argument("--seeds", type=int, default=32)
+  parser.add_argument("--episodes", type=int, default=200)
+  parser.add_argument("--no-append", action="store_true")
+  parser.add_argument("--child", help=argparse.SUPPRESS)
+  args = parser.parse_args()
+  if args.child:
+    print(json.dumps(child(args.child, args.seeds, args.episodes)))
+    return
+  import _common  # pylint: disable=g-import-not-at-top
+  results = {(tree, cell): run_child(tree, cell, args) for cell in args.cells for tree in args.trees}
+  lines = [f"### Algorithm 1 profile: {_common.machine()}", "",
+           f"`python bench/algorithm1_profile.py --trees {' '.join(args.trees)} --seeds {args.seeds} --episodes "
+           f"{args.episodes}`, asga, one device, load {_common.load_average()}; ops = instructions of a while "
+           "body of the compiled chunk (the rollout's is the one with the env step; the largest two listed):", "",
+           "| cell | tree | env steps/s | ratio to the first tree | mean episode | largest while bodies: ops (fusions, copies) |",
+           "| --- | --- | ---: | ---: | ---: | --- |"]
+  for cell in args.cells:
+    baseline = results[(args.trees[0], cell)]["steps_per_s"]
+    for tree in args.trees:
+      r = results[(tree, cell)]
+      bodies = ", ".join(f"{b['ops']} ({b['fusions']}, {b['copies']})" for b in r["loops"][:2])
+      lines.append(f"| {cell} | `{tree}` | {r['steps_per_s']:,.0f} | {r['steps_per_s'] / baseline:.2f} | "
+                   f"{r['mean_length']:.1f} | {bodies} |")
+  _common.publish("\n".join(lines), append=not args.no_append)
+
+
+if __name__ == "__main__":
+  main()
