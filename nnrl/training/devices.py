@@ -21,7 +21,8 @@ from seed k of a 32-seed run. Three things in XLA:CPU break that, and all are av
   ``XLA_FLAGS`` when its CPU backend starts (as a per-program compiler option it is
   accepted and ignored, measured), so nnrl's command lines set it in their own
   process before JAX starts, and never in a process that imports nnrl as a library.
-  (Cost: +5% on a 32-run Algorithm 1 chunk, none measurable at 5 runs.)
+  (Cost: 0.81x and 1.05x the env steps/s without it, 32 runs of two Algorithm 1 cells,
+  bench/algorithm1_profile.py, one noisy run.)
 
 * library fusions: XLA hands some reductions and elementwise fusions to the
   YNNPACK library, whose kernels split the work by the shape of the whole
