@@ -21,6 +21,7 @@ import os
 import textwrap
 
 import pytest
+from cli_helpers import snapshot as _snapshot
 
 from nnrl import study
 from nnrl.studies import hypotheses, report, runner
@@ -115,14 +116,6 @@ def _spec(tmp_path, text):
   path.write_text(textwrap.dedent(text))
   return str(path)
 
-
-def _snapshot(root):
-  found = {}
-  for directory, folders, files in os.walk(root):
-    for name in folders + files:
-      stat = os.lstat(os.path.join(directory, name))
-      found[os.path.relpath(os.path.join(directory, name), root)] = (stat.st_size, stat.st_mtime_ns)
-  return found
 
 
 def _refused(capsys, tmp_path, argv, message):
