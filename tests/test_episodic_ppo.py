@@ -239,8 +239,8 @@ def test_whole_run_program_equals_the_chunked_run(env):
   agent = _agent(env, "asga")
   chunked, _, _ = _train(agent)
   keys = jnp.stack([jax.random.PRNGKey(s) for s in (0, 1)])
-  whole, _ = jax.jit(jax.vmap(agent.train))(keys, HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003),
-                                                          jnp.full((2,), 100.0)))
+  hparams = HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003), jnp.full((2,), 100.0))
+  whole, _ = jax.jit(jax.vmap(agent.train), compiler_options=devices.compiler_options())(keys, hparams)
   for a, b in zip(jax.tree.leaves((whole.actor_params, whole.episode_log)),
                   jax.tree.leaves((chunked.actor_params, chunked.episode_log))):
     np.testing.assert_array_equal(a, b)

@@ -57,7 +57,7 @@ def test_the_value_check_can_fail():
   recorded = GOLDEN["paper"]["values"]
   method = next(iter(recorded))
   moved = {m: dict(v) for m, v in recorded.items()}
-  moved[method]["params"] = [p * (1 + 10 * restructure.RTOL) + restructure.ATOL for p in moved[method]["params"]]
+  moved[method]["params"] = [p + 2 * (restructure.ATOL + restructure.RTOL * abs(p)) for p in moved[method]["params"]]
   assert restructure.compare_values(recorded, recorded) == []
   n = len(moved[method]["params"])
   problems = restructure.compare_values(recorded, moved)
