@@ -13,7 +13,7 @@ import dataclasses
 import json
 from collections.abc import Sequence
 
-from nnrl.studies.toml_checks import check_name, need, table_list
+from nnrl.studies.toml_checks import check_keys, check_name, need, table_list
 from nnrl.training.config import UsageError
 
 STAGE_KEYS = ("name", "cells", "seeds", "first_seed", "episodes", "confirmatory", "reuse")
@@ -110,9 +110,7 @@ def parse_stages(path: str, data, spec, cell_names: list[str]) -> tuple[Stage, .
   stages = []
   for index, table in enumerate(table_list(path, "stages", data), 1):
     where = f"{path}: [[stages]] {index}"
-    unknown = [k for k in table if k not in STAGE_KEYS]
-    if unknown:
-      raise UsageError(f"{where}: unknown key {unknown[0]!r}: a stage has {', '.join(STAGE_KEYS)}")
+    check_keys(where, table, STAGE_KEYS, "a stage")
     if "name" not in table:
       raise UsageError(f"{where}: key 'name' is missing (it names the stage's folder)")
     name = need(where, "name", table["name"], str, "a string")
@@ -163,9 +161,7 @@ def parse_hypotheses(path: str, data, spec, cell_names: list[str]) -> tuple[Hypo
   hypotheses = []
   for index, table in enumerate(table_list(path, "hypotheses", data), 1):
     where = f"{path}: [[hypotheses]] {index}"
-    unknown = [k for k in table if k not in HYPOTHESIS_KEYS]
-    if unknown:
-      raise UsageError(f"{where}: unknown key {unknown[0]!r}: a hypothesis has {', '.join(HYPOTHESIS_KEYS)}")
+    check_keys(where, table, HYPOTHESIS_KEYS, "a hypothesis")
     name = need(where, "name", table.get("name", f"H{index}"), str, "a string")
     check_name(where, "hypothesis", name)
     where = f"{path}: [[hypotheses]] {name!r}"

@@ -29,6 +29,13 @@ def check_name(where: str, kind: str, name: str) -> None:
                      "letter or digit (it names a folder)")
 
 
+def check_keys(where: str, table: dict, allowed, what: str) -> None:
+  """UsageError naming the first key of ``table`` not in ``allowed`` ("a stage has ...")."""
+  unknown = [k for k in table if k not in allowed]
+  if unknown:
+    raise UsageError(f"{where}: unknown key {unknown[0]!r}: {what} has {', '.join(allowed)}")
+
+
 def table_list(path: str, key: str, value) -> list[dict]:
   """An array of tables (``[[key]]``)."""
   if not isinstance(value, list) or not all(isinstance(item, dict) for item in value):
