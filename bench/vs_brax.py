@@ -8,9 +8,11 @@ advantages standardised, the paper's 4-10-10-2 ReLU2 actor and 4-10-10-1 ReLU cr
 
 * ``brax.training.agents.ppo.train.train`` (brax 0.14.2) with a 2-logit categorical policy:
   Brax's network factories only build Gaussian policies, but ``train`` takes any
-  ``network_factory``, so this script passes one whose ``parametric_action_distribution``
-  is a categorical over the env's two discrete actions (int32 0 forward / 1 backward go
-  straight to the env: no continuous-action adapter). Brax's layout for the same data:
+  ``network_factory``, so this script passes ``nnrl.envs.brax_interop``'s, whose
+  ``parametric_action_distribution`` is a categorical over the env's two discrete actions
+  (int32 0 forward / 1 backward go straight to the env: no continuous-action adapter), and
+  runs it inside ``brax_interop.jax_patched_for_brax()`` (jax 0.10 has no
+  ``device_put_replicated``). Brax's layout for the same data:
   ``unroll_length = rollout``, ``batch_size = minibatch / rollout`` unrolls per minibatch,
   ``num_minibatches = num_envs * rollout / minibatch``, ``num_updates_per_batch = epochs``.
 * nnrl ``unconstrained`` and ``asga`` (``nnrl.agents.make_vectorised_ppo``, vmapped over one seed, the
@@ -66,100 +68,24 @@ import statistics
 import time
 from typing import Any
 
-from brax.training import distribution
-from brax.training import networks as brax_networks
-from brax.training import types as brax_types
-from brax.training.agents.ppo import networks as ppo_networks
 from brax.training.agents.ppo import train as brax_ppo
-import flax.linen as nn
 import jax
 import jax.numpy as jnp
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 import numpy as np
 
 from nnrl.training import devices
 from nnrl.agents import HParams, VectorisedPPOConfig as PPOConfig, make_vectorised_ppo
 from nnrl.envs import WheeledCartPole, wrap_for_training
+from nnrl.envs.brax_interop import jax_patched_for_brax, make_categorical_ppo_networks
 from nnrl.methods import METHODS
-from nnrl.networks import relu2
 from nnrl.policy import evaluate
 
 from _common import publish, load_average, machine  # bench/ is on sys.path
-
-if "device_put_replicated" not in vars(jax):
-  # brax 0.14.2's ppo.train still calls jax.device_put_replicated, which jax 0.10 removed.
-  # Stand-in: stack a leading device axis and shard it over a mesh whose axis is named like
-  # Brax's pmap axis ("i"). (jax's own leftover implementation names the mesh axis
-  # "_device_put_replicated", which makes Brax's training_epoch compile twice, once for the
-  # initial state and once for its own outputs.)
-  def _device_put_replicated(tree, devices):
-    sharding = NamedSharding(Mesh(np.array(devices), ("i",)), PartitionSpec("i"))
-    return jax.device_put(jax.tree.map(lambda x: jnp.stack([jnp.asarray(x)] * len(devices)), tree), sharding)
-
-  jax.device_put_replicated = _device_put_replicated
 
 NNRL_METHODS = ("unconstrained", "asga")
 EVAL_KEY = 10**6
 _COMPILE_EVENTS = ("/jax/core/compile/jaxpr_to_mlir_module_duration",
                    "/jax/core/compile/backend_compile_duration")
-
-
-# -- Brax: a categorical policy for the two discrete actions -------------------------------
-class _Categorical:
-  """A categorical distribution over the last axis of ``logits`` (Brax's distribution API)."""
-
-  def __init__(self, logits: jax.Array):
-    self.logits = logits
-    # compute_ppo_loss logs the mean/min/max of `loc` and `scale`: give it something sensible.
-    self.loc = logits
-    self.scale = jax.nn.softmax(logits)
-
-  def sample(self, seed: jax.Array) -> jax.Array:
-    return jax.random.categorical(seed, self.logits)
-
-  def mode(self) -> jax.Array:
-    return jnp.argmax(self.logits, axis=-1)
-
-  def log_prob(self, actions: jax.Array) -> jax.Array:
-    log_probs = jax.nn.log_softmax(self.logits)
-    return jnp.take_along_axis(log_probs, actions.astype(jnp.int32)[..., None], axis=-1)[..., 0]
-
-  def entropy(self) -> jax.Array:
-    log_probs = jax.nn.log_softmax(self.logits)
-    return -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
-
-  def kl_divergence(self, old: "_Categorical") -> jax.Array:
-    log_p, log_q = jax.nn.log_softmax(self.logits), jax.nn.log_softmax(old.logits)
-    return jnp.sum(jnp.exp(log_p) * (log_p - log_q), axis=-1)
-
-
-class CategoricalDistribution(distribution.ParametricDistribution):
-  """Brax ParametricDistribution of a discrete action: parameters are the logits."""
-
-  def __init__(self, num_actions: int):
-    super().__init__(param_size=num_actions, postprocessor=distribution.IdentityPostprocessor(),
-                     event_ndims=0, reparametrizable=False)
-
-  def create_dist(self, parameters):
-    return _Categorical(parameters)
-
-
-def make_categorical_ppo_networks(
-    observation_size: brax_types.ObservationSize, action_size: int,
-    preprocess_observations_fn: brax_types.PreprocessObservationFn = brax_types.identity_observation_preprocessor,
-) -> ppo_networks.PPONetworks:
-  """The paper's networks for Brax PPO: 4-10-10-2 ReLU2 actor (logits), 4-10-10-1 ReLU critic."""
-  lecun_normal = jax.nn.initializers.lecun_normal()  # flax's default, as nnrl's networks
-  # distribution_type="tanh_normal" only makes make_policy_network a plain MLP of
-  # param_size outputs; the distribution itself is the categorical below.
-  policy = brax_networks.make_policy_network(
-      action_size, observation_size, preprocess_observations_fn, hidden_layer_sizes=(10, 10),
-      activation=relu2, kernel_init=lecun_normal, distribution_type="tanh_normal")
-  value = brax_networks.make_value_network(
-      observation_size, preprocess_observations_fn, hidden_layer_sizes=(10, 10),
-      activation=nn.relu, kernel_init=lecun_normal)
-  return ppo_networks.PPONetworks(policy_network=policy, value_network=value,
-                                  parametric_action_distribution=CategoricalDistribution(action_size))
 
 
 def greedy_returns(env: WheeledCartPole, policy, key: jax.Array, num_episodes: int,
@@ -341,15 +267,16 @@ def run(args) -> tuple[list[Record], dict[str, float], dict[str, Any]]:
   jax.clear_caches()
   clock.active = brax_record.name
   marks.append(time.perf_counter())
-  make_policy, params, _ = brax_ppo.train(
-      environment=brax_env, num_timesteps=total_steps, num_envs=args.num_envs, episode_length=195,
-      wrap_env_fn=wrap_env_fn, learning_rate=args.lr, entropy_cost=0.0, discounting=0.99,
-      unroll_length=args.rollout, batch_size=args.minibatch // args.rollout,
-      num_minibatches=steps_per_update // args.minibatch, num_updates_per_batch=args.epochs,
-      normalize_observations=False, reward_scaling=1.0, clipping_epsilon=0.2, gae_lambda=0.95,
-      max_grad_norm=0.5, normalize_advantage=True, vf_loss_coefficient=2.0,
-      network_factory=make_categorical_ppo_networks, seed=args.seed, num_evals=chunks + 1,
-      run_evals=False, progress_fn=progress)
+  with jax_patched_for_brax():  # brax 0.14.2 calls jax.device_put_replicated, gone in jax 0.10
+    make_policy, params, _ = brax_ppo.train(
+        environment=brax_env, num_timesteps=total_steps, num_envs=args.num_envs, episode_length=195,
+        wrap_env_fn=wrap_env_fn, learning_rate=args.lr, entropy_cost=0.0, discounting=0.99,
+        unroll_length=args.rollout, batch_size=args.minibatch // args.rollout,
+        num_minibatches=steps_per_update // args.minibatch, num_updates_per_batch=args.epochs,
+        normalize_observations=False, reward_scaling=1.0, clipping_epsilon=0.2, gae_lambda=0.95,
+        max_grad_norm=0.5, normalize_advantage=True, vf_loss_coefficient=2.0,
+        network_factory=make_categorical_ppo_networks, seed=args.seed, num_evals=chunks + 1,
+        run_evals=False, progress_fn=progress)
   clock.active = None
   if len(brax_record.chunk_s) != chunks:
     raise RuntimeError(f"brax ran {len(brax_record.chunk_s)} epochs, expected {chunks}")

@@ -5,9 +5,11 @@ Python, an update after every episode. This script writes that agent out (``Torc
 same actor 4-10-10-2 with ReLU capped at 2 and exponential init + ASGA, the same critic, SGD
 0.1 / 0.003, GAE, 5 passes of ``BatchSampler(SubsetRandomSampler(range(n)), 8,
 drop_last=False)`` minibatches, each an actor step, ``clip_grad_norm_(0.5)``, ``|.|``, then a
-critic step) on the same MJCF stepped by MuJoCo's C library from Python (``MuJoCoCartPole``,
-the physics of ``nnrl.envs.WheeledCartPole``: two 16 ms substeps per action, the same
-observations, terminations and start noise), in this one process. It times the first
+critic step) on the same MJCF stepped by MuJoCo's C library from Python
+(``nnrl.envs.gymnasium_env.WheeledCartPoleEnv``, the Gymnasium env with the physics of
+``nnrl.envs.WheeledCartPole``: two 16 ms substeps per action, the same observations,
+terminations and start noise; used bare, without ``gymnasium.make``'s wrappers, since this
+loop applies the 195-step limit itself), in this one process. It times the first
 ``--episodes`` training episodes of one run of it, then nnrl's ``paper`` preset
 (``nnrl.agents.episodic_ppo``, ``--seeds`` runs vmapped and sharded over one CPU device per
 core, as ``nnrl.train`` runs them) on as many episodes, in the same invocation.
@@ -16,7 +18,7 @@ Reported: episodes per second per run and in all (every run together), env steps
 the mean episode length (both policies start random, so episodes are comparably short),
 and the ratios nnrl / PyTorch. Compile time is reported apart from run time.
 
-Needs PyTorch: ``pip install '.[bench]'`` (torch 2.13.0, the CPU build).
+Needs PyTorch and Gymnasium: ``pip install '.[bench,gymnasium]'`` (torch 2.13.0, the CPU build).
 
 Usage:
   python bench/vs_pytorch.py                 # 300 episodes each, 5 nnrl seeds
@@ -34,53 +36,15 @@ import jax
 
 jax.config.update("jax_num_cpu_devices", len(os.sched_getaffinity(0)))  # as nnrl.train does
 
-import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 from _common import load_average, machine, publish, time_one_chunk  # noqa: E402  (bench/ is on sys.path)
 
 from nnrl.agents import HParams, make_episodic_ppo  # noqa: E402
 from nnrl.envs import WheeledCartPole  # noqa: E402
-from nnrl.envs import wheeled_cartpole as wc  # noqa: E402
+from nnrl.envs.gymnasium_env import WheeledCartPoleEnv  # noqa: E402
 from nnrl.methods import METHODS  # noqa: E402
 from nnrl.training.presets import PRESETS  # noqa: E402
-
-
-class MuJoCoCartPole:
-  """The rolling cart-pole in MuJoCo C, one env, stepped from Python (as Webots' supervisor)."""
-
-  def __init__(self, reset_noise: float = 0.05, seed: int = 0):
-    self.model = wc.load_mj_model(wc.default_xml_path("rolling"))
-    self.data = mujoco.MjData(self.model)
-    self.substeps = max(1, round(wc.CONTROL_DT / self.model.opt.timestep))
-    joint = lambda name: mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, name)
-    self.cart_q, self.pole_q = (int(self.model.jnt_qposadr[joint(n)]) for n in (wc.CART_JOINT, wc.POLE_JOINT))
-    self.cart_v, self.pole_v = (int(self.model.jnt_dofadr[joint(n)]) for n in (wc.CART_JOINT, wc.POLE_JOINT))
-    self.scale = 0.5 / np.asarray(wc.OBSERVATION_RANGES)
-    self.noise = reset_noise
-    self.rng = np.random.default_rng(seed)
-
-  def observe(self) -> np.ndarray:
-    raw = np.array([self.data.qpos[self.cart_q], self.data.qvel[self.cart_v],
-                    self.data.qpos[self.pole_q], self.data.qvel[self.pole_v]])
-    return np.clip(0.5 + raw * self.scale, 0.0, 1.0).astype(np.float32)
-
-  def reset(self) -> np.ndarray:
-    mujoco.mj_resetData(self.model, self.data)
-    x, v, angle, spin = self.rng.uniform(-self.noise, self.noise, 4)
-    self.data.qpos[self.cart_q] += x
-    self.data.qpos[self.pole_q] += angle
-    self.data.qvel[self.cart_v], self.data.qvel[self.pole_v] = v, spin
-    mujoco.mj_forward(self.model, self.data)
-    return self.observe()
-
-  def step(self, action: int) -> tuple[np.ndarray, float, bool]:
-    self.data.ctrl[:] = wc.WHEEL_SPEED if action == 0 else -wc.WHEEL_SPEED
-    for _ in range(self.substeps):
-      mujoco.mj_step(self.model, self.data)
-    failed = (abs(self.data.qpos[self.pole_q]) > wc.MAX_POLE_ANGLE
-              or abs(self.data.qpos[self.cart_q]) > wc.MAX_CART_POSITION)
-    return self.observe(), 1.0, bool(failed)
 
 
 class TorchPPO:
@@ -151,15 +115,15 @@ class TorchPPO:
 
 
 def run_torch(episodes: int, max_steps: int = 195) -> dict:
-  env, agent = MuJoCoCartPole(), TorchPPO()
+  env, agent = WheeledCartPoleEnv(), TorchPPO()
   steps, env_s = 0, 0.0
   start = time.perf_counter()
-  for _ in range(episodes):
-    obs = env.reset()
+  for episode in range(episodes):
+    obs, _ = env.reset(seed=0 if episode == 0 else None)
     for t in range(max_steps):
       action, prob = agent.act(obs)
       tick = time.perf_counter()
-      next_obs, reward, failed = env.step(action)
+      next_obs, reward, failed, _, _ = env.step(action)
       env_s += time.perf_counter() - tick
       agent.buffer.append((obs, action, prob, reward, next_obs, failed))
       obs = next_obs

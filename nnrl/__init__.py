@@ -10,9 +10,17 @@ and MJX) are imported on first use.
 """
 
 import importlib
+from typing import TYPE_CHECKING
 
 from nnrl.initializers import exponential
-from nnrl.optim import asga, csga
+from nnrl.optim import asga, csga, non_negative
+
+if TYPE_CHECKING:  # what the lazy names below are, for type checkers and IDEs; never run
+  from nnrl.agents import AGENTS, EpisodicPPOConfig, HParams, VectorisedPPOConfig, make_agent
+  from nnrl.envs import WheeledCartPole, wrap_for_training
+  from nnrl.methods import METHODS
+  from nnrl.policy import evaluate, rollout
+  from nnrl.training.presets import PRESETS
 
 _LAZY = {
     "WheeledCartPole": "nnrl.envs",
@@ -28,7 +36,7 @@ _LAZY = {
     "rollout": "nnrl.policy",
 }
 
-__all__ = ["asga", "csga", "exponential", *_LAZY]
+__all__ = ["asga", "csga", "exponential", "non_negative", *_LAZY]
 __version__ = "0.1.0"
 
 

@@ -7,6 +7,7 @@ orthant.
 
 - :func:`asga` (the paper's proposal) reflects: ``theta <- |theta + update|``.
 - :func:`csga` (the paper's baseline) clips: ``theta <- max(0, theta + update)``.
+- :func:`non_negative` chains an inner optimiser and :func:`asga` in that order.
 
 The paper writes both as gradient *ascent* on the PPO objective. An optax chain
 minimises the negated objective, so ``params + updates`` is the same point.
@@ -38,7 +39,13 @@ def asga() -> optax.GradientTransformation:
   any inner optimiser (adam, momentum, clipping) works the same way. Use
   ``optax.masked`` or ``optax.partition`` to constrain only some parameters.
 
-  In a chain of transformations, this should be the last one.
+  In a chain of transformations, this must be the last one: the update it returns is
+  exact, the one step that lands each parameter on ``|params + updates|``, and a
+  transformation after it (a learning rate, momentum, clipping, weight decay) rescales
+  or replaces that step, so the parameters can become negative, silently:
+  ``optax.chain(asga(), optax.sgd(0.1))`` moves a parameter 0.5 with gradient 10 to
+  ``0.5 - 0.1 * (|0.5 + 10| - 0.5) = -0.5``. `non_negative` builds the chain in the safe
+  order.
 
   Floating point: for any ``params`` (of either sign) and any finite
   ``updates``, the applied parameter ``params + (|params + updates| - params)``
@@ -81,6 +88,26 @@ def asga() -> optax.GradientTransformation:
     return updates, state
 
   return optax.GradientTransformation(init_fn, update_fn)
+
+
+def non_negative(inner: optax.GradientTransformation) -> optax.GradientTransformation:
+  """``inner`` followed by ASGA: the safe way to keep parameters non-negative.
+
+  Equal to ``optax.chain(inner, asga())``, with `asga` last, where it must be (see its
+  docstring): whatever ``inner`` computes (``optax.sgd(0.1)`` for the paper's update,
+  ``optax.adam``, a chain with clipping or a schedule), the parameters after
+  ``optax.apply_updates`` are ``|params + inner's update|``, never negative. To constrain
+  only some parameters, give them their own ``non_negative`` with ``optax.partition``
+  (``optax.masked`` around it would leave the others' raw gradients as their updates).
+
+  Args:
+    inner: the optimiser whose updates are projected.
+
+  Returns:
+    An :class:`optax.GradientTransformation` whose state is ``inner``'s (in a chain's tuple);
+    its ``update`` needs ``params`` (a ``ValueError`` without them).
+  """
+  return optax.chain(inner, asga())
 
 
 def csga() -> optax.GradientTransformation:

@@ -150,3 +150,40 @@ def test_asga_applied_params_are_non_negative_and_reflected(params, updates):
 def test_csga_applied_params_are_non_negative(params, updates):
   new = np.asarray(_apply(nnrl.csga(), jnp.asarray(params), jnp.asarray(updates)))
   assert np.all(new >= 0)
+
+
+def test_non_negative_is_the_inner_optimiser_then_asga_by_hand():
+  # sgd(0.1) then |.|: 0.02 + 0.1 * 1 = 0.12, 0.01 - 0.1 * 0.5 = -0.04 -> 0.04, 0.3 + 0.1 = 0.4.
+  params = jnp.array([0.02, 0.01, 0.3])
+  grad_of_loss = jnp.array([-1.0, 0.5, -1.0])
+  guarded, chained = nnrl.non_negative(optax.sgd(0.1)), optax.chain(optax.sgd(0.1), nnrl.asga())
+  updates, _ = guarded.update(grad_of_loss, guarded.init(params), params)
+  expected, _ = chained.update(grad_of_loss, chained.init(params), params)
+  np.testing.assert_array_equal(updates, expected)
+  np.testing.assert_allclose(optax.apply_updates(params, updates), [0.12, 0.04, 0.4], atol=1e-7)
+
+
+def test_asga_before_another_transformation_goes_negative():
+  # What asga's docstring warns of: a transform after it rescales its exact update.
+  params, grads = jnp.array([0.5]), jnp.array([10.0])
+  wrong = optax.chain(nnrl.asga(), optax.sgd(0.1))
+  np.testing.assert_allclose(_apply(wrong, params, grads), [0.5 - 0.1 * (10.5 - 0.5)], atol=1e-6)
+  assert _apply(nnrl.non_negative(optax.sgd(0.1)), params, grads)[0] == 0.5
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    params=hnp.arrays(np.float32, 8, elements=_non_negative),
+    grads=hnp.arrays(np.float32, (3, 8), elements=st.floats(-1e3, 1e3, width=32)),
+)
+def test_non_negative_keeps_params_non_negative_and_equals_the_chain(params, grads):
+  guarded, chained = nnrl.non_negative(optax.adam(0.1)), optax.chain(optax.adam(0.1), nnrl.asga())
+  guarded_params = chained_params = jnp.asarray(params)
+  guarded_state, chained_state = guarded.init(guarded_params), chained.init(chained_params)
+  for grad in jnp.asarray(grads):
+    updates, guarded_state = guarded.update(grad, guarded_state, guarded_params)
+    guarded_params = optax.apply_updates(guarded_params, updates)
+    updates, chained_state = chained.update(grad, chained_state, chained_params)
+    chained_params = optax.apply_updates(chained_params, updates)
+    assert np.all(np.asarray(guarded_params) >= 0), (params, grads, guarded_params)
+  np.testing.assert_array_equal(guarded_params, chained_params)

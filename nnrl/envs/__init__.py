@@ -11,6 +11,11 @@ Typical use by a trainer (B envs; details in `nnrl.envs.autoreset`)::
   # state.info['truncation'] [B]: time limit hit (bootstrap); state.info['last_obs'] [B, 4]:
   # the obs reached before auto-reset; state.info['episode_return'] / ['episode_length']
   # [B]: at a step where done == 1, the finished episode's return and length.
+
+Importing this package registers the cart-pole with Brax: ``brax.envs.get_environment(
+"wheeled_cartpole", **kwargs)`` is ``WheeledCartPole(**kwargs)`` (Brax's trainers also need
+`nnrl.envs.brax_interop`). The same world on MuJoCo's C library, as a Gymnasium env, is
+`nnrl.envs.gymnasium_env` (``nnrl/WheeledCartPole-v0``; needs the ``gymnasium`` extra).
 """
 
 import contextlib
@@ -22,16 +27,25 @@ import io
 with contextlib.redirect_stdout(io.StringIO()):
   from mujoco import mjx  # noqa: F401
 
+from brax import envs as brax_envs
+
 from nnrl.envs.autoreset import RandomAutoResetWrapper, wrap_for_training
 from nnrl.envs.wheeled_cartpole import (
     ACTION_NAMES,
+    EPISODE_LENGTH,
     OBSERVATION_NAMES,
     OBSERVATION_RANGES,
     WheeledCartPole,
 )
 
+# A registry entry, not a patch: Brax's own environments are registered the same way.
+BRAX_NAME = "wheeled_cartpole"
+brax_envs.register_environment(BRAX_NAME, WheeledCartPole)
+
 __all__ = [
     "ACTION_NAMES",
+    "BRAX_NAME",
+    "EPISODE_LENGTH",
     "OBSERVATION_NAMES",
     "OBSERVATION_RANGES",
     "RandomAutoResetWrapper",

@@ -15,8 +15,11 @@ Interface (one env, no batch axis; see `nnrl.envs.wrap_for_training` for the bat
 time-limited, auto-resetting version a trainer uses):
 
 * ``reset(key [2] uint32) -> State``; ``step(State, action int32 []) -> State``.
-* Actions: 0 = forward (every wheel +5 rad/s, the cart moves toward +x), 1 = backward
-  (-5 rad/s). One action lasts 32 ms (``n_substeps`` physics steps in a ``lax.scan``).
+* Actions: ``action_size`` (2) is the number of discrete actions, not a continuous action
+  dimension as in Brax's own envs: one integer per env, 0 = forward (every wheel +5 rad/s,
+  the cart moves toward +x), 1 = backward (-5 rad/s); anything else (a float, a vector) is a
+  ``ValueError`` while tracing. One action lasts 32 ms (``n_substeps`` physics steps in a
+  ``lax.scan``). Brax's PPO trains on it with `nnrl.envs.brax_interop`'s categorical policy.
 * ``State.obs`` float32 [4] = (cart position, cart velocity, pole angle, pole angular
   velocity), each mapped linearly from [-range, +range] (`OBSERVATION_RANGES`: 0.4 m,
   0.2 m/s, 0.23 rad, 1.5 rad/s) to [0, 1] and clipped; 0.5 is centred / upright / still
@@ -25,8 +28,8 @@ time-limited, auto-resetting version a trainer uses):
   position is not clipped (it reaches about +-0.98 before the episode ends at +-0.39 m); 0 is
   centred / upright / still. A positive pole angle leans the tip toward +x.
 * ``State.reward`` float32 [] = 1.0 every step; ``State.done`` float32 [] = termination only:
-  |pole angle| > 15 degrees (0.2618 rad) or |cart position| > 0.39 m. The 195-step limit is a
-  truncation applied by the wrapper.
+  |pole angle| > 15 degrees (0.2618 rad) or |cart position| > 0.39 m. The 195-step limit
+  (`EPISODE_LENGTH`) is a truncation applied by the wrapper.
 * Start state: the upright rest state plus independent U(-reset_noise, +reset_noise)
   perturbations (default 0.05, as classic gym CartPole) of cart position (m), cart velocity
   (m/s), pole angle (rad) and pole angular velocity (rad/s). In the contact model the wheel
@@ -58,6 +61,7 @@ CONTROL_DT = 0.032  # Webots basicTimeStep: one action per 32 ms.
 WHEEL_SPEED = 5.0  # rad/s commanded on every wheel; about 0.2 m/s at radius 0.04 m.
 MAX_POLE_ANGLE = 0.2618  # 15 degrees.
 MAX_CART_POSITION = 0.39
+EPISODE_LENGTH = 195  # control steps; the Deepbots supervisor ends an episode there (a truncation)
 
 MODEL_FILES = {"rolling": "wheeled_cartpole_rolling.xml", "contact": "wheeled_cartpole.xml"}
 CART_JOINT, POLE_JOINT = "cart_x", "pole_hinge"
@@ -100,12 +104,46 @@ def load_mj_model(xml_path: str) -> mujoco.MjModel:
   return mj_model
 
 
-def _joint_addresses(mj_model: mujoco.MjModel, name: str) -> tuple[int, int] | None:
+def check_observation_range(observation_range: str) -> None:
+  """Raises a one-line ``ValueError`` unless ``observation_range`` is one of `OBSERVATION_RANGE_CHOICES`."""
+  if observation_range not in OBSERVATION_RANGE_CHOICES:
+    raise ValueError(f"observation range {observation_range!r} is not one of {', '.join(OBSERVATION_RANGE_CHOICES)}")
+
+
+def check_action(action: jax.typing.ArrayLike) -> None:
+  """Raises a one-line ``ValueError`` unless ``action`` is one integer (or bool) action index."""
+  shape, dtype = jnp.shape(action), jnp.result_type(action)
+  if shape != () or not (jnp.issubdtype(dtype, jnp.integer) or dtype == jnp.bool_):
+    raise ValueError(
+        f"action of dtype {dtype} and shape {list(shape)}: WheeledCartPole.step takes one discrete "
+        f"action, an integer of shape [] (0 {ACTION_NAMES[0]}, 1 {ACTION_NAMES[1]}; action_size="
+        f"{len(ACTION_NAMES)} is the number of actions, not a vector size); vmap step for a batch")
+
+
+def joint_addresses(mj_model: mujoco.MjModel, name: str) -> tuple[int, int] | None:
   """(qpos address, dof address) of the joint ``name``, or None if the model lacks it."""
   joint_id = mujoco.mj_name2id(mj_model, mujoco.mjtObj.mjOBJ_JOINT, name)
   if joint_id < 0:
     return None
   return int(mj_model.jnt_qposadr[joint_id]), int(mj_model.jnt_dofadr[joint_id])
+
+
+def settled_rest_qpos(mj_model: mujoco.MjModel) -> np.ndarray:
+  """Upright rest qpos [nq]; with a vertical slide, the height where the wheels rest loaded."""
+  rest_qpos = mj_model.qpos0.copy()
+  height = joint_addresses(mj_model, CART_HEIGHT_JOINT)
+  if height is not None:
+    mj_data = mujoco.MjData(mj_model)
+    for _ in range(round(0.5 / mj_model.opt.timestep)):
+      mujoco.mj_step(mj_model, mj_data)
+    rest_qpos[height[0]] = mj_data.qpos[height[0]]
+  return rest_qpos
+
+
+def wheel_dofs(mj_model: mujoco.MjModel) -> np.ndarray:
+  """Dof addresses int32 [n] of the wheel hinges the model has (none in the rolling model)."""
+  wheels = [joint_addresses(mj_model, name) for name in WHEEL_JOINTS]
+  return np.array([dof for _, dof in filter(None, wheels)], dtype=np.int32)
 
 
 class WheeledCartPole(Env):
@@ -134,8 +172,7 @@ class WheeledCartPole(Env):
       ValueError: unknown model or observation range, missing or malformed file, or missing
         joints/actuators.
     """
-    if observation_range not in OBSERVATION_RANGE_CHOICES:
-      raise ValueError(f"observation range {observation_range!r} is not one of {', '.join(OBSERVATION_RANGE_CHOICES)}")
+    check_observation_range(observation_range)
     self.observation_range = observation_range
     self.model_name = model
     self.xml_path = xml_path if xml_path is not None else default_xml_path(model)
@@ -143,12 +180,11 @@ class WheeledCartPole(Env):
     self.mj_model = load_mj_model(self.xml_path)
     self.n_substeps = max(1, round(CONTROL_DT / self.mj_model.opt.timestep))
 
-    self._cart_qpos, self._cart_dof = _joint_addresses(self.mj_model, CART_JOINT)
-    self._pole_qpos, self._pole_dof = _joint_addresses(self.mj_model, POLE_JOINT)
-    wheels = [_joint_addresses(self.mj_model, name) for name in WHEEL_JOINTS]
-    self._wheel_dofs = np.array([dof for _, dof in filter(None, wheels)], dtype=np.int32)
+    self._cart_qpos, self._cart_dof = joint_addresses(self.mj_model, CART_JOINT)
+    self._pole_qpos, self._pole_dof = joint_addresses(self.mj_model, POLE_JOINT)
+    self._wheel_dofs = wheel_dofs(self.mj_model)
 
-    self.rest_qpos = self._settled_rest_qpos()
+    self.rest_qpos = settled_rest_qpos(self.mj_model)
     mj_data = mujoco.MjData(self.mj_model)
     mj_data.qpos[:] = self.rest_qpos
     mujoco.mj_forward(self.mj_model, mj_data)
@@ -160,17 +196,6 @@ class WheeledCartPole(Env):
     # quantity from them first, so an mjx.forward in reset would be wasted work.
     self._template_data = mjx.put_data(self.mj_model, mj_data, device=device)
     self._observation_scale = 0.5 / np.asarray(OBSERVATION_RANGES, dtype=np.float32)
-
-  def _settled_rest_qpos(self) -> np.ndarray:
-    """Upright rest qpos; with a vertical slide, the height where the wheels rest loaded."""
-    rest_qpos = self.mj_model.qpos0.copy()
-    height = _joint_addresses(self.mj_model, CART_HEIGHT_JOINT)
-    if height is not None:
-      mj_data = mujoco.MjData(self.mj_model)
-      for _ in range(round(0.5 / self.mj_model.opt.timestep)):
-        mujoco.mj_step(self.mj_model, mj_data)
-      rest_qpos[height[0]] = mj_data.qpos[height[0]]
-    return rest_qpos
 
   @property
   def observation_size(self) -> int:
@@ -221,7 +246,13 @@ class WheeledCartPole(Env):
     return State(pipeline_state=data, obs=self.observe(qpos, qvel), reward=zero, done=zero)
 
   def step(self, state: State, action: jax.Array) -> State:
-    """Applies one discrete action (int32 [], 0 forward / 1 backward) for 32 ms."""
+    """Applies one discrete action (int32 [], 0 forward / 1 backward) for 32 ms.
+
+    Raises:
+      ValueError: (while tracing, at no cost to the compiled step) ``action`` is not one
+        integer, e.g. a continuous action vector of shape [action_size].
+    """
+    check_action(action)
     wheel_speed = jnp.where(action == 0, WHEEL_SPEED, -WHEEL_SPEED).astype(jnp.float32)
     data = state.pipeline_state.replace(
         ctrl=jnp.full((self.mj_model.nu,), wheel_speed, dtype=jnp.float32))
