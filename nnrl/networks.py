@@ -9,6 +9,7 @@ References:
   Reinforcement Learning", ECML PKDD 2023, Section 4.
 """
 
+import math
 from collections.abc import Sequence
 
 import flax.linen as nn
@@ -19,6 +20,33 @@ from jax.nn.initializers import Initializer
 # Names of the actor's Dense layers, in order; nnrl.explain reads them.
 ACTOR_LAYERS = ("hidden_0", "hidden_1", "output")
 RELU_CAP = 2.0
+# The most rows (samples) a Dense layer's product is written out elementwise for (few_rows_dot).
+FEW_ROWS = 16
+
+
+def few_rows_dot(lhs: jax.Array, rhs: jax.Array, dimension_numbers, precision=None,
+                 preferred_element_type=None) -> jax.Array:
+  """A Dense layer's ``lhs @ kernel``, as a broadcast product and a sum when ``lhs`` has few rows.
+
+  Why not ``lax.dot_general`` (flax's default) everywhere: vmapped over runs, a layer's
+  product is a batched dot, which XLA:CPU computes as one small matrix product per run, and at
+  Algorithm 1's sizes (a minibatch of 8 samples, or the one observation acted on, times a
+  4 x 10 or 10 x 10 kernel) that call's fixed cost is most of the time: about 50 us per
+  product for 32 runs, 12 of them in each minibatch step. Written as
+  ``sum(lhs[..., None, :] * kernel.T, -1)`` it is one fusion that XLA vectorises across the
+  runs; an Algorithm 1 chunk of the ``paper`` preset runs 2.2x faster so (bench/
+  algorithm1_profile.py). For more rows (a whole episode of 195 as one minibatch, the
+  vectorised agent's minibatches, an explanation's states) the matrix product is faster and
+  is kept. The two forms can differ in the last bit of a sum; which one a layer uses depends
+  only on its own shapes, never on how many runs are vmapped beside it.
+  """
+  (lhs_contract, rhs_contract), batch = dimension_numbers
+  rows = math.prod(lhs.shape[:-1])
+  plain = tuple(lhs_contract) == (lhs.ndim - 1,) and tuple(rhs_contract) == (0,) and rhs.ndim == 2
+  if rows > FEW_ROWS or not plain or any(batch):
+    return jax.lax.dot_general(lhs, rhs, dimension_numbers, precision=precision,
+                               preferred_element_type=preferred_element_type)
+  return jnp.sum(lhs[..., None, :] * rhs.T, axis=-1)
 
 
 def relu2(x: jax.Array) -> jax.Array:
@@ -49,9 +77,11 @@ class Actor(nn.Module):
   def __call__(self, observation: jax.Array) -> jax.Array:
     x = observation
     for name, width in zip(ACTOR_LAYERS[:-1], self.hidden_sizes, strict=True):
-      x = relu2(nn.Dense(width, kernel_init=self.kernel_init, bias_init=self.bias_init, name=name)(x))
+      x = relu2(nn.Dense(width, kernel_init=self.kernel_init, bias_init=self.bias_init, dot_general=few_rows_dot,
+                         name=name)(x))
     return nn.Dense(
-        self.num_actions, kernel_init=self.kernel_init, bias_init=self.bias_init, name=ACTOR_LAYERS[-1]
+        self.num_actions, kernel_init=self.kernel_init, bias_init=self.bias_init, dot_general=few_rows_dot,
+        name=ACTOR_LAYERS[-1]
     )(x)
 
 
@@ -71,5 +101,5 @@ class Critic(nn.Module):
   def __call__(self, observation: jax.Array) -> jax.Array:
     x = observation
     for width in self.hidden_sizes:
-      x = nn.relu(nn.Dense(width)(x))
-    return nn.Dense(1)(x)[..., 0]
+      x = nn.relu(nn.Dense(width, dot_general=few_rows_dot)(x))
+    return nn.Dense(1, dot_general=few_rows_dot)(x)[..., 0]
