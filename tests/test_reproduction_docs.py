@@ -1,0 +1,117 @@
+"""The reproduction report's numbers are its study.csv's: every table of docs/reproduction.md
+that names its source checks, value by value, against that csv (issue 27).
+
+A table names its source in an HTML comment on the line before its header:
+
+    <!-- numbers: reproduction/screen-16/study.csv score=training -->
+
+Its first column is the cell (bold marks are ignored); a column named after a method holds that
+method's mean; ``asga - M [95% CI]`` holds ``mean_difference [difference_low, difference_high]``
+of method M, and ``P(asga > M) [95% CI]`` holds ``p_improvement [p_low, p_high]``. Each printed
+number must be the csv's value rounded to the digits printed. ``score=column`` reads each row's
+score from its second column (``training``, ``training, all episodes`` or ``evaluation``).
+"""
+
+import csv
+import os
+import re
+
+import pytest
+
+DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs")
+REPORT = os.path.join(DOCS, "reproduction.md")
+SOURCE = re.compile(r"<!-- numbers: (\S+) score=(\S+) -->")
+NUMBER = re.compile(r"[-+]?\d[\d,]*(?:\.\d+)?")
+DIFFERENCE = re.compile(r"^asga - (\S+) \[95% CI\]$")
+IMPROVEMENT = re.compile(r"^P\(asga > (\S+)\) \[95% CI\]$")
+SCORE_NAMES = {"training": "training", "training, all episodes": "training-all", "evaluation": "evaluation"}
+
+
+def sourced_tables(text: str) -> list[tuple[str, str, list[str], list[list[str]]]]:
+  """(csv path, score, header, rows) of every table with a ``numbers:`` comment."""
+  lines, tables = text.splitlines(), []
+  for i, line in enumerate(lines):
+    match = SOURCE.fullmatch(line.strip())
+    if not match:
+      continue
+    cells = lambda row: [c.strip() for c in row.strip().strip("|").split("|")]
+    header, rows = cells(lines[i + 1]), []
+    for row in lines[i + 3:]:
+      if not row.startswith("|"):
+        break
+      rows.append(cells(row))
+    tables.append((match.group(1), match.group(2), header, rows))
+  return tables
+
+
+def numbers(text: str) -> list[tuple[float, int]]:
+  """The numbers printed in a table cell, each with its count of decimals."""
+  found = []
+  for token in NUMBER.findall(text):
+    decimals = len(token.split(".")[1]) if "." in token else 0
+    found.append((float(token.replace(",", "")), decimals))
+  return found
+
+
+def expected(row: dict, column: str) -> list[float] | None:
+  """The csv values a column of a row prints, or None for a column with no csv source."""
+  if DIFFERENCE.match(column):
+    return [float(row["mean_difference"]), float(row["difference_low"]), float(row["difference_high"])]
+  if IMPROVEMENT.match(column):
+    return [float(row["p_improvement"]), float(row["p_low"]), float(row["p_high"])]
+  return [float(row["mean"])]
+
+
+def method_of(column: str, methods: set[str]) -> str | None:
+  for pattern in (DIFFERENCE, IMPROVEMENT):
+    match = pattern.match(column)
+    if match:
+      return match.group(1)
+  return column if column in methods else None
+
+
+def check_table(source: str, score: str, header: list[str], rows: list[list[str]]) -> int:
+  """Asserts every sourced value of one table; returns how many it checked."""
+  with open(os.path.join(DOCS, source), newline="") as f:
+    data = {(r["cell"], r["method"], r["score"]): r for r in csv.DictReader(f)}
+  methods = {method for _, method, _ in data}
+  checked = 0
+  for row in rows:
+    cell = row[0].replace("*", "").strip("` ")
+    row_score, first = (SCORE_NAMES[row[1]], 2) if score == "column" else (score, 1)
+    for column, text in zip(header[first:], row[first:]):
+      method = method_of(column, methods)
+      if method is None or not text.strip():
+        continue
+      key = (cell, method, row_score)
+      assert key in data, f"{source}: no row for cell {cell!r}, method {method!r}, score {row_score!r}"
+      printed, values = numbers(text.replace("*", "")), expected(data[key], column)
+      assert len(printed) == len(values), f"{cell} / {column}: {text!r} does not print {len(values)} numbers"
+      for (value, decimals), truth in zip(printed, values):
+        assert abs(value - truth) <= 0.5 * 10**-decimals + 1e-9, (
+            f"{source} {cell} / {column} ({row_score}): the report prints {value}, the csv holds {truth}")
+        checked += 1
+  return checked
+
+
+def test_every_sourced_table_of_the_report_matches_its_csv():
+  with open(REPORT) as f:
+    tables = sourced_tables(f.read())
+  assert tables, "docs/reproduction.md names no table's source: its numbers go unchecked"
+  assert sum(check_table(*table) for table in tables) > 0
+
+
+def test_a_number_that_disagrees_with_the_csv_is_caught(tmp_path):
+  with open(REPORT) as f:
+    source, score, header, rows = sourced_tables(f.read())[0]
+  column = next(i for i, name in enumerate(header) if i and name in ("asga", "csga-kaiming"))
+  value, decimals = numbers(rows[0][column])[0]
+  bad = [list(r) for r in rows]
+  bad[0][column] = f"{value + 2 * 10**-decimals:.{decimals}f}"
+  with pytest.raises(AssertionError, match="the report prints"):
+    check_table(source, score, header, bad)
+
+
+def test_numbers_reads_signs_thousands_and_decimals():
+  assert numbers("**+10.7 [+3.2, -18.50]**") == [(10.7, 1), (3.2, 1), (-18.5, 2)]
+  assert numbers("2,634.05") == [(2634.05, 2)]
