@@ -9,6 +9,12 @@ trained in ``<out>/cells/<cell>/`` by ``python -m nnrl.train``; the study writes
 ``<out>`` (default ``runs/studies/<name>``). Started again with the same command, it keeps the
 finished cells and resumes the one in progress from its last checkpoint.
 
+``--executor ray`` runs the cells as Ray tasks, ``--executor slurm`` as Slurm jobs (submitit),
+all of a stage's unfinished cells at once, each still a ``python -m nnrl.train`` of its folder
+under ``<out>``, which every node must share; ``--retries N`` resumes a cell whose task or job
+died. Their settings, failure semantics and what a cluster must provide are in
+``nnrl/studies/executors.py`` and ``docs/scaling.md``.
+
 A spec with ``[[stages]]`` runs them in order, each in ``<out>/<stage>/`` (a study folder of
 its own, its cells ordinary nnrl run folders), on the seeds it names: a screen of every cell,
 say, then a confirmatory stage on fresh seeds, then a longer budget. A confirmatory stage
@@ -19,10 +25,11 @@ stages and gives the confirmatory tests (estimates, 95% intervals, p-values, Hol
 verdicts). A spec without stages is one stage in ``<out>`` itself; ``--seeds`` and ``--cells``
 then run a pass of it (a screen at fewer seeds, say) in a folder of its own.
 
-Exit codes: 0 done; 1 a cell failed; 2 bad input (one line, nothing written), or a confirmatory
-stage reached before its hypotheses are declared (the earlier stages' reports are written); 74 a write
-failed; 75 the study folder or a cell's folder is in use by another process; 130 / 143
-interrupted by SIGINT / SIGTERM (run the same command again to continue).
+Exit codes: 0 done; 1 a cell failed (or its Ray task or Slurm job died); 2 bad input (one line,
+nothing written), or a confirmatory stage reached before its hypotheses are declared (the earlier
+stages' reports are written); 74 a write failed; 75 the study folder or a cell's folder is in use
+by another process; 130 / 143 interrupted by SIGINT / SIGTERM (run the same command again to
+continue; Slurm jobs go on, and are collected then).
 """
 
 import argparse
@@ -57,6 +64,27 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                            "[[hypotheses]]: its stages name their cells)")
   parser.add_argument("--dry-run", action="store_true",
                       help="check the spec and the folder, list the cells and their commands, run nothing")
+  from nnrl.studies.executors import CLUSTERS, KINDS
+  where = parser.add_argument_group("where the cells run", "flags over the spec's [executor] table "
+                                    "(nnrl/studies/executors.py); each is refused by an executor that does not use it")
+  where.add_argument("--executor", choices=KINDS, default="local",
+                     help="local: one cell after another, in subprocesses of this process (the default); ray: "
+                          "every cell a Ray task; slurm: every cell a Slurm job, through submitit")
+  where.add_argument("--retries", type=int, metavar="N",
+                     help="ray, slurm: retry a cell whose task or job died up to N times, from its last checkpoint "
+                          "(default 0: the next start of the same command resumes it)")
+  where.add_argument("--cpus", type=int, metavar="N",
+                     help="ray, slurm: the cores each cell asks for (default: its cpu_devices; 0 there, one device "
+                          "per core, asks for a node to itself)")
+  where.add_argument("--gpus", type=int, metavar="N", help="ray, slurm: the GPUs each cell asks for (default 0)")
+  where.add_argument("--ray-address", metavar="ADDRESS",
+                     help="ray: the cluster to connect to (default: $RAY_ADDRESS, else a local cluster of this "
+                          "machine's cores)")
+  where.add_argument("--partition", help="slurm: the partition (default: the cluster's)")
+  where.add_argument("--time", metavar="LIMIT",
+                     help="slurm: each job's time limit, minutes or [D-]HH:MM:SS (required here or in [executor])")
+  where.add_argument("--cluster", choices=CLUSTERS,
+                     help="slurm: slurm (the default), or local: the jobs as processes of this machine, a rehearsal")
   return parser.parse_args(argv)
 
 
@@ -88,14 +116,16 @@ def _dry_run(spec, stages, study_dir: str) -> int:
 
 
 def _check(args, locked: bool = False) -> tuple:
-  """The spec, its stages with their cells, and the study folder, every check made; writes nothing.
+  """The spec, its stages with their cells, the study folder and the executor's options, every check made
+  but the physics (:func:`_check_physics`); writes nothing.
 
-  ``locked``: this process holds the study folder's lock (the checks again, before the first write;
-  the physics, checked already, is not built twice).
+  ``locked``: this process holds the study folder's lock (the checks again, before the first write).
   """
-  from nnrl.studies import hypotheses, runner
+  from nnrl.studies import executors, hypotheses, runner
   from nnrl.studies.spec import check_stage_cells, load_spec, stage_dir
   spec = load_spec(args.spec)
+  flags = {key: getattr(args, key) for key in executors.USED_BY}
+  executor = executors.executor_options(args.executor, flags, spec)
   staged = bool(spec.stages or spec.hypotheses)
   for flag, value in (("--seeds", args.seeds), ("--cells", args.cells)):
     if staged and value is not None:
@@ -120,13 +150,20 @@ def _check(args, locked: bool = False) -> tuple:
       stages = [(stages[0][0], [cell for cell in all_cells if cell.name in args.cells])]
   started = [stage.name for stage, cells in stages if runner.stage_started(stage_dir(study_dir, stage), cells)]
   hypotheses.check_record(spec, study_dir, started)
-  for stage, cells in stages if not locked else ():
+  return spec, stages, study_dir, executor
+
+
+def _check_physics(spec, stages, study_dir: str) -> None:
+  """The last of the checks: every cell's physics and memory (``runner.check_physics``; JAX starts here)."""
+  from nnrl.studies import runner
+  from nnrl.studies.spec import stage_dir
+  for stage, cells in stages:
     runner.check_physics(spec.stage_spec(stage), cells, stage_dir(study_dir, stage))
-  return spec, stages, study_dir
 
 
-def _run_stages(spec, stages, study_dir: str, options: str, loops: list) -> int:
-  """Every stage in order (module docstring); returns the exit code. ``loops`` collects the cell loops."""
+def _run_stages(spec, stages, study_dir: str, options: str, loops: list, session) -> int:
+  """Every stage in order (module docstring); returns the exit code. ``loops`` collects the cell loops,
+  ``session`` (an ``executors.Session``) makes them."""
   from nnrl.studies import hypotheses, report, runner
   from nnrl.studies.spec import stage_dir
   sections, notes = [], {stage.name: hypotheses.seeds_note(spec, stage) for stage, _ in stages}
@@ -149,7 +186,7 @@ def _run_stages(spec, stages, study_dir: str, options: str, loops: list) -> int:
     try:
       if stage.name:
         runner.check_study_folder(folder, stage_spec, cells, locked=True)
-      loop = runner.CellLoop(stage_spec, cells, folder, label, signum=loops[-1].signal if loops else None)
+      loop = session.loop(stage_spec, cells, folder, label, signum=loops[-1].signal if loops else None)
       loops.append(loop)
       loop.install()
       code = loop.run()
@@ -181,21 +218,30 @@ def _run_stages(spec, stages, study_dir: str, options: str, loops: list) -> int:
 
 def main(argv: list[str] | None = None) -> int:
   devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
-  from nnrl.studies import runner
+  from nnrl.studies import executors, runner
   loops = []
   try:
     args = parse_args(argv)
-    spec, stages, study_dir = _check(args)
+    spec, stages, study_dir, executor = _check(args)
     if args.dry_run:
+      _check_physics(spec, stages, study_dir)
       return _dry_run(spec, stages, study_dir)
-    lock, _ = runner.start_study_folder(study_dir, spec, cells_folder=not spec.stages)
+    session = executors.Session(executor)
     try:
-      _check(args, locked=True)  # again, under the lock: another process may have written meanwhile
-      options = (f" --seeds {args.seeds}" if args.seeds is not None else "") + (
-          f" --cells {' '.join(args.cells)}" if args.cells else "")
-      return _run_stages(spec, stages, study_dir, options, loops)
+      # Before JAX starts in this process (a local Ray cluster forks its daemons); a scheduler that
+      # cannot run the cells is refused before anything is written.
+      session.open(spec, stages, study_dir)
+      _check_physics(spec, stages, study_dir)
+      lock, _ = runner.start_study_folder(study_dir, spec, cells_folder=not spec.stages)
+      try:
+        _check(args, locked=True)  # again, under the lock: another process may have written meanwhile
+        options = (f" --seeds {args.seeds}" if args.seeds is not None else "") + (
+            f" --cells {' '.join(args.cells)}" if args.cells else "")
+        return _run_stages(spec, stages, study_dir, options, loops, session)
+      finally:
+        lock.release()
     finally:
-      lock.release()
+      session.close()
   except UsageError as error:
     runner.say(f"error: {error}")
     return runner.EXIT_USAGE

@@ -9,6 +9,7 @@ A study folder holds only what ``nnrl.study`` writes::
   cells/<cell>/       one nnrl run folder per cell (nnrl.training.run_folder's layout)
   hypotheses.json     the declared hypotheses, recorded when the confirmatory stage started
   confirmatory.csv    their tests (nnrl.studies.hypotheses)
+  slurm/              with --executor slurm: the cells' job ids (jobs.json), submitit's scripts and logs
 
 A study in stages holds study.json, .lock, study.md, hypotheses.json and confirmatory.csv, and
 one folder per stage, ``<stage>/``, laid out as a study folder of its own (without
@@ -30,6 +31,9 @@ stops; a second one is passed on too (the cell stops at once). A cell runs in it
 session, so a terminal's Ctrl-C reaches it once, through the study; on Linux it is killed
 when the study process dies (``PR_SET_PDEATHSIG``, :data:`CELL_PROCESS`), so a killed study
 leaves no orphan holding a cell's lock.
+
+That is the local executor. On Ray or Slurm (``nnrl.studies.executors``) each cell is a
+:class:`CellTask`, the same ``python -m nnrl.train`` in a subprocess of the task or job.
 """
 
 import fnmatch
@@ -52,6 +56,7 @@ FILES = (STUDY_FILE, run_folder.LOCK_FILE, "study.md", "study.csv", "variances.c
          "confirmatory.csv")
 STAGED_FILES = (STUDY_FILE, run_folder.LOCK_FILE, "study.md", "hypotheses.json", "confirmatory.csv")
 FILE_PATTERNS = ("*.png",)
+JOBS = "slurm"  # the folder of the Slurm executor's records (nnrl.studies.slurm_cells)
 EXIT_FAILED, EXIT_USAGE, EXIT_IO, EXIT_BUSY = 1, 2, 74, 75
 PR_SET_PDEATHSIG = 1
 
@@ -87,6 +92,8 @@ def check_study_folder(study_dir: str, spec: Spec, cells: list[Cell], locked: bo
     if name == CELLS and os.path.isdir(path) and not os.path.islink(path):
       for inner in sorted(os.listdir(path)):
         _check_cell_folder(where, os.path.join(path, inner), inner, spec, by_name)
+    elif name == JOBS and os.path.isdir(path) and not os.path.islink(path):
+      continue
     elif not (os.path.isfile(path) and (name.removesuffix(run_folder.TMP_SUFFIX) in FILES
                                         or any(fnmatch.fnmatch(name.removesuffix(run_folder.TMP_SUFFIX), p) for p in FILE_PATTERNS))):
       raise UsageError(f"{where} holds {name!r}, which nnrl.study does not write: choose another --out")
@@ -222,8 +229,14 @@ def start_study_folder(study_dir: str, spec: Spec, cells_folder: bool = True) ->
 # for SIGKILL when the study process dies. Done in the child itself rather than in a
 # preexec_fn: the study process has JAX's threads running (check_physics), and Python code
 # between fork and exec in a multi-threaded process can deadlock.
+# SIGINT and SIGTERM are unblocked first: a Ray worker, the parent of a cell on Ray, blocks SIGINT,
+# and a child inherits its parent's mask. SIGUSR2 is ignored: Slurm sends it to every process of
+# a job before its time limit (submitit's --signal), and its default would kill the cell on the
+# spot; the job's handler passes it on as SIGINT instead (CellTask).
 CELL_PROCESS = f"""\
-import ctypes, os, runpy, sys
+import ctypes, os, runpy, signal, sys
+signal.pthread_sigmask(signal.SIG_UNBLOCK, (signal.SIGINT, signal.SIGTERM))
+signal.signal(signal.SIGUSR2, signal.SIG_IGN)
 if sys.platform.startswith("linux"):
   ctypes.CDLL(None, use_errno=True).prctl({PR_SET_PDEATHSIG}, {int(signal.SIGKILL)})
   if os.getppid() != int(sys.argv[1]):  # the study died before the request
@@ -301,19 +314,71 @@ class CellLoop:
   def _failed(self, head: str, cell: Cell, code: int) -> int:
     if self.signal is not None:
       return self._interrupted(cell)
-    if code == EXIT_USAGE:
-      say(f"error: {head}: python -m nnrl.train refused its settings (the line above)")
-      return EXIT_USAGE
-    if code == EXIT_IO:
-      say(f"error: {head}: a write failed (above); run the same command again to continue from its last checkpoint")
-      return EXIT_IO
-    if code == EXIT_BUSY:
-      say(f"error: {head}: its folder is in use by another process (above)")
-      return EXIT_BUSY
-    if code < 0 or code > 128:
-      number = -code if code < 0 else code - 128
-      say(f"{head}: stopped by {signal.Signals(number).name}; run the same command again to continue from its "
-          "last checkpoint")
-      return 128 + number
-    say(f"error: {head}: python -m nnrl.train failed with exit code {code} (above)")
-    return EXIT_FAILED
+    study_code, message = cell_failure(head, code)
+    say(message)
+    return study_code
+
+
+def cell_failure(head: str, code: int) -> tuple[int, str]:
+  """The study's exit code and its line for a cell whose ``python -m nnrl.train`` exited with ``code``."""
+  if code == EXIT_USAGE:
+    return EXIT_USAGE, f"error: {head}: python -m nnrl.train refused its settings (the line above)"
+  if code == EXIT_IO:
+    return EXIT_IO, (f"error: {head}: a write failed (above); run the same command again to continue from its last "
+                     "checkpoint")
+  if code == EXIT_BUSY:
+    return EXIT_BUSY, f"error: {head}: its folder is in use by another process (above)"
+  if resumable(code):
+    number = -code if code < 0 else code - 128
+    return 128 + number, (f"{head}: stopped by {signal.Signals(number).name}; run the same command again to continue "
+                          "from its last checkpoint")
+  return EXIT_FAILED, f"error: {head}: python -m nnrl.train failed with exit code {code} (above)"
+
+
+def resumable(code: int) -> bool:
+  """Whether a cell that exited with ``code`` stopped rather than failed: a signal, or a failed write
+  (a full disk, a lost mount); it continues from its last checkpoint when run again."""
+  return code == EXIT_IO or code < 0 or code > 128
+
+
+class CellTask:
+  """One cell's ``python -m nnrl.train`` on whichever node runs it: the body of a Ray task or a Slurm job.
+
+  Picklable (Ray and submitit send it to the node). What it runs is decided when it starts, from
+  the cell's folder as it is then: a new cell trains, a started one resumes and a finished one is
+  left alone (exit 0), so a task retried, requeued or submitted twice never starts a cell afresh
+  over its checkpoints. The cell is :data:`CELL_PROCESS`, a child of the task's process (killed
+  when that dies), in ``cwd``: the study's working folder, the same path on every node. An
+  exception raised in the task while the cell runs (Ray's cancel raises KeyboardInterrupt,
+  submitit's handlers of a time limit or a preemption raise too) is passed on as SIGINT first:
+  the cell saves a checkpoint and stops, then the exception goes on.
+  """
+
+  def __init__(self, spec: Spec, cell: Cell, study_dir: str, cwd: str):
+    self.path, self.methods, self.cwd = cell_dir(study_dir, cell), spec.methods, cwd
+    self.fresh = train_command(spec, cell, study_dir, resume=False)
+    self.resume = train_command(spec, cell, study_dir, resume=True)
+
+  def __call__(self) -> int:
+    """Runs the cell; returns nnrl.train's exit code."""
+    state = cell_state(os.path.join(self.cwd, self.path), self.methods)
+    if state == "finished":
+      return 0
+    args = self.resume if state == "started" else self.fresh
+    child = subprocess.Popen([sys.executable, "-c", CELL_PROCESS, str(os.getpid()), *args], cwd=self.cwd,
+                             start_new_session=True)
+    try:
+      return _wait(child)
+    except BaseException:
+      if child.poll() is None:
+        child.send_signal(signal.SIGINT)
+        _wait(child)
+      raise
+
+
+def _wait(child: subprocess.Popen) -> int:
+  """``child.wait()`` that lets this thread's pending exceptions in (Ray's cancel sets one; a blocking wait never
+  returns to Python to see it)."""
+  while (code := child.poll()) is None:
+    time.sleep(0.2)
+  return code

@@ -51,6 +51,14 @@ and declare the hypotheses a confirmatory stage tests (``nnrl.studies.hypotheses
   direction = "greater"          # methods[0] > methods[1] > ... ("less": <)
   methods = ["asga", "csga-kaiming", "csga-xavier"]   # two methods, or an ordered chain
 
+A spec may say where its cells run by default (``python -m nnrl.study --executor ray|slurm``;
+``nnrl.studies.executors`` checks the table): that is not part of the study, and ``study.json``
+does not record it::
+
+  [executor]
+  cpus = 2                       # cores per cell
+  time = "4:00:00"               # a Slurm job's time limit
+
 A stage whose seeds overlap an earlier stage's is refused unless it says ``reuse = true``.
 Without ``[[stages]]`` the study is one stage in the study folder itself.
 
@@ -77,7 +85,7 @@ from nnrl.training.config import TrainConfig, UsageError, config_from_json, conf
 DESIGNS = ("one-at-a-time", "full-factorial")
 BASE_CELL = "base"
 TOP_KEYS = ("name", "preset", "methods", "seeds", "first_seed", "episodes", "design", "proposed", "settings", "factors",
-            "cells", "stages", "hypotheses")
+            "cells", "stages", "hypotheses", "executor")
 REQUIRED = ("name", "preset", "methods", "seeds", "episodes")
 # Settings a study decides for every cell, or that belong to one invocation: not a level's to set.
 STUDY_OWNED = {
@@ -144,6 +152,7 @@ class Spec:
   first_seed: int = 0
   stages: tuple[Stage, ...] = ()
   hypotheses: tuple[Hypothesis, ...] = ()
+  executor: dict[str, Any] = dataclasses.field(default_factory=dict)  # where the cells run: not what they are
 
   def normalised(self) -> dict:
     """The spec as JSON data with every default filled in: what ``study.json`` records.
@@ -268,9 +277,10 @@ def load_spec(path: str) -> Spec:
     cells[cell] = _settings_table(f"{path}: [cells.{cell}]", table)
   if not factors and not cells:
     raise UsageError(f"{path}: the spec has no factors and no cells: nothing to compare")
+  executor = need(path, "executor", data.get("executor", {}), dict, "a table ([executor]; nnrl.studies.executors)")
   spec = Spec(path=path, name=name, preset=preset, methods=tuple(methods), seeds=seeds, episodes=episodes,
               design=design, proposed=proposed, settings=settings, factors=factors, cells=cells,
-              first_seed=first_seed)
+              first_seed=first_seed, executor=executor)
   names = [cell.name for cell in design_cells(spec)]
   spec = dataclasses.replace(spec, stages=parse_stages(path, data.get("stages", []), spec, names))
   return dataclasses.replace(spec, hypotheses=parse_hypotheses(path, data.get("hypotheses", []), spec, names))
