@@ -334,15 +334,10 @@ def test_a_stage_folder_of_another_spec_or_a_foreign_file_is_refused(tmp_path, c
   _refused(capsys, tmp_path, [renamed, "--out", out], "holds 'screen', which is neither a stage")
 
 
-def test_the_readings_study_declares_its_stages_as_the_issue_asks(tmp_path):
-  # studies/readings.toml carries the stage structure as a commented block (the hypotheses are
-  # declared from the 32-seed screen): uncommented, it is a valid spec with the three stages.
-  path = os.path.join(os.path.dirname(__file__), os.pardir, "studies", "readings.toml")
-  text = open(path).read()
-  block = text[text.index("# [[stages]]"):]
-  uncommented = "\n".join(line[2:] if line.startswith("# ") else "" for line in block.splitlines())
-  spec_text = text[:text.index("# [[stages]]")] + uncommented
-  spec = load_spec(_spec(tmp_path, spec_text))
+def test_the_readings_study_declares_its_stages_as_the_issue_asks():
+  # studies/readings.toml declares the three stages of issue 27: a screen of every cell on seeds
+  # 0-31, a confirmatory stage on fresh seeds 32-63, and a budget stage on fresh seeds 64-95.
+  spec = load_spec(os.path.join(os.path.dirname(__file__), os.pardir, "studies", "readings.toml"))
   screen, confirm, budget = spec.stages
   assert (screen.name, screen.cells, screen.seed_range) == ("screen", None, range(0, 32))
   assert (confirm.confirmatory, confirm.seed_range, confirm.cells) == (True, range(32, 64), ("base", "authors-guess"))
