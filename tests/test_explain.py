@@ -337,3 +337,13 @@ def test_cli_rejects_bad_input_and_writes_nothing(tmp_path, capsys):
   with pytest.raises(SystemExit) as exit_info:
     explain_cli.main(["--help"])
   assert exit_info.value.code == 0
+
+
+def test_a_seed_balances_within_ten_percent_of_the_best_seeds_greedy_return():
+  # The tuned run's best actors last 176.25 steps on average from explain's 16 starts (two starts
+  # end at step 45 for every actor): a seed at 174.9 balances, one at 131.1 or 20.6 does not.
+  methods = {"asga": {"per_seed": [{"greedy_return": 176.25}, {"greedy_return": 174.9}]},
+             "unconstrained": {"per_seed": [{"greedy_return": 131.1}, {"greedy_return": 20.6}]}}
+  threshold = explain.balanced_return(methods)
+  assert threshold == pytest.approx(0.9 * 176.25)
+  assert [r >= threshold for r in (176.25, 174.9, 131.1, 20.6)] == [True, True, False, False]

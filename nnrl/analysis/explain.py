@@ -83,6 +83,18 @@ INPUT_STEPS, INPUT_LR = 2000, 0.01
 CONVERGED_DELTA = 1e-6
 # A mean input change below this (0.1% of the observation range) is not named as "moved".
 MOVED_THRESHOLD = 1e-3
+# A seed whose greedy return reaches this share of the best seed's balances (balanced_return).
+BALANCED_SHARE = 0.9
+
+
+def balanced_return(methods: dict) -> float:
+  """The greedy return from which a seed counts as balancing: BALANCED_SHARE of the best seed's.
+
+  ``methods``: explain.json's "methods" (each with "per_seed" entries holding "greedy_return").
+  Every actor is rolled out from the same starts, and some of those no policy saves, so the best
+  seed's return, not ``max_steps``, is what balancing reaches there.
+  """
+  return BALANCED_SHARE * max(n["greedy_return"] for numbers in methods.values() for n in numbers["per_seed"])
 
 
 def observation_and_action_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -455,8 +467,14 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
         shutil.copyfile(path, path.replace(f"_{method}.png", ".png"))
 
   results["faithfulness_comparisons"] = faithfulness.compare(results["methods"])
-  if states is None:  # only the seeds whose every greedy episode lasts the whole episode, in both methods
-    results["faithfulness_comparisons_balanced_seeds"] = faithfulness.compare(results["methods"], max_steps)
+  if states is None:  # only the seeds that balance, in both methods
+    # A seed balances when its greedy return is within BALANCED_SHARE of the best any actor reaches
+    # from the same starts, not when every episode lasts max_steps: some starts no policy saves (a
+    # pole leaning 0.04 rad forward with the cart already moving outruns the wheels' speed limit:
+    # every tuned actor's episode ends at step 45 there, measured).
+    results["balanced_return"] = balanced_return(results["methods"])
+    results["faithfulness_comparisons_balanced_seeds"] = faithfulness.compare(results["methods"],
+                                                                              results["balanced_return"])
   plot_deletion_curves(results, os.path.join(out_dir, "deletion.png"))
   run_folder.write_json_atomic(os.path.join(out_dir, "explain.json"), results)
   run_folder.write_atomic(os.path.join(out_dir, "explain.md"), markdown_report(results, action_names))

@@ -276,7 +276,8 @@ def _faithfulness_lines(results: dict) -> list[str]:
                    for m, n in methods.items() for e, d in n.get("explanation_differences", {}).items()])
   first = next(iter(methods))
   for key, which in (("faithfulness_comparisons", "every seed"),
-                     ("faithfulness_comparisons_balanced_seeds", "only the seeds that balance in both")):
+                     ("faithfulness_comparisons_balanced_seeds", "only the seeds that balance in both: greedy "
+                      f"return >= {results.get('balanced_return', float('nan')):.1f}, 90% of the best seed's")):
     comparisons = results.get(key) or {}
     if not comparisons:
       continue
