@@ -58,6 +58,7 @@ TRAIN_CASES = [
     ("negative-reset-noise", ["--reset-noise=-0.1"], "--reset-noise must be >= 0"),
     ("inf-sweep-lr", ["--sweep", "--sweep-actor-lrs", "0.1", "inf"], "--sweep-actor-lrs must be a finite number"),
     ("empty-sweep", ["--sweep", "--sweep-actor-lrs"], "--sweep-actor-lrs"),
+    ("sweep-and-actor-lr", ["--sweep", "--actor-lr", "0.05"], "--actor-lr 0.05 with --sweep"),
     ("minibatch-does-not-divide", ["--minibatch-size", "48"], "minibatch-size 48 does not divide"),
     ("unknown-optimizer", ["--actor-optimizer", "foo"], "actor-optimizer 'foo' is not one of sgd, adam"),
     ("dqn-method-with-ppo-preset", ["--methods", "dqn-asga"], "method 'dqn-asga' trains a DQN agent"),

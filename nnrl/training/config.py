@@ -263,6 +263,9 @@ def make_plan(config: TrainConfig) -> Plan:
     raise UsageError(f"--process-id must be in 0..{config.num_processes - 1} and --num-processes >= 1, "
                      f"got {config.process_id} and {config.num_processes}")
   if config.sweep:
+    if config.actor_lr is not None:
+      raise UsageError(f"--actor-lr {config.actor_lr:g} with --sweep: the sweep trains the rates of "
+                       "--sweep-actor-lrs instead; give the rate there (--sweep-actor-lrs ...), or drop --sweep")
     if not config.sweep_actor_lrs:
       raise UsageError("--sweep-actor-lrs is empty")
     for lr in config.sweep_actor_lrs:
