@@ -106,19 +106,22 @@ def test_a_time_limit_reads_as_slurm_reads_it(text, minutes):
 
 @pytest.mark.parametrize("kind, module", [("ray", "ray"), ("slurm", "submitit")])
 def test_an_executor_without_its_extra_is_refused_in_one_line(tmp_path, kind, module):
+  # The stand-in package lives outside the study's folder: importing it writes its __pycache__.
   hidden = tmp_path / "hidden" / module
   hidden.mkdir(parents=True)
   (hidden / "__init__.py").write_text(f'raise ImportError("No module named {module!r}")\n')
-  _spec(tmp_path)
+  where = tmp_path / "work"
+  where.mkdir()
+  _spec(where)
   env = {**os.environ, "PYTHONPATH": str(tmp_path / "hidden")}
-  before = snapshot(tmp_path)
+  before = snapshot(where)
   flags = ["--executor", kind] + (["--time", "10"] if kind == "slurm" else [])
-  done = subprocess.run([sys.executable, "-m", "nnrl.study", "spec.toml", *flags], cwd=tmp_path, capture_output=True,
+  done = subprocess.run([sys.executable, "-m", "nnrl.study", "spec.toml", *flags], cwd=where, capture_output=True,
                         text=True, timeout=120, env=env)
   assert done.returncode == 2, done.stderr
   assert done.stderr == (f"nnrl.study: error: --executor {kind} needs {module}, which is not installed here: "
                          f"pip install 'nnrl[{kind}]'\n")
-  assert snapshot(tmp_path) == before
+  assert snapshot(where) == before
 
 
 # -- failure semantics, on a made-up scheduler ------------------------------------------------------
