@@ -10,7 +10,16 @@ of ``--episodes`` episodes from each run's initial state, runs it twice, and rep
 * env steps/s of the second call (the first warms the caches);
 * the instructions of the rollout's and the minibatch step's while bodies in the compiled
   HLO (the two loops whose fixed cost per op bounds Algorithm 1 on a CPU), and their copies;
-* the mean episode length of the chunk.
+* the mean episode length of the chunk;
+* the time split: the same chunk with the update left out (``learn`` returns its input) gives
+  the cost of an executed env step; the rest of the chunk, over its executed minibatch steps,
+  the cost of one minibatch step (with its share of the advantages and the bookkeeping);
+* the work the vmapped loops waste: a device's rollout runs until its longest episode ends,
+  and its update until its longest episode's minibatch steps are done, so useful / executed
+  = the runs' own steps over (the longest run's steps x the runs), per episode, summed;
+* the arithmetic of a minibatch step (multiply-adds of both networks' forward and backward
+  passes, 3x the forward's, for every run) and the rate it achieves;
+* the latency floor: one iteration of an empty vmapped ``lax.while_loop`` over the same runs.
 
 Each tree (a checkout of nnrl: by default this one and, with ``--trees``, others such as a
 ``git worktree`` of an earlier commit) runs in a child process of its own, its nnrl first on
@@ -43,6 +52,7 @@ def child(cell: str, seeds: int, episodes: int) -> dict:
   import dataclasses  # pylint: disable=g-import-not-at-top
   import jax  # pylint: disable=g-import-not-at-top
   import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
   from nnrl.agents import make_episodic_ppo  # pylint: disable=g-import-not-at-top
   from nnrl.envs import WheeledCartPole  # pylint: disable=g-import-not-at-top
   from nnrl.methods import METHODS  # pylint: disable=g-import-not-at-top
@@ -64,8 +74,47 @@ def child(cell: str, seeds: int, episodes: int) -> dict:
   second, _ = jax.block_until_ready(compiled(first))
   seconds = time.perf_counter() - start
   steps = int(jnp.sum(second.env_steps - first.env_steps))
-  return {"steps_per_s": steps / seconds, "seconds": seconds, "mean_length": steps / (seeds * episodes),
-          "loops": while_bodies(hlo)}
+  lengths = np.asarray(second.episode_log)[:seeds, episodes:2 * episodes, 1]  # the second call's episodes
+  minibatch_steps = config.update_epochs * np.ceil(lengths / config.minibatch_size)
+  executed_env_steps, executed_minibatch_steps = lengths.max(axis=0).sum(), minibatch_steps.max(axis=0).sum()
+
+  class Rollouts(type(agent)):  # the same chunk with the update left out
+    def learn(self, state, episode, key):
+      del episode, key
+      return [state.actor_params, state.critic_params, state.actor_opt_state, state.critic_opt_state], \
+          (jnp.float32(0),) * 4
+
+  rollouts = Rollouts(*(getattr(agent, f.name) for f in dataclasses.fields(agent)))
+  rollout_chunk = jax.jit(layout.vmap(rollouts.run_chunk), compiler_options=devices.compiler_options()).lower(
+      first).compile()
+  jax.block_until_ready(rollout_chunk(first))
+  start = time.perf_counter()
+  rolled, _ = jax.block_until_ready(rollout_chunk(first))
+  rollout_seconds = time.perf_counter() - start
+  rolled_lengths = np.asarray(rolled.episode_log)[:seeds, episodes:2 * episodes, 1]
+  env_step_s = rollout_seconds / rolled_lengths.max(axis=0).sum()
+  minibatch_step_s = (seconds - env_step_s * executed_env_steps) / executed_minibatch_steps
+  sizes = (env.observation_size, 10, 10)
+  macs = sum(a * b for a, b in zip(sizes, sizes[1:] + (2,))) + sum(a * b for a, b in zip(sizes, sizes[1:] + (1,)))
+  if config.advantage == "mc":
+    macs += sum(a * b for a, b in zip(sizes, sizes[1:] + (1,))) / 3  # the critic's forward for G_t - V(s_t)
+  flops = 2 * 3 * macs * config.minibatch_size * seeds
+
+  def empty_loop(x):
+    return jax.lax.while_loop(lambda c: c[0] < 1000, lambda c: (c[0] + 1, c[1] * 1.0000001), (jnp.int32(0), x))
+
+  floor = jax.jit(jax.vmap(empty_loop)).lower(jnp.ones((seeds, 4))).compile()
+  jax.block_until_ready(floor(jnp.ones((seeds, 4))))
+  start = time.perf_counter()
+  jax.block_until_ready(floor(jnp.ones((seeds, 4))))
+  floor_s = (time.perf_counter() - start) / 1000
+  result = {"steps_per_s": steps / seconds, "seconds": seconds, "mean_length": steps / (seeds * episodes),
+          "env_step_us": env_step_s * 1e6, "minibatch_step_us": minibatch_step_s * 1e6,
+          "rollout_share": env_step_s * executed_env_steps / seconds,
+          "useful_env_steps": float(lengths.sum() / (executed_env_steps * seeds)),
+          "useful_minibatch_steps": float(minibatch_steps.sum() / (executed_minibatch_steps * seeds)),
+          "minibatch_flops": flops, "gflops": flops / minibatch_step_s / 1e9, "floor_us": floor_s * 1e6}
+  return {"loops": while_bodies(hlo), **{key: float(value) for key, value in result.items()}}
 
 
 def while_bodies(hlo: str) -> list[dict]:
@@ -122,6 +171,18 @@ def main():
       bodies = ", ".join(f"{b['ops']} ({b['fusions']}, {b['copies']})" for b in r["loops"][:2])
       lines.append(f"| {cell} | `{tree}` | {r['steps_per_s']:,.0f} | {r['steps_per_s'] / baseline:.2f} | "
                    f"{r['mean_length']:.1f} | {bodies} |")
+  lines += ["", "Where the time goes (an executed step runs every run of the device; useful / executed: the runs' own "
+            "steps over the steps the vmapped loop ran; floor: one iteration of an empty vmapped while loop):", "",
+            "| cell | tree | us per env step | rollout share | useful / executed env steps | us per minibatch step "
+            "| useful / executed minibatch steps | MFLOP per minibatch step | GFLOP/s | floor us | minibatch step / floor |",
+            "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+  for cell in args.cells:
+    for tree in args.trees:
+      r = results[(tree, cell)]
+      lines.append(f"| {cell} | `{tree}` | {r['env_step_us']:.0f} | {r['rollout_share']:.2f} | "
+                   f"{r['useful_env_steps']:.2f} | {r['minibatch_step_us']:.0f} | {r['useful_minibatch_steps']:.2f} | "
+                   f"{r['minibatch_flops'] / 1e6:.2f} | {r['gflops']:.2f} | {r['floor_us']:.1f} | "
+                   f"{r['minibatch_step_us'] / r['floor_us']:.0f} |")
   _common.publish("\n".join(lines), append=not args.no_append)
 
 
