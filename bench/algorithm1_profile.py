@@ -1,6 +1,6 @@
 """Algorithm 1's speed, before and after a change: env steps/s and ops per loop body, per cell.
 
-``python bench/algorithm1_profile.py [--trees OLD NEW] [--seeds 32] [--episodes 200] [--no-append]``
+``python bench/algorithm1_profile.py [--trees OLD NEW] [--seeds 32] [--episodes 200] [--repeats 3] [--no-append]``
 
 For the ``base`` cell (the ``paper`` preset) and the ``authors-guess`` cell of
 studies/readings.toml (Monte-Carlo advantage, the whole episode as one minibatch, rest starts,
@@ -45,7 +45,7 @@ CELLS = {
 }
 
 
-def child(cell: str, seeds: int, episodes: int) -> dict:
+def child(cell: str, seeds: int, episodes: int, repeats: int = 1) -> dict:
   from nnrl.training import devices  # pylint: disable=g-import-not-at-top
   if hasattr(devices, "cap_vector_isa"):
     devices.cap_vector_isa()
@@ -70,9 +70,16 @@ def child(cell: str, seeds: int, episodes: int) -> dict:
   compiled = jax.jit(layout.vmap(agent.run_chunk), compiler_options=devices.compiler_options()).lower(state).compile()
   hlo = compiled.as_text()
   first, _ = jax.block_until_ready(compiled(state))
-  start = time.perf_counter()
-  second, _ = jax.block_until_ready(compiled(first))
-  seconds = time.perf_counter() - start
+
+  def timed(program, start_state):  # the fastest of `repeats` calls from the same state: the least disturbed
+    best = float("inf")
+    for _ in range(repeats):
+      start = time.perf_counter()
+      out, _ = jax.block_until_ready(program(start_state))
+      best = min(best, time.perf_counter() - start)
+    return out, best
+
+  second, seconds = timed(compiled, first)
   steps = int(jnp.sum(second.env_steps - first.env_steps))
   lengths = np.asarray(second.episode_log)[:seeds, episodes:2 * episodes, 1]  # the second call's episodes
   minibatch_steps = config.update_epochs * np.ceil(lengths / config.minibatch_size)
@@ -88,9 +95,7 @@ def child(cell: str, seeds: int, episodes: int) -> dict:
   rollout_chunk = jax.jit(layout.vmap(rollouts.run_chunk), compiler_options=devices.compiler_options()).lower(
       first).compile()
   jax.block_until_ready(rollout_chunk(first))
-  start = time.perf_counter()
-  rolled, _ = jax.block_until_ready(rollout_chunk(first))
-  rollout_seconds = time.perf_counter() - start
+  rolled, rollout_seconds = timed(rollout_chunk, first)
   rolled_lengths = np.asarray(rolled.episode_log)[:seeds, episodes:2 * episodes, 1]
   env_step_s = rollout_seconds / rolled_lengths.max(axis=0).sum()
   minibatch_step_s = (seconds - env_step_s * executed_env_steps) / executed_minibatch_steps
@@ -137,7 +142,7 @@ def run_child(tree: str, cell: str, args) -> dict:
   env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
   env["PYTHONPATH"] = os.path.abspath(tree)
   command = [sys.executable, os.path.join(HERE, "algorithm1_profile.py"), "--child", cell, "--seeds", str(args.seeds),
-             "--episodes", str(args.episodes)]
+             "--episodes", str(args.episodes), "--repeats", str(args.repeats)]
   done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True)
   if done.returncode:
     raise RuntimeError(f"{tree} {cell}: {done.stderr[-2000:]}")
@@ -150,17 +155,18 @@ def main():
   parser.add_argument("--cells", nargs="+", default=list(CELLS), choices=list(CELLS))
   parser.add_argument("--seeds", type=int, default=32)
   parser.add_argument("--episodes", type=int, default=200)
+  parser.add_argument("--repeats", type=int, default=1, help="time each chunk this many times, keep the fastest")
   parser.add_argument("--no-append", action="store_true")
   parser.add_argument("--child", help=argparse.SUPPRESS)
   args = parser.parse_args()
   if args.child:
-    print(json.dumps(child(args.child, args.seeds, args.episodes)))
+    print(json.dumps(child(args.child, args.seeds, args.episodes, args.repeats)))
     return
   import _common  # pylint: disable=g-import-not-at-top
   results = {(tree, cell): run_child(tree, cell, args) for cell in args.cells for tree in args.trees}
   lines = [f"### Algorithm 1 profile: {_common.machine()}", "",
            f"`python bench/algorithm1_profile.py --trees {' '.join(args.trees)} --seeds {args.seeds} --episodes "
-           f"{args.episodes}`, asga, one device, load {_common.load_average()}; ops = instructions of a while "
+           f"{args.episodes} --repeats {args.repeats}`, asga, one device, load {_common.load_average()}; ops = instructions of a while "
            "body of the compiled chunk (the rollout's is the one with the env step; the largest two listed):", "",
            "| cell | tree | env steps/s | ratio to the first tree | mean episode | largest while bodies: ops (fusions, copies) |",
            "| --- | --- | ---: | ---: | ---: | --- |"]
