@@ -34,7 +34,7 @@ def few_rows_dot(lhs: jax.Array, rhs: jax.Array, dimension_numbers, precision=No
   4 x 10 or 10 x 10 kernel) that call's fixed cost is most of the time: about 50 us per
   product for 32 runs, 12 of them in each minibatch step. Written as
   ``sum(lhs[..., None, :] * kernel.T, -1)`` it is one fusion that XLA vectorises across the
-  runs; an Algorithm 1 chunk of the ``paper`` preset runs 1.6-2.2x faster so (bench/
+  runs; an Algorithm 1 chunk of the ``paper`` preset runs 2.1x faster so (bench/
   algorithm1_profile.py). For more rows (a whole episode of 195 as one minibatch, the
   vectorised agent's minibatches, an explanation's states) the matrix product is faster and
   is kept. The two forms can differ in the last bit of a sum; which one a layer uses depends
