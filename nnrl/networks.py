@@ -38,7 +38,9 @@ def few_rows_dot(lhs: jax.Array, rhs: jax.Array, dimension_numbers, precision=No
   algorithm1_profile.py). For more rows (a whole episode of 195 as one minibatch, the
   vectorised agent's minibatches, an explanation's states) the matrix product is faster and
   is kept. The two forms can differ in the last bit of a sum; which one a layer uses depends
-  only on its own shapes, never on how many runs are vmapped beside it.
+  only on its own shapes, never on how many runs are vmapped beside it. ``precision`` and
+  ``preferred_element_type`` reach only the matrix product: the networks are float32, where
+  the elementwise form has nothing to choose.
   """
   (lhs_contract, rhs_contract), batch = dimension_numbers
   rows = math.prod(lhs.shape[:-1])

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import nnrl
-from nnrl.networks import ACTOR_LAYERS, Actor, Critic, relu2
+from nnrl.networks import ACTOR_LAYERS, FEW_ROWS, Actor, Critic, few_rows_dot, relu2
 
 
 def test_relu2_by_hand():
@@ -42,3 +42,16 @@ def test_critic_shape():
   critic = Critic()
   params = critic.init(jax.random.key(0), jnp.zeros((4,)))
   assert critic.apply(params, jnp.zeros((5, 4))).shape == (5,)
+
+
+def test_few_rows_dot_is_the_matrix_product_by_hand_and_keeps_it_for_many_rows():
+  numbers = ((((1,), (0,)), ((), ())))
+  x, w = jnp.array([[1.0, 2.0, 3.0]]), jnp.array([[1.0, 0.0], [0.5, 2.0], [-1.0, 1.0]])
+  assert few_rows_dot(x, w, numbers).tolist() == [[-1.0, 7.0]]  # 1 + 1 - 3, 0 + 4 + 3
+  key_x, key_w = jax.random.split(jax.random.PRNGKey(0))
+  w = jax.random.normal(key_w, (10, 10))
+  for rows in (1, 8, FEW_ROWS, FEW_ROWS + 1, 195):
+    x = jax.random.normal(key_x, (rows, 10))
+    np.testing.assert_allclose(few_rows_dot(x, w, numbers), x @ w, rtol=1e-5, atol=1e-5)
+  many = jax.random.normal(key_x, (FEW_ROWS + 1, 10))
+  assert jnp.array_equal(few_rows_dot(many, w, numbers), jax.lax.dot_general(many, w, numbers))
