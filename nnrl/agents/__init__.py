@@ -33,9 +33,14 @@ def agent_name(config) -> str:
   raise TypeError(f"{type(config).__name__} is not the configuration of an nnrl agent")
 
 
-def make_agent(config, env, method) -> Agent:
-  """The agent that ``config`` configures, for ``method`` on the unbatched ``env``."""
-  return AGENTS[agent_name(config)][1](config, env, method)
+def make_agent(config, env, method, distillation=None) -> Agent:
+  """The agent that ``config`` configures, for ``method`` on the unbatched ``env``.
+
+  ``distillation`` (``nnrl.agents.distillation.Distillation``): the PPO agents' teacher
+  settings; only they take it (``nnrl.training.config`` refuses a teacher for the others).
+  """
+  make = AGENTS[agent_name(config)][1]
+  return make(config, env, method) if distillation is None else make(config, env, method, distillation)
 
 
 __all__ = ["AGENTS", "DQN", "DQNConfig", "EPISODE_FIELDS", "Agent", "EpisodicPPO", "EpisodicPPOConfig", "HParams",

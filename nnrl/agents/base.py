@@ -114,9 +114,12 @@ def chunks_needed(config) -> int:
   return math.ceil(config.max_updates / config.updates_per_chunk)
 
 
-def whole_run(agent, key: jax.Array, hparams: HParams):
-  """The whole run as one program: ``config.max_chunks`` chunks (metrics leaves [C, U, ...])."""
-  state = agent.init(key, hparams)
+def whole_run(agent, key: jax.Array, hparams: HParams, *teacher):
+  """The whole run as one program: ``config.max_chunks`` chunks (metrics leaves [C, U, ...]).
+
+  ``teacher``: the PPO agents' optional ``init`` argument (``nnrl.agents.distillation``).
+  """
+  state = agent.init(key, hparams, *teacher)
   return jax.lax.scan(lambda s, _: agent.run_chunk(s), state, length=agent.config.max_chunks)
 
 

@@ -30,6 +30,7 @@ References:
 """
 
 import dataclasses
+import functools
 import math
 from typing import Any, ClassVar, NamedTuple
 
@@ -40,6 +41,7 @@ import optax
 
 from nnrl.agents.base import (HParams, all_finite, check_actor_bias, check_choice, check_positive, chunks_needed,
                               initial_status, keep_where, whole_run)
+from nnrl.agents.distillation import Distillation, Teacher, behaviour_params, distillation_scale, student_actor_loss
 from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, discounted_returns, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
@@ -138,6 +140,7 @@ class EpisodicState:
     hparams: this run's traced hyperparameters.
     episode_log: [episodes, 4] rows of (return, length, mean probability of the chosen
       action, update index).
+    teacher: the run's teacher (``nnrl.agents.distillation.Teacher``), or None without one.
   """
 
   actor_params: Any
@@ -151,6 +154,7 @@ class EpisodicState:
   nonfinite_update: jax.Array
   hparams: HParams
   episode_log: jax.Array
+  teacher: Teacher | None = None
 
   @property
   def active(self) -> jax.Array:
@@ -177,6 +181,9 @@ class UpdateMetrics(NamedTuple):
   entropy: jax.Array
   approx_kl: jax.Array
   applied: jax.Array  # whether the episode's update changed the parameters
+  # With a teacher (nnrl.agents.distillation), the unweighted distillation terms; None without.
+  output_kl: jax.Array | None = None
+  pkt: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,6 +195,7 @@ class EpisodicPPO:
     method: how the actor starts and which projection keeps it non-negative.
     env: the unbatched env (``nnrl.envs.WheeledCartPole``); the time limit is the agent's.
     network: the actor (logits out); ``critic`` the value network.
+    distillation: the static settings of distillation from a teacher, or None (plain PPO).
   """
 
   config: EpisodicPPOConfig
@@ -195,6 +203,7 @@ class EpisodicPPO:
   env: Any
   network: Actor
   critic: Critic
+  distillation: Distillation | None = None
 
   @property
   def actor_tx(self) -> optax.GradientTransformation:
@@ -204,12 +213,13 @@ class EpisodicPPO:
   def critic_tx(self) -> optax.GradientTransformation:
     return make_optimizer(self.config.critic_optimizer, self.config.max_grad_norm)
 
-  def init(self, key: jax.Array, hparams: HParams) -> EpisodicState:
+  def init(self, key: jax.Array, hparams: HParams, teacher: Teacher | None = None) -> EpisodicState:
     actor_key, critic_key, key = jax.random.split(key, 3)
     return EpisodicState(
         **init_actor_critic(self, actor_key, critic_key, hparams)._asdict(),
         key=key,
         **initial_status(hparams, self.config.episodes),
+        teacher=teacher,
     )
 
   def acting_params(self, state: EpisodicState):
@@ -298,6 +308,10 @@ class EpisodicPPO:
     orders = self.minibatch_orders(key, episode.length)
     per_pass = (episode.length + cfg.minibatch_size - 1) // cfg.minibatch_size
     steps = cfg.update_epochs * per_pass
+    loss = actor_loss
+    if self.distillation is not None:
+      loss = functools.partial(student_actor_loss, setup=self.distillation, teacher=state.teacher,
+                               scale=distillation_scale(self.distillation.schedule, state.episodes, cfg.episodes))
 
     def minibatch_step(carry):
       j, actor_params, critic_params, actor_opt, critic_opt, sums = carry
@@ -312,7 +326,7 @@ class EpisodicPPO:
         advantage = returns[index] - self.critic.apply({"params": critic_params}, obs)
       else:
         advantage = advantages[index]
-      (a_loss, (entropy, kl)), actor_grads = jax.value_and_grad(actor_loss, argnums=1, has_aux=True)(
+      (a_loss, aux), actor_grads = jax.value_and_grad(loss, argnums=1, has_aux=True)(
           self.network, actor_params, obs, action, log_prob, advantage, cfg.clip_eps, cfg.entropy_coef,
           mask)
       actor_updates, actor_opt = self.actor_tx.update(actor_grads, actor_opt, actor_params)
@@ -322,11 +336,11 @@ class EpisodicPPO:
       critic_updates, critic_opt = self.critic_tx.update(critic_grads, critic_opt, critic_params)
       critic_params = optax.apply_updates(critic_params, critic_updates)
       # Summed one step at a time, not reduced afterwards (see nnrl.training.devices).
-      sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, entropy, kl))
+      sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, *aux))
       return j + 1, actor_params, critic_params, actor_opt, critic_opt, sums
 
     carry = (jnp.int32(0), state.actor_params, state.critic_params, state.actor_opt_state,
-             state.critic_opt_state, (jnp.float32(0),) * 4)
+             state.critic_opt_state, (jnp.float32(0),) * (4 if self.distillation is None else 6))
     _, *new, sums = self.loop(lambda carry: carry[0] < steps, minibatch_step, carry,
                               cfg.update_epochs * cfg.max_minibatches)
     means = tuple(x / jnp.maximum(steps, 1).astype(jnp.float32) for x in sums)
@@ -337,8 +351,8 @@ class EpisodicPPO:
     cfg = self.config
     live = state.active & (state.episodes < cfg.episodes)
     key, rollout_key, learn_key = jax.random.split(state.key, 3)
-    episode = self.rollout(state.actor_params, rollout_key, live)
-    new, (a_loss, c_loss, entropy, kl) = self.learn(state, episode, learn_key)
+    episode = self.rollout(behaviour_params(self.distillation, state), rollout_key, live)
+    new, (a_loss, c_loss, entropy, kl, *distilled) = self.learn(state, episode, learn_key)
 
     finite = jnp.isfinite(a_loss) & jnp.isfinite(c_loss) & all_finite(*new[:2])
     applied = live & finite
@@ -356,19 +370,25 @@ class EpisodicPPO:
         critic_opt_state=critic_opt, key=key, update=state.update + 1, episodes=episodes,
         env_steps=state.env_steps + episode.length, episode_log=episode_log,
         nonfinite_update=jnp.where(live & ~finite, state.update, state.nonfinite_update))
-    return state, UpdateMetrics(a_loss, c_loss, entropy, kl, applied)
+    return state, UpdateMetrics(a_loss, c_loss, entropy, kl, applied, *distilled)
 
   # -- chunks and the whole run ------------------------------------------------------
   def run_chunk(self, state: EpisodicState) -> tuple[EpisodicState, UpdateMetrics]:
     """``config.updates_per_chunk`` episodes, each followed by its update."""
     return jax.lax.scan(self.train_episode, state, length=self.config.updates_per_chunk)
 
-  def train(self, key: jax.Array, hparams: HParams) -> tuple[EpisodicState, UpdateMetrics]:
+  def train(self, key: jax.Array, hparams: HParams,
+            teacher: Teacher | None = None) -> tuple[EpisodicState, UpdateMetrics]:
     """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
-    return whole_run(self, key, hparams)
+    return whole_run(self, key, hparams, teacher)
 
 
-def make_episodic_ppo(config: EpisodicPPOConfig, env, method: Method) -> EpisodicPPO:
-  """Builds Algorithm 1 for ``method`` on the unbatched ``env`` (``config`` validated here)."""
+def make_episodic_ppo(config: EpisodicPPOConfig, env, method: Method,
+                      distillation: Distillation | None = None) -> EpisodicPPO:
+  """Builds Algorithm 1 for ``method`` on the unbatched ``env`` (``config`` validated here).
+
+  With ``distillation`` the actor also learns from a teacher (``nnrl.agents.distillation``),
+  whose parameters ``init`` then takes.
+  """
   config.validate()
-  return EpisodicPPO(config, method, env, Actor(num_actions=env.action_size), Critic())
+  return EpisodicPPO(config, method, env, Actor(num_actions=env.action_size), Critic(), distillation)

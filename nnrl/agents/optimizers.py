@@ -105,11 +105,16 @@ def init_with_rate(tx: optax.GradientTransformation, params, lr) -> Any:
   return set_learning_rate(tx.init(params), jnp.asarray(lr, jnp.float32))
 
 
+def remaining_share(episodes_done: jax.Array, episodes: int) -> jax.Array:
+  """``clip(1 - episodes_done / episodes, 0, 1)``: the factor of a linear decay to 0 over the run."""
+  return jnp.clip(1.0 - episodes_done / episodes, 0.0, 1.0)
+
+
 def anneal_learning_rates(opt_states: tuple, rates: tuple, episodes_done: jax.Array, episodes: int) -> tuple:
   """Each optimiser state (or None) with its rate scaled by the share of the run's episodes left.
 
-  ``rate * clip(1 - episodes_done / episodes, 0, 1)``: linear decay to 0 over the run.
+  ``rate * remaining_share(episodes_done, episodes)``: linear decay to 0 over the run.
   """
-  remaining = jnp.clip(1.0 - episodes_done / episodes, 0.0, 1.0)
+  remaining = remaining_share(episodes_done, episodes)
   return tuple(None if state is None else set_learning_rate(state, rate * remaining)
                for state, rate in zip(opt_states, rates))

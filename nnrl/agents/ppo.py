@@ -88,7 +88,7 @@ def discounted_returns(rewards: jax.Array, gamma: float) -> jax.Array:
   return returns
 
 
-def _mean(x: jax.Array, mask: jax.Array | None) -> jax.Array:
+def masked_mean(x: jax.Array, mask: jax.Array | None) -> jax.Array:
   """Mean of x [N], over the samples where mask [N] is 1 when a mask is given."""
   if mask is None:
     return x.mean()
@@ -116,12 +116,12 @@ def actor_loss(actor, actor_params, obs: jax.Array, action: jax.Array, old_log_p
   ratio = jnp.exp(log_prob - old_log_prob)
   # Standard PPO; the paper's printed min(r_clip A, r_clip A) is a typo.
   surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantage)
-  entropy = _mean(-jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1), mask)
-  approx_kl = _mean((ratio - 1.0) - (log_prob - old_log_prob), mask)
-  return -_mean(surrogate, mask) - entropy_coef * entropy, (entropy, approx_kl)
+  entropy = masked_mean(-jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1), mask)
+  approx_kl = masked_mean((ratio - 1.0) - (log_prob - old_log_prob), mask)
+  return -masked_mean(surrogate, mask) - entropy_coef * entropy, (entropy, approx_kl)
 
 
 def critic_loss(critic, critic_params, obs: jax.Array, returns: jax.Array,
                 mask: jax.Array | None = None) -> jax.Array:
   """Mean squared error of the critic's values on obs [N, obs] to the returns [N]: []."""
-  return _mean((critic.apply({"params": critic_params}, obs) - returns) ** 2, mask)
+  return masked_mean((critic.apply({"params": critic_params}, obs) - returns) ** 2, mask)

@@ -26,6 +26,7 @@ References:
 """
 
 import dataclasses
+import functools
 import math
 from typing import Any, ClassVar, NamedTuple
 
@@ -36,6 +37,7 @@ import optax
 
 from nnrl.agents.base import (HParams, all_finite, check_actor_bias, check_choice, check_positive, chunks_needed,
                               initial_status, keep_where, whole_run)
+from nnrl.agents.distillation import Distillation, Teacher, behaviour_params, distillation_scale, student_actor_loss
 from nnrl.agents.optimizers import OPTIMIZERS, anneal_learning_rates, make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
@@ -146,6 +148,7 @@ class TrainState:
       they ended: [episodes, 4] rows of (return, length, mean probability of the
       chosen action, update index); rows not yet reached are 0. Kept on device
       so that the whole run, metrics included, is one checkpointable pytree.
+    teacher: the run's teacher (``nnrl.agents.distillation.Teacher``), or None without one.
   """
 
   actor_params: Any
@@ -161,6 +164,7 @@ class TrainState:
   nonfinite_update: jax.Array
   hparams: HParams
   episode_log: jax.Array
+  teacher: Teacher | None = None
 
   @property
   def active(self) -> jax.Array:
@@ -196,6 +200,9 @@ class PPOMetrics(NamedTuple):
   entropy: jax.Array  # [U]
   approx_kl: jax.Array  # [U]
   applied: jax.Array  # [U] whether the update changed the parameters
+  # With a teacher (nnrl.agents.distillation), the unweighted distillation terms [U]; None without.
+  output_kl: jax.Array | None = None
+  pkt: jax.Array | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -207,6 +214,7 @@ class VectorisedPPO:
     method: how the actor starts and which projection keeps it non-negative.
     env: the batched, time-limited, auto-resetting training env.
     network: the actor (logits out); ``critic`` the value network.
+    distillation: the static settings of distillation from a teacher, or None (plain PPO).
   """
 
   config: VectorisedPPOConfig
@@ -214,6 +222,7 @@ class VectorisedPPO:
   env: Any
   network: Actor
   critic: Critic
+  distillation: Distillation | None = None
 
   # -- set-up ---------------------------------------------------------------
   @property
@@ -224,7 +233,7 @@ class VectorisedPPO:
   def critic_tx(self) -> optax.GradientTransformation:
     return make_optimizer(self.config.critic_optimizer, self.config.max_grad_norm)
 
-  def init(self, key: jax.Array, hparams: HParams) -> TrainState:
+  def init(self, key: jax.Array, hparams: HParams, teacher: Teacher | None = None) -> TrainState:
     actor_key, critic_key, env_key, key = jax.random.split(key, 4)
     env_state = self.env.reset(jax.random.split(env_key, self.config.num_envs))
     return TrainState(
@@ -233,6 +242,7 @@ class VectorisedPPO:
         episode_prob_sum=jnp.zeros((self.config.num_envs,)),
         key=key,
         **initial_status(hparams, self.config.episodes),
+        teacher=teacher,
     )
 
   def acting_params(self, state: TrainState):
@@ -243,11 +253,13 @@ class VectorisedPPO:
 
   # -- rollout ----------------------------------------------------------------
   def _rollout(self, state: TrainState) -> tuple[TrainState, RolloutStep]:
+    acting = behaviour_params(self.distillation, state)
+
     def env_step(carry, _):
       env_state, prob_sum, key = carry
       key, action_key = jax.random.split(key)
       obs = env_state.obs
-      logits = self.network.apply({"params": state.actor_params}, obs)
+      logits = self.network.apply({"params": acting}, obs)
       action = jax.random.categorical(action_key, logits)
       log_prob = jnp.take_along_axis(jax.nn.log_softmax(logits), action[:, None], axis=-1)[:, 0]
       next_state = self.env.step(env_state, action)
@@ -288,11 +300,15 @@ class VectorisedPPO:
 
     flat = lambda x: x.reshape((cfg.batch_size,) + x.shape[2:])
     data = (flat(tr.obs), flat(tr.action), flat(tr.log_prob), flat(advantages), flat(returns))
+    loss = actor_loss
+    if self.distillation is not None:
+      loss = functools.partial(student_actor_loss, setup=self.distillation, teacher=state.teacher,
+                               scale=distillation_scale(self.distillation.schedule, episodes_before, cfg.episodes))
 
     def minibatch_step(carry, batch):
       actor_params, critic_params, actor_opt, critic_opt, sums = carry
       obs, action, log_prob, advantage, ret = batch
-      (a_loss, (entropy, kl)), actor_grads = jax.value_and_grad(actor_loss, argnums=1, has_aux=True)(
+      (a_loss, aux), actor_grads = jax.value_and_grad(loss, argnums=1, has_aux=True)(
           self.network, actor_params, obs, action, log_prob, advantage, cfg.clip_eps, cfg.entropy_coef)
       c_loss, critic_grads = jax.value_and_grad(critic_loss, argnums=1)(self.critic, critic_params, obs, ret)
       # The trainer always passes params: the projections need them.
@@ -302,7 +318,7 @@ class VectorisedPPO:
       # afterwards by a reduce: XLA:CPU orders a reduce's additions by the shape
       # of the whole vmapped batch, so a run's metrics would depend on the runs
       # beside it (see nnrl.training.devices).
-      sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, entropy, kl))
+      sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, *aux))
       return (optax.apply_updates(actor_params, actor_updates), optax.apply_updates(critic_params, critic_updates),
               actor_opt, critic_opt, sums), None
 
@@ -317,9 +333,10 @@ class VectorisedPPO:
     if cfg.anneal_lr:
       actor_opt, critic_opt = anneal_learning_rates((actor_opt, critic_opt), (state.hparams.actor_lr, state.hparams.critic_lr),
                                                     episodes_before, cfg.episodes)
-    carry = (state.actor_params, state.critic_params, actor_opt, critic_opt, (jnp.float32(0),) * 4)
+    carry = (state.actor_params, state.critic_params, actor_opt, critic_opt,
+             (jnp.float32(0),) * (4 if self.distillation is None else 6))
     *new, sums = jax.lax.scan(epoch, carry, jax.random.split(epoch_key, cfg.update_epochs))[0]
-    a_loss, c_loss, entropy, kl = (x / (cfg.update_epochs * cfg.num_minibatches) for x in sums)
+    a_loss, c_loss, entropy, kl, *distilled = (x / (cfg.update_epochs * cfg.num_minibatches) for x in sums)
 
     finite = jnp.isfinite(a_loss) & jnp.isfinite(c_loss) & all_finite(*new[:2])
     applied = state.active & (episodes_before < cfg.episodes) & finite
@@ -330,19 +347,20 @@ class VectorisedPPO:
         actor_params=actor_params, critic_params=critic_params, actor_opt_state=actor_opt,
         critic_opt_state=critic_opt, key=key, update=state.update + 1,
         nonfinite_update=jnp.where(went_bad, state.update, state.nonfinite_update))
-    return state, PPOMetrics(a_loss, c_loss, entropy, kl, applied)
+    return state, PPOMetrics(a_loss, c_loss, entropy, kl, applied, *distilled)
 
   # -- chunks and the whole run ----------------------------------------------------
   def run_chunk(self, state: TrainState) -> tuple[TrainState, PPOMetrics]:
     """``config.updates_per_chunk`` updates (learning rates live in the optimiser states)."""
     return jax.lax.scan(self.update, state, length=self.config.updates_per_chunk)
 
-  def train(self, key: jax.Array, hparams: HParams) -> tuple[TrainState, PPOMetrics]:
+  def train(self, key: jax.Array, hparams: HParams, teacher: Teacher | None = None) -> tuple[TrainState, PPOMetrics]:
     """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
-    return whole_run(self, key, hparams)
+    return whole_run(self, key, hparams, teacher)
 
 
-def make_vectorised_ppo(config: VectorisedPPOConfig, env, method: Method) -> VectorisedPPO:
+def make_vectorised_ppo(config: VectorisedPPOConfig, env, method: Method,
+                        distillation: Distillation | None = None) -> VectorisedPPO:
   """Builds vectorised PPO for ``method`` on ``env``.
 
   Args:
@@ -350,6 +368,8 @@ def make_vectorised_ppo(config: VectorisedPPOConfig, env, method: Method) -> Vec
     env: an unbatched env (``nnrl.envs.WheeledCartPole``); the agent batches it
       (``nnrl.envs.wrap_for_training``) with ``config.episode_length`` as the time limit.
     method: one of ``nnrl.methods.METHODS``.
+    distillation: the static settings of distillation from a teacher (whose parameters
+      ``init`` then takes), or None.
 
   Returns:
     A :class:`VectorisedPPO`; ``jax.jit(jax.vmap(agent.train))(keys, hparams)`` runs
@@ -358,4 +378,4 @@ def make_vectorised_ppo(config: VectorisedPPOConfig, env, method: Method) -> Vec
   from nnrl.envs import wrap_for_training  # the env package loads MuJoCo: only when building
   config.validate()
   return VectorisedPPO(config, method, wrap_for_training(env, config.episode_length),
-                       Actor(num_actions=env.action_size), Critic())
+                       Actor(num_actions=env.action_size), Critic(), distillation)

@@ -97,7 +97,8 @@ class PointBuffer:
 
   def add_updates(self, last_update: np.ndarray, metrics) -> None:
     """A chunk's applied updates (metrics leaves [R, U]; ``last_update`` [R] after the chunk)."""
-    names = [n for n in metrics._fields if n != "applied"]
+    # A metric an agent leaves None (the distillation terms without a teacher) is not logged.
+    names = [n for n in metrics._fields if n != "applied" and getattr(metrics, n) is not None]
     for i, points in enumerate(self.points):
       count = len(metrics.applied[i])
       for j, update in enumerate(last_update[i] - count + np.arange(count)):
