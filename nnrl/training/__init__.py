@@ -4,5 +4,5 @@
 reason), ``output`` (which folder a run may take: new, resumed, overwritten), ``runner`` (the
 host loop over jitted chunks), ``outcome`` (a trained method's results), ``finish`` (table,
 Figure 1, explanations, videos), ``run_folder``, ``checkpoint``, ``scalar_log`` (TensorBoard),
-``memory`` and ``devices``. Nothing here imports a command line (``nnrl.train``).
+``memory``, ``devices`` and ``teacher`` (a distilled run's teacher). Nothing here imports a command line (``nnrl.train``).
 """

@@ -20,6 +20,7 @@ import os
 import typing
 from typing import Any
 
+from nnrl.agents.distillation import HIDDEN_LAYERS, SCHEDULES, STATES, Distillation
 from nnrl.methods import METHODS
 from nnrl.training.presets import PRESETS
 
@@ -28,6 +29,10 @@ DEFAULT_METHODS = ("asga", "csga-kaiming", "csga-xavier")
 # refused without loading the physics (tests/test_config.py checks that the two agree).
 OBSERVATION_RANGE_CHOICES = ("unit", "symmetric")
 INT32_MAX = 2**31 - 1
+TEACHER_SEEDS = ("best", "same")
+# The settings of distillation (docs/distillation.md); they need --teacher.
+DISTILLATION_SETTINGS = ("teacher", "teacher_seed", "distill_kl", "distill_pkt", "pkt_layer", "distill_schedule",
+                         "distill_only", "distill_states")
 
 
 class UsageError(ValueError):
@@ -116,6 +121,26 @@ class TrainConfig:
   """Override the preset: critic learning rate."""
   exponential_rate: float | None = None
   """Override the preset: rate of the actor's exponential initialiser (asga)."""
+  teacher: str | None = None
+  """Distil from this run folder's trained unconstrained actor (PPO presets; docs/distillation.md):
+  give --distill-kl and/or --distill-pkt."""
+  teacher_seed: str = "best"
+  """Which of the teacher's runs teaches: best (its best evaluation, for every student run) or same
+  (student seed k learns from the teacher's seed k, which it must have)."""
+  distill_kl: float = 0.0
+  """Weight of the output distillation term: KL from the teacher's policy to the student's on the
+  states trained on (Rusu et al. 2016)."""
+  distill_pkt: float = 0.0
+  """Weight of probabilistic knowledge transfer on --pkt-layer (Passalis and Tefas 2018)."""
+  pkt_layer: str = "hidden_1"
+  """The hidden layer PKT matches: hidden_0 or hidden_1 (its ReLU2 response)."""
+  distill_schedule: str = "constant"
+  """The distillation weights over the run: constant, or linear (falling to 0 at the last episode)."""
+  distill_only: bool = False
+  """Train the actor by distillation alone, without the PPO surrogate (the critic still learns)."""
+  distill_states: str = "student"
+  """Whose episodes give the states distilled on: student (its own) or, with --distill-only,
+  teacher (the teacher acts; the training log then records the teacher's episodes)."""
   sweep: bool = False
   """Also vmap over a grid of actor learning rates (--sweep-actor-lrs), one compile per method."""
   sweep_actor_lrs: tuple[float, ...] = (0.03, 0.1, 0.3)
@@ -167,6 +192,7 @@ class Plan:
     actor_lrs: one actor learning rate per grid point (one point without --sweep).
     critic_lr, exponential_rate: the resolved hyperparameters.
     reset_noise, observation_range: the env's resolved settings.
+    distillation: the static settings of distillation from ``config.teacher``, or None.
   """
 
   config: TrainConfig
@@ -178,6 +204,7 @@ class Plan:
   exponential_rate: float
   reset_noise: float
   observation_range: str
+  distillation: Distillation | None = None
 
   @property
   def num_runs(self) -> int:
@@ -272,6 +299,7 @@ def make_plan(config: TrainConfig) -> Plan:
       _check_number("sweep_actor_lrs", lr)
   if config.out is not None and not config.out.strip():
     raise UsageError("--out is empty: give a folder")
+  distillation = _check_distillation(config)
 
   preset = PRESETS[config.preset]
   for method in config.methods:
@@ -313,11 +341,59 @@ def make_plan(config: TrainConfig) -> Plan:
       exponential_rate=config.exponential_rate or preset.exponential_rate,
       reset_noise=preset.reset_noise if config.reset_noise is None else config.reset_noise,
       observation_range=config.observation_range or preset.observation_range,
+      distillation=distillation,
   )
 
 
+def _check_distillation(config: TrainConfig) -> Distillation | None:
+  """The static distillation settings of ``config`` (None without --teacher); UsageError if bad.
+
+  Only the settings themselves: the teacher's folder is read, and checked against the student,
+  when the run is built (nnrl.training.teacher).
+  """
+  defaults = TrainConfig()
+  if config.teacher is None:
+    for name in DISTILLATION_SETTINGS:
+      if getattr(config, name) != getattr(defaults, name):
+        raise UsageError(f"{_flag(name)} needs --teacher (the run folder of a trained unconstrained actor)")
+    return None
+  if not config.teacher.strip():
+    raise UsageError("--teacher is empty: give the run folder of a trained unconstrained actor")
+  family = PRESETS[config.preset].family
+  if family != "ppo":
+    raise UsageError(f"--teacher distils into a PPO actor; preset {config.preset!r} trains a {family.upper()} "
+                     "agent (docs/distillation.md says why not yet)")
+  for name, choices in (("teacher_seed", TEACHER_SEEDS), ("pkt_layer", HIDDEN_LAYERS),
+                        ("distill_schedule", SCHEDULES), ("distill_states", STATES)):
+    if getattr(config, name) not in choices:
+      raise UsageError(f"{_flag(name)} {getattr(config, name)!r} is not one of {', '.join(choices)}")
+  for name in ("distill_kl", "distill_pkt"):
+    value = getattr(config, name)
+    if not (math.isfinite(value) and value >= 0):
+      raise UsageError(f"{_flag(name)} must be a finite number >= 0, got {value}")
+  if config.distill_kl == 0 and config.distill_pkt == 0:
+    raise UsageError("--teacher with --distill-kl 0 and --distill-pkt 0 distils nothing: give either a weight > 0")
+  if config.distill_states == "teacher" and not config.distill_only:
+    raise UsageError("--distill-states teacher needs --distill-only: PPO learns only from the student's own episodes")
+  if config.distill_only and config.distill_schedule != "constant":
+    raise UsageError(f"--distill-schedule {config.distill_schedule} with --distill-only leaves nothing to learn "
+                     "from by the end of the run: use constant")
+  minibatch = config.minibatch_size or PRESETS[config.preset].config.minibatch_size
+  if config.distill_pkt > 0 and minibatch < 3:
+    raise UsageError(f"--distill-pkt compares each sample's similarities to the others' in its minibatch: "
+                     f"--minibatch-size {minibatch} must be at least 3")
+  return Distillation(layer=config.pkt_layer, schedule=config.distill_schedule, pure=config.distill_only,
+                      states=config.distill_states)
+
+
 def config_to_json(config: TrainConfig) -> dict:
-  return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
+  """config.json's settings. Without a teacher the distillation settings (all at their defaults:
+  make_plan refuses others) are left out, so such a run records what it recorded before they existed."""
+  data = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
+  if config.teacher is None:
+    for name in DISTILLATION_SETTINGS:
+      del data[name]
+  return data
 
 
 # Settings that belong to one invocation, not to the run: --resume takes them from its own
@@ -326,7 +402,8 @@ INVOCATION_SETTINGS = ("out", "resume", "progress", "coordinator", "num_processe
                        "coordinator_timeout")
 # Settings added after runs were first recorded: a config.json without one is a run from
 # before it existed, which trained with its default (the old behaviour).
-ADDED_SETTINGS = ("observation_range", "advantage", "max_grad_norm", "actor_bias_init", "first_seed")
+ADDED_SETTINGS = ("observation_range", "advantage", "max_grad_norm", "actor_bias_init", "first_seed",
+                  *DISTILLATION_SETTINGS)
 # What config.json holds besides the settings: nnrl's marker and the derived plan.
 RECORD_KEYS = ("format", "plan")
 

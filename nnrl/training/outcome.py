@@ -46,7 +46,7 @@ class MethodOutcome:
 
 
 def method_results(plan, method: str, state, acting, outcome: MethodOutcome, eval_returns: np.ndarray,
-                   compile_s: float, run_s: float, steps: int) -> dict:
+                   compile_s: float, run_s: float, steps: int, distillation: dict | None = None) -> dict:
   """The content of ``results/<method>.json``.
 
   Args:
@@ -57,6 +57,9 @@ def method_results(plan, method: str, state, acting, outcome: MethodOutcome, eva
     outcome: the method's episode logs.
     eval_returns: [R, eval_episodes] greedy evaluation returns.
     compile_s, run_s, steps: the chunk's compile time, the training time, env steps taken.
+    distillation: with a teacher, its record and each run's greedy agreement with it
+      (``nnrl.training.teacher``: "agreement_student_states", "agreement_teacher_states");
+      the key is absent without one.
 
   The acting network's smallest parameter is kept as ``min_actor_param`` for a Q-network
   too (the file's key predates the DQN; the table names the network).
@@ -88,4 +91,5 @@ def method_results(plan, method: str, state, acting, outcome: MethodOutcome, eva
       "compile_s": compile_s,
       "train_s": run_s,
       "steps_per_s": steps / run_s if run_s else None,
+      **({} if distillation is None else {"distillation": distillation}),
   }

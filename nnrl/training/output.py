@@ -12,8 +12,8 @@ import json
 import os
 
 from nnrl.training import run_folder
-from nnrl.training.config import (INVOCATION_SETTINGS, Plan, TrainConfig, UsageError, config_from_json,
-                                  config_to_json, make_plan)
+from nnrl.training.config import (DISTILLATION_SETTINGS, INVOCATION_SETTINGS, Plan, TrainConfig, UsageError,
+                                  config_from_json, config_to_json, make_plan)
 
 
 def resolve(config: TrainConfig) -> tuple[Plan, bool]:
@@ -53,10 +53,17 @@ def resolve(config: TrainConfig) -> tuple[Plan, bool]:
 
 
 def plan_record(plan: Plan) -> dict:
-  """What decides a run's training state, as config.json's ``plan`` records it (JSON types)."""
-  return {"agent": plan.agent, "agent_config": dataclasses.asdict(plan.agent_config), "runs": plan.num_runs,
-          "first_seed": plan.config.first_seed, "actor_lrs": list(plan.actor_lrs), "critic_lr": plan.critic_lr,
-          "exponential_rate": plan.exponential_rate}
+  """What decides a run's training state, as config.json's ``plan`` records it (JSON types).
+
+  The distillation settings only with a teacher: a run without one records what it did before
+  they existed.
+  """
+  record = {"agent": plan.agent, "agent_config": dataclasses.asdict(plan.agent_config), "runs": plan.num_runs,
+            "first_seed": plan.config.first_seed, "actor_lrs": list(plan.actor_lrs), "critic_lr": plan.critic_lr,
+            "exponential_rate": plan.exponential_rate}
+  if plan.distillation is not None:
+    record["distillation"] = {name: getattr(plan.config, name) for name in DISTILLATION_SETTINGS}
+  return record
 
 
 def _check_agrees_with_record(plan: Plan, record, source: str) -> None:
@@ -79,6 +86,9 @@ def _check_agrees_with_record(plan: Plan, record, source: str) -> None:
   # ("runs" is absent from runs started before it was recorded: the checkpoints' shapes still are checked;
   # "first_seed" from runs started before it existed, which trained seeds 0..N-1.)
   pairs += [("first_seed", plan.config.first_seed, 0)] if "first_seed" not in record else []
+  # A teacher taken out of the settings of a run that trained with one.
+  if "distillation" in record and "distillation" not in now:
+    pairs.append(("distillation", None, record["distillation"]))
   pairs += [("env.model", plan.config.env_model, env.get("model")),
             ("env.reset_noise", plan.reset_noise, env.get("reset_noise")),
             ("env.observation_range", plan.observation_range, env.get("observation_range", "unit"))]

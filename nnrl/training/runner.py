@@ -48,6 +48,7 @@ from nnrl.training.finish import EXIT_INTERRUPTED, finish
 from nnrl.training.memory import check_memory
 from nnrl.training.outcome import MethodOutcome, method_results
 from nnrl.training.scalar_log import PointBuffer
+from nnrl.training.teacher import agreement_program, load_teacher
 
 RECENT = 100  # episodes in the progress bar's recent mean
 
@@ -68,12 +69,15 @@ class Runner:
                                  observation_range=plan.observation_range)
     except (ValueError, FileNotFoundError) as error:
       raise UsageError(str(error).splitlines()[0]) from None
-    self.agents = {m: make_agent(plan.agent_config, self.env, METHODS[m]) for m in cfg.methods}
+    self.agents = {m: make_agent(plan.agent_config, self.env, METHODS[m], plan.distillation) for m in cfg.methods}
     self.keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray([seed for _, seed in plan.run_labels()]))
     self.hparams = HParams(
         actor_lr=jnp.asarray([lr for lr, _ in plan.run_labels()], jnp.float32),
         critic_lr=jnp.full((plan.num_runs,), plan.critic_lr, jnp.float32),
         exponential_rate=jnp.full((plan.num_runs,), plan.exponential_rate, jnp.float32))
+    # The teacher's parameters are data of the training state, [R, ...] like the keys.
+    self.teacher = load_teacher(plan, next(iter(self.agents.values())).network, self.env.observation_size)
+    self.init_args = (self.keys, self.hparams) + (() if self.teacher is None else (self.teacher.teacher,))
     self.layout = devices.run_layout(plan.num_runs)
     check_memory(next(iter(self.agents.values())), self.env, self.keys[0],
                  jax.tree.map(lambda x: x[0], self.hparams), self.layout.padded_runs, plan)
@@ -92,7 +96,7 @@ class Runner:
 
   def _abstract_state(self, agent):
     """The structure of a checkpoint: the state of the real (unpadded) runs."""
-    return jax.eval_shape(jax.vmap(agent.init), self.keys, self.hparams)
+    return jax.eval_shape(jax.vmap(agent.init), *self.init_args)
 
   def _tensorboard_dir(self, method: str, run: int) -> str:
     return os.path.join(self.plan.out, "tensorboard", method, f"run_{run}")
@@ -119,7 +123,8 @@ class Runner:
                     "reset_noise": plan.reset_noise, "observation_range": plan.observation_range,
                     "control_dt": self.env.dt,
                     "episode_length": plan.agent_config.episode_length},
-            "jax": jax.__version__, "devices": [str(d) for d in jax.devices()]}
+            "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
+            **({} if self.teacher is None else {"teacher": self.teacher.record})}
 
   # -- the run --------------------------------------------------------------------------
   def run(self, stop) -> int:
@@ -174,7 +179,7 @@ class Runner:
       saved = chunks_done
       print(f"{method}: resuming from checkpoint {chunks_done}", file=sys.stderr)
     else:
-      chunks_done, state = 0, jax.jit(jax.vmap(agent.init))(self.keys, self.hparams)
+      chunks_done, state = 0, jax.jit(jax.vmap(agent.init))(*self.init_args)
       saved = None
     state = self.layout.place(state)
 
@@ -235,10 +240,11 @@ class Runner:
     agent = self.agents[method]
     eval_keys = self.layout.place(jax.vmap(lambda k: jax.random.fold_in(k, 10**6))(self.keys))
     eval_returns = self.layout.to_host(self._evaluate(agent.acting_params(state), eval_keys))
+    distillation = self._agreement(agent, state, eval_keys) if self.teacher is not None else None
     state = self.layout.to_host(state)
     outcome = MethodOutcome.of(state, plan.agent_config.episodes)
     results = method_results(plan, method, state, agent.acting_params(state), outcome, eval_returns,
-                             compile_s, run_s, steps)
+                             compile_s, run_s, steps, distillation)
     if self.primary:
       run_folder.save_params(plan.out, method, agent.saved_params(state))
       os.makedirs(os.path.join(plan.out, "metrics"), exist_ok=True)
@@ -246,10 +252,21 @@ class Runner:
                                plan.run_labels())
       run_folder.write_json_atomic(run_folder.results_path(plan.out, method), results)
     rate = f"{results['steps_per_s']:,.0f} env steps/s" if run_s else "no training left"
+    agreement = "" if distillation is None else (
+        f", greedy agreement with the teacher {np.mean(distillation['agreement_student_states']):.3f} (on its own "
+        f"states), {np.mean(distillation['agreement_teacher_states']):.3f} (on the teacher's)")
     print(f"{method}: compile {compile_s:.1f} s, train {run_s:.1f} s, {rate}, "
-          f"min {METHODS[method].network_name} param {results['min_actor_param']:.3g}",
+          f"min {METHODS[method].network_name} param {results['min_actor_param']:.3g}{agreement}",
           file=sys.stderr)
     return dataclasses.replace(outcome, results=results)
+
+  def _agreement(self, agent, state, eval_keys) -> dict:
+    """results/<method>.json's "distillation": each run's greedy agreement with its teacher."""
+    agree = agreement_program(self.env, agent.network, self.plan.config.eval_episodes,
+                              self.plan.agent_config.episode_length)
+    on_student, on_teacher = self.layout.to_host(agree(agent.acting_params(state), state.teacher.params, eval_keys))
+    return {**self.teacher.record, "agreement_student_states": np.asarray(on_student).tolist(),
+            "agreement_teacher_states": np.asarray(on_teacher).tolist()}
 
   def _finished(self, method: str) -> MethodOutcome:
     """The outcome of a method an earlier process finished: its results and final checkpoint."""

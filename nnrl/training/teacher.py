@@ -1,0 +1,141 @@
+"""A run's teacher: read from a trained run folder, checked against the student, chosen per run.
+
+``--teacher RUN_DIR`` names a folder that ``nnrl.train`` wrote and finished, with a trained
+``unconstrained`` method (a PPO actor without constraints). :func:`load_teacher` reads it through
+``nnrl.analysis.trained_run`` (the one reader of run folders) and checks that it can teach this
+student: the same observations (an actor trained on [-1, 1] inputs says nothing sensible on
+[0, 1] ones) and the student's architecture. Each of the student's runs gets one of the
+teacher's runs (``--teacher-seed``: its best, or the same seed), stacked along the run axis as
+the traced data of ``nnrl.agents.distillation.Teacher``. Every refusal is a ``UsageError``: one
+line, raised before anything is written.
+
+After training, :func:`agreement_program` measures how often the student's greedy action is the
+teacher's, on the states of each one's greedy episodes from the evaluation's starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from nnrl import policy
+from nnrl.agents.distillation import Teacher, greedy_agreement
+from nnrl.analysis.trained_run import Refused, TrainedRun
+from nnrl.training import run_folder
+from nnrl.training.config import Plan, UsageError
+
+TEACHER_METHOD = "unconstrained"
+
+
+@dataclasses.dataclass(frozen=True)
+class LoadedTeacher:
+  """The teacher of every run of a plan, and where it came from.
+
+  Attributes:
+    teacher: the traced data, leaves [R, ...] (R: the plan's runs).
+    record: what config.json's plan records of it (folder, method, runs used, file digest).
+  """
+
+  teacher: Teacher
+  record: dict
+
+
+def _refuse(plan: Plan, message: str) -> UsageError:
+  return UsageError(f"--teacher {plan.config.teacher!r}: {message}")
+
+
+def load_teacher(plan: Plan, network, observation_size: int) -> LoadedTeacher | None:
+  """The teacher of ``plan`` (None without --teacher); UsageError if the folder cannot teach.
+
+  Args:
+    plan: the student's plan.
+    network: the student's acting network (``agent.network``); the teacher must fit it.
+    observation_size: the env's observation length.
+  """
+  cfg = plan.config
+  if cfg.teacher is None:
+    return None
+  if os.path.realpath(cfg.teacher) == os.path.realpath(plan.out):
+    raise _refuse(plan, "is this run's own --out: a teacher is another, finished run")
+  try:
+    run = TrainedRun.open(cfg.teacher)
+  except Refused as error:
+    raise _refuse(plan, str(error)) from None
+  if TEACHER_METHOD not in run.methods:
+    raise _refuse(plan, f"has no {TEACHER_METHOD!r} method (it has {', '.join(run.methods)}): a teacher is a "
+                        "trained unconstrained PPO actor")
+  if not os.path.isfile(run_folder.results_path(run.path, TEACHER_METHOD)):
+    raise _refuse(plan, f"has not finished training {TEACHER_METHOD!r} (no results/{TEACHER_METHOD}.json)")
+  observation_range = run.env_settings()[0].get("observation_range", "unit")
+  if observation_range != plan.observation_range:
+    raise _refuse(plan, f"was trained on {observation_range} observations, this run uses {plan.observation_range} "
+                        f"ones: give --observation-range {observation_range}")
+  try:
+    params, _ = run.acting_params(TEACHER_METHOD)
+  except (FileNotFoundError, ValueError) as error:
+    raise _refuse(plan, str(error)) from None
+  _check_fits(plan, params, network, observation_size, run.num_runs)
+  indices = _teacher_runs(plan, run)
+  stacked = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[indices], jnp.float32), params)
+  runs = plan.num_runs
+  teacher = Teacher(stacked, jnp.full((runs,), cfg.distill_kl, jnp.float32),
+                    jnp.full((runs,), cfg.distill_pkt, jnp.float32))
+  with open(run.params_path(TEACHER_METHOD), "rb") as f:
+    digest = hashlib.sha256(f.read()).hexdigest()
+  record = {"folder": os.path.abspath(run.path), "method": TEACHER_METHOD, "runs": [int(i) for i in indices],
+            "params_sha256": digest}
+  return LoadedTeacher(teacher, record)
+
+
+def _check_fits(plan: Plan, params, network, observation_size: int, teacher_runs: int) -> None:
+  """UsageError unless ``params`` (leaves [teacher runs, ...]) are parameters of ``network``."""
+  expected = jax.eval_shape(lambda: network.init(jax.random.PRNGKey(0), jnp.zeros((observation_size,)))["params"])
+  expected_leaves, expected_tree = jax.tree.flatten(expected)
+  try:
+    leaves, tree = jax.tree.flatten(params)
+  except Exception:  # a malformed file: anything but a tree of arrays
+    tree, leaves = None, []
+  if tree != expected_tree or any(np.shape(x)[1:] != e.shape or np.shape(x)[:1] != (teacher_runs,)
+                                  for x, e in zip(leaves, expected_leaves)):
+    shapes = {jax.tree_util.keystr(p): list(np.shape(x)) for p, x in jax.tree_util.tree_flatten_with_path(params)[0]}
+    raise _refuse(plan, f"its {TEACHER_METHOD} actor is not this student's architecture "
+                        f"({len(leaves)} arrays, e.g. {next(iter(shapes.items()), ('none', []))}), "
+                        f"or holds other than its {teacher_runs} runs")
+
+
+def _teacher_runs(plan: Plan, run: TrainedRun) -> list[int]:
+  """The teacher's run index for each of the student's runs (``--teacher-seed``)."""
+  if plan.config.teacher_seed == "best":
+    return [run.best_seed(TEACHER_METHOD, run.num_runs)] * plan.num_runs
+  if run.config.get("sweep"):
+    raise _refuse(plan, "is a learning-rate sweep: its runs have no one seed each; use --teacher-seed best")
+  first = int(run.config.get("first_seed", 0))
+  seeds = range(first, first + run.num_runs)
+  missing = [seed for _, seed in plan.run_labels() if seed not in seeds]
+  if missing:
+    raise _refuse(plan, f"has seeds {seeds.start}..{seeds.stop - 1}, not seed {missing[0]}: --teacher-seed same "
+                        "needs the student's every seed; use --teacher-seed best, or a teacher with those seeds")
+  return [seed - first for _, seed in plan.run_labels()]
+
+
+def agreement_program(env, network, episodes: int, episode_length: int):
+  """``agree(student [R, ...], teacher [R, ...], keys [R]) -> (on the student's states [R], on the teacher's [R])``.
+
+  Each share is over the states of that network's ``episodes`` greedy episodes from the starts
+  ``keys`` choose (the evaluation's: ``nnrl.policy.rollout``), weighted by ``alive``. The first
+  says how far the student acts as its teacher would where it goes; the second how well it
+  represents the teacher's policy where the teacher goes.
+  """
+  def on_states_of(acting, student, teacher, key):
+    trajectory = policy.rollout(env, network, acting, key, episodes, episode_length)
+    return greedy_agreement(network, student, teacher, trajectory.obs, trajectory.alive)
+
+  def agree(student, teacher, key):
+    return on_states_of(student, student, teacher, key), on_states_of(teacher, student, teacher, key)
+
+  return jax.jit(jax.vmap(agree))
