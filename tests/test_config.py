@@ -26,8 +26,8 @@ import pytest
 
 from cli_helpers import TINY, run_command, snapshot as _snapshot
 from nnrl.training import run_folder
-from nnrl.training.config import (ADDED_SETTINGS, INVOCATION_SETTINGS, TrainConfig, UsageError, config_from_json,
-                                  make_plan)
+from nnrl.training.config import (ADDED_SETTINGS, DISTILLATION_SETTINGS, INVOCATION_SETTINGS, TrainConfig, UsageError,
+                                  config_from_json, config_to_json, make_plan)
 from nnrl.training.output import resolve
 
 def _cli(args, cwd):
@@ -387,5 +387,14 @@ def test_a_config_json_from_before_the_reading_settings_loads_with_their_default
   # Runs recorded before these settings existed trained with their defaults: they still resume.
   data = _valid_json()
   for key in ADDED_SETTINGS:
-    data.pop(key)
+    data.pop(key, None)  # a run without a teacher does not record the distillation settings at all
   assert config_from_json(data) == config_from_json(_valid_json())
+
+
+def test_a_run_without_a_teacher_records_no_distillation_setting():
+  # So its config.json is the one nnrl wrote before distillation existed (tests/golden).
+  assert not set(DISTILLATION_SETTINGS) & set(_valid_json())
+  with_teacher = config_to_json(TrainConfig(teacher="runs/teacher", distill_kl=1.0))
+  assert {k: with_teacher[k] for k in ("teacher", "distill_kl", "distill_only")} == {
+      "teacher": "runs/teacher", "distill_kl": 1.0, "distill_only": False}
+  assert config_from_json(dict(with_teacher, format=run_folder.FORMAT, plan={})).teacher == "runs/teacher"
