@@ -72,9 +72,12 @@ methods = ["asga", "csga-xavier"]
 
 def scores(cell: str, method: str, seed: int) -> float:
   """Made-up training scores. On seeds 8-15 asga beats both CSGAs on every seed, while
-  csga-kaiming beats csga-xavier on seeds 8-11 only, by less than it loses on 12-15."""
+  csga-kaiming beats csga-xavier on seeds 8-11 only, by less than it loses on 12-15; the
+  other cell's asga scores 10 less than the base cell's on each of those seeds."""
   if seed < 8:
     return {"asga": 20.0, "csga-kaiming": 30.0, "csga-xavier": 25.0}[method] + seed
+  if cell == "other" and method == "asga":  # 10 below the base cell's asga on every fresh seed
+    return 50.0 + seed
   return {"asga": 60.0 + seed, "csga-kaiming": 40.0 + (2.0 if seed < 12 else -3.0),
           "csga-xavier": 40.0}[method]
 
@@ -261,6 +264,48 @@ def test_a_study_without_stages_tests_its_hypotheses_in_its_own_report(tmp_path,
            "--seeds: ")
 
 
+ACROSS = """
+[[hypotheses]]
+name = "across"
+method = "asga"
+cells = ["base", "other"]
+score = "training"
+direction = "greater"
+"""
+
+
+def test_a_hypothesis_across_cells_compares_one_methods_runs_paired_by_seed(tmp_path, capsys):
+  out = str(tmp_path / "study")
+  both = CONFIRM.replace('cells = ["base"]', 'cells = ["base", "other"]')
+  assert study.main([_spec(tmp_path, HEAD + SCREEN + both + CHAIN + ACROSS), "--out", out]) == 0
+  capsys.readouterr()
+  record = json.load(open(os.path.join(out, hypotheses.FILE)))
+  across = next(h for h in record["hypotheses"] if h["name"] == "across")
+  assert across["cells"] == ["base", "other"] and across["method"] == "asga"
+  assert "cell" not in across and "methods" not in across
+  # Base's asga minus the other cell's on each of seeds 8-15: +10 every time, so the exact
+  # sign-flip p is 1/256; the family is now 4 tests, and Holm's largest factor 4.
+  rows = {(r["hypothesis"], r["test"]): r for r in _rows(os.path.join(out, hypotheses.CSV_FILE))}
+  row = rows[("across", "asga: base > other")]
+  assert (row["cell"], row["first"], row["second"], row["seeds"], row["runs"]) == ("base vs other", "base", "other",
+                                                                                  "8-15", "8")
+  assert float(row["estimate"]) == pytest.approx(10.0) and float(row["p"]) == pytest.approx(1 / 256, rel=1e-5)
+  assert float(row["holm_p"]) == pytest.approx(4 / 256, rel=1e-5) and row["confirmed"] == "True"
+  assert float(rows[("order", "asga > csga-kaiming")]["holm_p"]) == pytest.approx(4 / 256, rel=1e-5)
+  markdown = open(os.path.join(out, "study.md")).read()
+  assert "| across | asga: base > other, mean training, cells base, other | confirmed |" in markdown
+  assert "| across | asga: base > other | base, other | training | mean | 8-15 (stage confirm) |" in markdown
+
+
+def test_a_hypothesis_within_a_cell_is_recorded_as_before_cells_could_be_compared(tmp_path):
+  # The record (and so the digest) of a hypothesis over a cell's methods keeps its keys: a study
+  # whose hypotheses were recorded before cross-cell hypotheses existed is not refused.
+  spec = load_spec(_spec(tmp_path, HEAD + SCREEN + CONFIRM + CHAIN))
+  assert hypotheses.declared(spec)[1] == {
+      "name": "xavier", "stage": "confirm", "cell": "base", "score": "training", "statistic": "mean",
+      "direction": "greater", "methods": ["asga", "csga-xavier"], "first_seed": 8, "seeds": 8, "episodes": 50}
+
+
 BAD = [
     ("stages-not-tables", "TOP:stages = 3\n", "'stages' must be an array of tables ([[stages]])"),
     ("stage-unknown-key", SCREEN + "seed = 3\n", "[[stages]] 1: unknown key 'seed'"),
@@ -303,6 +348,18 @@ BAD = [
     ("hypothesis-missing-key", SCREEN + CONFIRM + '[[hypotheses]]\ncell = "base"\n', "key 'score' is missing"),
     ("hypothesis-unknown-key", SCREEN + CONFIRM + CHAIN + "seeds = 3\n", "unknown key 'seeds'"),
     ("hypothesis-stage-without-stages", CHAIN + 'stage = "x"\n', "but the spec has no [[stages]]: leave it out"),
+    ("hypothesis-both-forms", SCREEN + CONFIRM + ACROSS + 'cell = "base"\n',
+     "give 'cell' and 'methods' (a cell's methods compared) or 'method' and 'cells'"),
+    ("hypothesis-across-one-cell", SCREEN + CONFIRM + ACROSS.replace('["base", "other"]', '["base"]'),
+     "'cells' must be a list of two cells or an ordered chain of more, got [\"base\"]"),
+    ("hypothesis-across-cell-twice", SCREEN + CONFIRM.replace('["base"]', '["base", "other"]')
+     + ACROSS.replace('["base", "other"]', '["base", "base"]'), "'cells' names a cell twice"),
+    ("hypothesis-across-cell-not-in-stage", SCREEN + CONFIRM + ACROSS,
+     "cell 'other' is not a cell of stage 'confirm': its cells are base"),
+    ("hypothesis-across-without-cells", SCREEN + CONFIRM + ACROSS.replace('cells = ["base", "other"]\n', ''),
+     "[[hypotheses]] 'across': key 'cells' is missing"),
+    ("hypothesis-across-unknown-method", SCREEN + CONFIRM.replace('["base"]', '["base", "other"]')
+     + ACROSS.replace('method = "asga"', 'method = "dqn"'), "'dqn' is not one of the spec's methods"),
     ("hypothesis-names-twice", SCREEN + CONFIRM + CHAIN.replace('"xavier"', '"order"'),
      "a second hypothesis of that name"),
 ]

@@ -11,8 +11,9 @@ that no earlier stage ran. So that the hypotheses cannot follow the data they ar
   anything is read from the cells or written; so is a confirmatory stage that has started
   without a record (hypotheses declared after its seeds ran).
 
-The tests (:func:`evaluate`): each adjacent pair of a hypothesis's methods, ``a > b`` (or
-``<``), is one test of the family: the per-seed scores of the two methods on the stage's
+The tests (:func:`evaluate`): each adjacent pair of a hypothesis's arms, ``a > b`` (or
+``<``), is one test of the family, where an arm is one method's runs in one cell (the methods
+of a cell, or one method across cells): the per-seed scores of the two arms on the stage's
 seeds, paired by seed; the estimate ``statistic(a) - statistic(b)`` with a 95% paired
 percentile-bootstrap interval, and a one-sided paired randomisation p-value
 (``nnrl.analysis.stats``). Holm's procedure over every test of every hypothesis keeps the
@@ -143,13 +144,20 @@ def evaluate(spec: Spec, study_dir: str, reps: int = stats.RESAMPLES) -> list[di
   stages = {stage.name: stage for stage in spec.run_stages()}
   rows = []
   for h in spec.hypotheses:
-    folder = cell_dir(stage_dir(study_dir, stages[h.stage]), h.cell)
-    data = {m: load_method(folder, m) for m in h.methods}
-    for a, b in h.pairs:
-      x, y = data[a][h.score], data[b][h.score]
-      both = [(s, p, q) for s, p, q in zip(data[a]["seeds"], x, y) if p is not None and q is not None]
-      row = {"hypothesis": h.name, "stage": h.stage, "cell": h.cell, "score": h.score, "statistic": h.statistic,
-             "test": f"{a} {'>' if h.direction == 'greater' else '<'} {b}", "first": a, "second": b,
+    folder = stage_dir(study_dir, stages[h.stage])
+    data = {arm: load_method(cell_dir(folder, arm[0]), arm[1]) for arm in h.arms}
+    for first, second in h.pairs:
+      # Paired by seed index: the arms of a seed share its key (markdown's "Why paired").
+      by_seed = dict(zip(data[second]["seeds"], data[second][h.score]))
+      seeds = [s for s in data[first]["seeds"] if s in by_seed]
+      x = [dict(zip(data[first]["seeds"], data[first][h.score]))[s] for s in seeds]
+      y = [by_seed[s] for s in seeds]
+      both = [(s, p, q) for s, p, q in zip(seeds, x, y) if p is not None and q is not None]
+      a, b = h.label(first), h.label(second)
+      row = {"hypothesis": h.name, "stage": h.stage, "cell": h.cell or f"{first[0]} vs {second[0]}",
+             "score": h.score, "statistic": h.statistic,
+             "test": f"{h.methods[0] + ': ' if h.cells else ''}{a} {'>' if h.direction == 'greater' else '<'} {b}",
+             "first": a, "second": b,
              "seeds": seed_ranges(s for s, _, _ in both), "runs": len(both), "direction": h.direction}
       if both:
         e = stats.difference(x, y, h.statistic, resamples=reps, paired=True)
@@ -199,7 +207,7 @@ def markdown(spec: Spec, record: dict | None, rows: Sequence[dict]) -> list[str]
             "| --- | --- | --- | --- | --- | --- | --- |"]
   for h in spec.hypotheses:
     stage = stages[h.stage]
-    lines.append(f"| {h.name} | {h.claim()} | {h.cell} | {h.score} | {h.statistic} | "
+    lines.append(f"| {h.name} | {h.claim()} | {h.cell or ', '.join(h.cells)} | {h.score} | {h.statistic} | "
                  f"{seed_ranges(stage.seed_range)}{f' (stage {stage.name})' if stage.name else ''} | "
                  f"{seeds_note(spec, stage)} |")
   lines += ["", f"| hypothesis | test | seeds | runs | estimate [95% CI] | r | p (one-sided) | Holm p | "
@@ -215,7 +223,7 @@ def markdown(spec: Spec, record: dict | None, rows: Sequence[dict]) -> list[str]
     failed = [r["test"] for r in mine if not r["rejected"]]
     verdict = "confirmed" if mine and not failed else "not confirmed" + (
         f" ({', '.join(failed)} not rejected)" if len(mine) > 1 else "")
-    lines.append(f"| {h.name} | {h.claim()}, {h.statistic} {h.score}, cell {h.cell} | {verdict} |")
+    lines.append(f"| {h.name} | {h.claim()}, {h.statistic} {h.score}, {h.where()} | {verdict} |")
   lines += ["", f"How: the family is every test of every declared hypothesis, {tests} in all: a hypothesis of two "
             "methods is one test, an ordered chain a > b > c one test per adjacent pair (a > b, b > c), and a chain "
             f"is confirmed only when each of its pairs is. Holm's step-down procedure over the {tests} one-sided "
@@ -228,7 +236,11 @@ def markdown(spec: Spec, record: dict | None, rows: Sequence[dict]) -> list[str]
             "that key the same way whatever the method, so seed k's methods start their episodes from the same "
             "states, draw their actions from the same noise, start from the same critic and are evaluated from the "
             "same starts; only the actor's initialisation and update differ. The per-seed difference removes what "
-            "the seed shares with both.",
+            "the seed shares with both. A hypothesis across cells pairs seed k of one cell with seed k of the other "
+            "for the same reason: both train from PRNGKey(k), split the same way, so they share the critic's "
+            "initialisation and, up to where the cells' settings make them diverge, the same noise; where the "
+            "settings change what the key draws (the start states, say) the pairing shares less, and r says how "
+            "much it shares.",
             "", "Which test: a one-sided paired randomisation test. Under the null hypothesis the two scores of a "
             "seed are exchangeable, so each of the 2^n ways of swapping them within seeds is equally likely; p is "
             "the share of swaps whose statistic is at least the observed one (for the mean, the sign-flip test of "

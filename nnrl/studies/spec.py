@@ -51,6 +51,13 @@ and declare the hypotheses a confirmatory stage tests (``nnrl.studies.hypotheses
   direction = "greater"          # methods[0] > methods[1] > ... ("less": <)
   methods = ["asga", "csga-kaiming", "csga-xavier"]   # two methods, or an ordered chain
 
+  [[hypotheses]]                 # one method across cells: does a setting change its score?
+  name = "teacher-helps"
+  method = "asga"                # instead of cell and methods
+  cells = ["distillation=both", "base"]               # two cells, or an ordered chain
+  score = "training"
+  direction = "greater"
+
 A spec may say where its cells run by default (``python -m nnrl.study --executor ray|slurm``;
 ``nnrl.studies.executors`` checks the table): that is not part of the study, and ``study.json``
 does not record it::

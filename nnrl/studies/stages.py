@@ -2,8 +2,10 @@
 
 A stage is one ordered pass over some of the spec's cells with seeds of its own; a stage whose
 seeds overlap an earlier stage's is refused unless it is marked ``reuse = true``. A
-hypothesis names a cell, a score, a statistic, a direction and two methods or an ordered chain,
-and is tested on the seeds of a stage marked ``confirmatory = true`` (the format, with an
+hypothesis names a score, a statistic, a direction and an ordered chain of two or more arms:
+the methods of one cell (``cell`` and ``methods``), or one method in several cells (``method``
+and ``cells``: does a setting change what a method scores?). It is tested on the seeds of a
+stage marked ``confirmatory = true`` (the format, with an
 example, is in ``nnrl.studies.spec``; the record, the tests and the report section are
 ``nnrl.studies.hypotheses``). Everything is checked when the spec is read, before anything
 runs: a bad table raises ``UsageError`` naming the file, the table and the value.
@@ -17,7 +19,7 @@ from nnrl.studies.toml_checks import check_keys, check_name, need, table_list
 from nnrl.training.config import UsageError
 
 STAGE_KEYS = ("name", "cells", "seeds", "first_seed", "episodes", "confirmatory", "reuse")
-HYPOTHESIS_KEYS = ("name", "stage", "cell", "score", "statistic", "direction", "methods")
+HYPOTHESIS_KEYS = ("name", "stage", "cell", "methods", "method", "cells", "score", "statistic", "direction")
 # The scores of a cell's runs that a study reports and a hypothesis may name (nnrl.studies.report).
 SCORES = {
     "training": "training (mean return of the last 100 training episodes)",
@@ -62,17 +64,22 @@ class Stage:
 
 @dataclasses.dataclass(frozen=True)
 class Hypothesis:
-  """A declared, directional claim about one cell's methods, tested on a confirmatory stage's seeds.
+  """A declared, directional claim about a chain of arms, tested on a confirmatory stage's seeds.
+
+  An arm is a (cell, method): the runs of one method in one cell. A hypothesis compares the
+  methods of one cell (``cells`` empty), or one method across cells (``cell`` empty, ``methods``
+  that one method, ``cells`` the chain).
 
   Attributes:
     name: its name in the report.
     stage: the stage whose seeds test it ("" for a spec without [[stages]]).
-    cell: the cell whose runs it compares.
+    cell: the cell whose methods it compares ("" when it compares cells).
     score: a key of :data:`SCORES`.
     statistic: "mean" or "variance" (ddof=0) of the score over the seeds.
-    direction: "greater" (methods[0] > methods[1] > ...) or "less" (<).
-    methods: two methods, or an ordered chain of more: each adjacent pair is one test.
+    direction: "greater" (arm 0 > arm 1 > ...) or "less" (<).
+    methods: two methods or an ordered chain of more; or the one method compared across ``cells``.
     first_seed, seeds, episodes: the stage's (part of what was declared).
+    cells: two cells or an ordered chain of more, whose runs of ``methods[0]`` it compares; or ().
   """
 
   name: str
@@ -85,21 +92,45 @@ class Hypothesis:
   first_seed: int
   seeds: int
   episodes: int
+  cells: tuple[str, ...] = ()
 
   @property
-  def pairs(self) -> list[tuple[str, str]]:
-    """The adjacent pairs of the chain: the tests that together make the hypothesis."""
-    return list(zip(self.methods, self.methods[1:]))
+  def arms(self) -> list[tuple[str, str]]:
+    """The chain's (cell, method) arms, in the declared order."""
+    if self.cells:
+      return [(cell, self.methods[0]) for cell in self.cells]
+    return [(self.cell, method) for method in self.methods]
+
+  @property
+  def pairs(self) -> list[tuple[tuple[str, str], tuple[str, str]]]:
+    """The adjacent pairs of arms: the tests that together make the hypothesis."""
+    return list(zip(self.arms, self.arms[1:]))
+
+  def label(self, arm: tuple[str, str]) -> str:
+    """How the report names an arm: its method, or across cells its cell."""
+    return arm[0] if self.cells else arm[1]
 
   def claim(self) -> str:
-    """``asga > csga-kaiming > csga-xavier``."""
-    return f" {DIRECTIONS[self.direction]} ".join(self.methods)
+    """``asga > csga-kaiming > csga-xavier``, or across cells ``asga: both > base``."""
+    chain = f" {DIRECTIONS[self.direction]} ".join(self.label(arm) for arm in self.arms)
+    return f"{self.methods[0]}: {chain}" if self.cells else chain
+
+  def where(self) -> str:
+    """The runs it reads: ``cell base``, or ``cells both, base``."""
+    return f"cells {', '.join(self.cells)}" if self.cells else f"cell {self.cell}"
 
   def normalised(self) -> dict:
-    """What was declared, every default filled in: what the record and its digest hold."""
-    return {"name": self.name, "stage": self.stage, "cell": self.cell, "score": self.score,
-            "statistic": self.statistic, "direction": self.direction, "methods": list(self.methods),
-            "first_seed": self.first_seed, "seeds": self.seeds, "episodes": self.episodes}
+    """What was declared, every default filled in: what the record and its digest hold.
+
+    A hypothesis across cells records ``cells`` and ``method`` where one within a cell records
+    ``cell`` and ``methods`` (whose records, and digests, are what they were before cells could
+    be compared).
+    """
+    arms = ({"cells": list(self.cells), "method": self.methods[0]} if self.cells else
+            {"cell": self.cell, "methods": list(self.methods)})
+    return {"name": self.name, "stage": self.stage, **arms, "score": self.score, "statistic": self.statistic,
+            "direction": self.direction, "first_seed": self.first_seed, "seeds": self.seeds,
+            "episodes": self.episodes}
 
 
 def parse_stages(path: str, data, spec, cell_names: list[str]) -> tuple[Stage, ...]:
@@ -167,7 +198,12 @@ def parse_hypotheses(path: str, data, spec, cell_names: list[str]) -> tuple[Hypo
     where = f"{path}: [[hypotheses]] {name!r}"
     if any(h.name == name for h in hypotheses):
       raise UsageError(f"{where}: a second hypothesis of that name: each needs its own")
-    missing = [k for k in ("cell", "score", "direction", "methods") if k not in table]
+    across = "cells" in table or "method" in table  # one method in several cells
+    if across and ("cell" in table or "methods" in table):
+      raise UsageError(f"{where}: give 'cell' and 'methods' (a cell's methods compared) or 'method' and 'cells' "
+                       "(one method compared across cells), not both")
+    arms = ("method", "cells") if across else ("cell", "methods")
+    missing = [k for k in (arms[0], "score", "direction", arms[1]) if k not in table]
     if missing:
       raise UsageError(f"{where}: key {missing[0]!r} is missing")
     if not spec.stages:
@@ -189,11 +225,19 @@ def parse_hypotheses(path: str, data, spec, cell_names: list[str]) -> tuple[Hypo
       if not stage.confirmatory:
         raise UsageError(f"{where}: stage {stage_name!r} is not confirmatory: a hypothesis is tested on a stage "
                          "marked confirmatory = true, whose seeds did not choose it")
-    cell = need(where, "cell", table["cell"], str, "a string")
     in_stage = cell_names if stage.cells is None else stage.cells
-    if cell not in in_stage:
-      raise UsageError(f"{where}: cell {cell!r} is not a cell of " + (f"stage {stage.name!r}" if stage.name else
-                       "the spec") + f": its cells are {', '.join(in_stage)}")
+    of_stage = f"stage {stage.name!r}" if stage.name else "the spec"
+    if across:
+      cells = _chain(where, "cells", table["cells"], "cells")
+      unknown = [c for c in cells if c not in in_stage]
+      if unknown:
+        raise UsageError(f"{where}: cell {unknown[0]!r} is not a cell of {of_stage}: its cells are {', '.join(in_stage)}")
+      cell = ""
+    else:
+      cell = need(where, "cell", table["cell"], str, "a string")
+      if cell not in in_stage:
+        raise UsageError(f"{where}: cell {cell!r} is not a cell of {of_stage}: its cells are {', '.join(in_stage)}")
+      cells = ()
     score = need(where, "score", table["score"], str, "a string")
     if score not in SCORES:
       raise UsageError(f"{where}: unknown score {score!r}: choose from {', '.join(SCORES)}")
@@ -203,16 +247,24 @@ def parse_hypotheses(path: str, data, spec, cell_names: list[str]) -> tuple[Hypo
     direction = need(where, "direction", table["direction"], str, "a string")
     if direction not in DIRECTIONS:
       raise UsageError(f"{where}: unknown direction {direction!r}: choose from {', '.join(DIRECTIONS)} "
-                       "(methods[0] > methods[1] > ..., or <)")
-    methods = table["methods"]
-    if not isinstance(methods, list) or len(methods) < 2 or not all(isinstance(m, str) for m in methods):
-      raise UsageError(f"{where}: 'methods' must be a list of two methods or an ordered chain of more, got "
-                       f"{json.dumps(methods)}")
+                       "(the chain's first > second > ..., or <)")
+    if across:
+      methods = (need(where, "method", table["method"], str, "a string"),)
+    else:
+      methods = _chain(where, "methods", table["methods"], "methods")
     unknown = [m for m in methods if m not in spec.methods]
     if unknown:
       raise UsageError(f"{where}: {unknown[0]!r} is not one of the spec's methods ({', '.join(spec.methods)})")
-    if len(set(methods)) != len(methods):
-      raise UsageError(f"{where}: 'methods' names a method twice: {' '.join(methods)}")
-    hypotheses.append(Hypothesis(name, stage.name, cell, score, statistic, direction, tuple(methods),
-                                 stage.first_seed, stage.seeds, stage.episodes))
+    hypotheses.append(Hypothesis(name, stage.name, cell, score, statistic, direction, methods,
+                                 stage.first_seed, stage.seeds, stage.episodes, cells))
   return tuple(hypotheses)
+
+
+def _chain(where: str, key: str, value, what: str) -> tuple[str, ...]:
+  """A hypothesis's ordered chain of two or more distinct names (its ``methods`` or ``cells``)."""
+  if not isinstance(value, list) or len(value) < 2 or not all(isinstance(v, str) for v in value):
+    raise UsageError(f"{where}: {key!r} must be a list of two {what} or an ordered chain of more, got "
+                     f"{json.dumps(value)}")
+  if len(set(value)) != len(value):
+    raise UsageError(f"{where}: {key!r} names a {what[:-1]} twice: {' '.join(value)}")
+  return tuple(value)
