@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from jax.nn.initializers import Initializer
 
-# Names of the actor's Dense layers, in order; nnrl.explain reads them.
+# Names of the actor's Dense layers, in order; nnrl.analysis.explain reads them.
 ACTOR_LAYERS = ("hidden_0", "hidden_1", "output")
 RELU_CAP = 2.0
 # The most rows (samples) a Dense layer's product is written out elementwise for (few_rows_dot).

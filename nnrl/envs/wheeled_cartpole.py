@@ -1,6 +1,7 @@
 """The Deepbots wheeled cart-pole as a pure, jittable MJX environment.
 
-The world is the Webots cart-pole the paper trained on (see REFERENCE.md): a 2 kg cart on
+The world is the Webots cart-pole the paper trained on (deepbots-tutorials, robotSupervisorSchemeTutorial/
+full_project/worlds/cartpole_world.wbt; the MJCF files say what they keep of it): a 2 kg cart on
 four velocity-controlled wheels balancing a free 1 m pole. Two MJCF models ship in
 `nnrl.mjcf`:
 

@@ -87,7 +87,7 @@ PAPER_PRESET = Preset(
 
 # Sources: deepbots-tutorials, robotSupervisorSchemeTutorial/full_project/controllers/
 # robot_supervisor_controller/: PPO_agent.py ("agent") and robot_supervisor_controller.py
-# ("controller"); /work/shared/REFERENCE.md, "How the Deepbots PPO agent trains".
+# ("controller"); docs/reproduction.md, "The readings", quotes what each does.
 DEEPBOTS_PRESET = Preset(
     name="deepbots",
     description="the Deepbots tutorial agent's code: Monte-Carlo advantage, each episode one minibatch, "

@@ -38,7 +38,7 @@ def decision_values(params: dict, obs: np.ndarray, reference: float | None = Non
       input) that the parts are measured against.
 
   Returns:
-    `nnrl.explain.layer_responses` (numpy; "output" [T, A] the logits or Q-values), and
+    `nnrl.analysis.explain.layer_responses` (numpy; "output" [T, A] the logits or Q-values), and
     "parts" [T, inputs, A]: ``x_i * J_ia`` (or ``(x_i - b_i) J_ia``); "rest" [T, A]: the output
     less its parts (biases and saturated units, or the output at the baseline and the change
     of piece; see the module docstring).
