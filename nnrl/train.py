@@ -7,8 +7,8 @@ with confidence intervals (``table.md``/``table.csv``) and Figure 1 (``training.
 trained parameters, checkpoints, and the explainability analysis (``explain/``).
 See ``--help``.
 
-This module is only the command line: parsing (tyro, from ``nnrl.training.config.TrainConfig``),
-signals, and exit codes. Nothing imports it.
+This module is only the command line: parsing (tyro, from ``nnrl.training.config.TrainConfig``,
+its flags in the help groups of ``HELP_GROUPS``), signals, and exit codes. Nothing imports it.
 
 Exit codes: 0 done; 1 the explanation or the videos failed after training (the training
 outputs are complete); 2 bad input (one line, nothing written); 74 a write failed (disk full, file too
@@ -17,16 +17,21 @@ large, read-only, permission; the last checkpoint is intact: ``--resume`` contin
 (a checkpoint was saved; ``--resume`` continues).
 """
 
-import contextlib
-import io
+import ast
+import dataclasses
+import inspect
 import os
 import signal
 import socket
 import sys
+import textwrap
 import time
+import typing
+from typing import Annotated
 
 import tyro
 
+from nnrl import command_line
 from nnrl.training.config import TrainConfig, UsageError
 from nnrl.training import devices
 from nnrl.training.output import resolve
@@ -120,25 +125,67 @@ def _use_cpu_devices(count: int) -> None:
     pass  # the backend is already running (main called again in one process): keep its devices
 
 
-def parse_args(argv: list[str] | None = None) -> TrainConfig:
-  """The command line as a TrainConfig; a malformed one raises UsageError (one line).
+DESCRIPTION = (f"{TrainConfig.__doc__} Writes the run folder: per-episode metrics (CSV, TensorBoard), Table 1 "
+               "beside the paper's numbers (table.md), Figure 1 (training.png), the trained parameters, "
+               "checkpoints, the explanations (explain/) and a video per method (videos/).")
+# The help's groups after the common settings: (title, what the group is, its settings). A setting
+# listed in none of them is a common one, shown first.
+HELP_GROUPS = (
+    ("PPO", "the PPO presets' settings (paper, deepbots: episodic-ppo; vectorised, tuned: vectorised-ppo)",
+     ("rollout_length", "update_epochs", "advantage", "actor_bias_init", "actor_optimizer", "critic_optimizer")),
+    ("DQN", "the dqn preset's settings",
+     ("buffer_size", "learning_starts", "target_update_period", "epsilon_start", "epsilon_end",
+      "epsilon_decay_steps")),
+    ("devices and processes", "where the runs are computed (the results do not depend on it)",
+     ("cpu_devices", "coordinator", "num_processes", "process_id", "coordinator_timeout")),
+    ("outputs", "what is written, and where",
+     ("out", "resume", "overwrite", "checkpoint_every", "explain", "render", "progress")),
+)
 
-  tyro reports a bad flag in a multi-line box on stderr; the box is caught and
-  its error line kept, so every input error reads the same way.
-  """
-  box = io.StringIO()
-  try:
-    with contextlib.redirect_stderr(box):
-      return tyro.cli(TrainConfig, args=argv, prog="python -m nnrl.train", description=__doc__.split("\n\n")[0])
-  except SystemExit as exit_:
-    if exit_.code in (0, None):  # --help
-      raise
-    # The box: a title line, then the message, then a rule and the help text.
-    # (drawn in Unicode on a terminal, in ASCII when stderr is captured).
-    lines = [line.strip(" │|╭╮╰╯─-+") for line in box.getvalue().splitlines()]
-    content = [line for line in lines if line and not line.startswith("For full helptext")]
-    message = content[1] if len(content) > 1 else (content or ["malformed command line"])[0]
-    raise UsageError(f"{message} (see python -m nnrl.train --help)") from None
+
+def _field_docs(cls: type) -> dict[str, str]:
+  """The docstring under each field of the dataclass ``cls``, on one line (as tyro reads them)."""
+  body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+  return {target.target.id: " ".join(doc.value.value.split())
+          for target, doc in zip(body, body[1:])
+          if isinstance(target, ast.AnnAssign) and isinstance(doc, ast.Expr) and isinstance(doc.value, ast.Constant)}
+
+
+def _hint(field: dataclasses.Field, doc: str) -> str | None:
+  """What the help says after a setting's text: tyro's "(default: ...)", or once the text has said it."""
+  if field.default is not None:
+    return None  # tyro's own "(default: value)"
+  if "default" in doc.lower():
+    return ""  # the text says what leaving it out gives
+  return "(default: the preset's)" if doc.startswith("Override the preset") else "(optional)"
+
+
+def _command_line_type() -> type:
+  """TrainConfig's fields, each once, as tyro's help groups: nested dataclasses whose flags keep their names."""
+  hints, docs = typing.get_type_hints(TrainConfig, include_extras=True), _field_docs(TrainConfig)
+  fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+
+  def declare(name):
+    help_ = tyro.conf.arg(help=docs.get(name), help_behavior_hint=_hint(fields[name], docs.get(name, "")))
+    return name, Annotated[hints[name], help_], dataclasses.field(default=fields[name].default)
+
+  grouped = [name for _, _, names in HELP_GROUPS for name in names]
+  unknown = sorted(set(grouped) - set(fields))
+  if unknown or len(set(grouped)) != len(grouped):
+    raise AssertionError(f"HELP_GROUPS names settings that TrainConfig lacks, or one twice: {unknown or grouped}")
+  common = [declare(name) for name in fields if name not in grouped]
+  groups = []
+  for title, description, names in HELP_GROUPS:
+    group = dataclasses.make_dataclass(title.title().replace(" ", ""), [declare(name) for name in names], frozen=True)
+    marked = Annotated[tyro.conf.OmitArgPrefixes[group], tyro.conf.arg(name=title, help=description)]
+    groups.append((title.replace(" ", "_"), marked, dataclasses.field(default_factory=group)))
+  return dataclasses.make_dataclass("TrainCommandLine", common + groups, frozen=True)
+
+
+def parse_args(argv: list[str] | None = None) -> TrainConfig:
+  """The command line as a TrainConfig; a malformed one raises UsageError (one line, see nnrl.command_line)."""
+  parsed = command_line.parse(_command_line_type(), argv, command_line.prog("train"), description=DESCRIPTION)
+  return TrainConfig(**command_line.flatten(parsed))
 
 
 def _os_error(error: BaseException) -> OSError | None:

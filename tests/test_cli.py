@@ -42,10 +42,10 @@ def _mjcf(tmp, name, text):
 # -- the bad-input table --------------------------------------------------------------------
 # (id, extra arguments, text the one error line must contain). "{tmp}" is the case's folder.
 TRAIN_CASES = [
-    ("unknown-method", ["--methods", "nope"], "unknown method 'nope': choose from asga, csga-kaiming"),
+    ("unknown-method", ["--methods", "nope"], "--methods 'nope' is not one of asga, csga-kaiming"),
     ("no-methods", ["--methods"], "--methods"),
     ("twice", ["--methods", "asga", "asga"], "lists a method twice"),
-    ("unknown-preset", ["--preset", "foo"], "unknown preset 'foo'"),
+    ("unknown-preset", ["--preset", "foo"], "--preset 'foo' is not one of paper, deepbots"),
     ("zero-seeds", ["--seeds", "0"], "--seeds must be > 0"),
     ("negative-episodes", ["--episodes=-3"], "--episodes must be > 0"),
     ("zero-actor-lr", ["--actor-lr", "0"], "--actor-lr must be > 0"),
@@ -70,12 +70,13 @@ TRAIN_CASES = [
     ("out-of-memory", ["--seeds", "20000", "--episodes", "1000000", "--updates-per-chunk", "10"],
      "GiB of memory"),
     ("negative-cpu-devices", ["--cpu-devices=-1"], "--cpu-devices must be in 0..4096"),
-    ("unknown-env-model", ["--env-model", "foo"], "unknown model 'foo'"),
+    ("unknown-env-model", ["--env-model", "foo"], "--env-model 'foo' is not one of rolling, contact"),
     ("missing-mjcf", ["--mjcf", "/nonexistent/model.xml"], "/nonexistent/model.xml: MJCF file not found"),
     ("non-xml-mjcf", ["--mjcf", "{tmp}/garbage.xml"], "malformed MJCF"),
     ("jointless-mjcf", ["--mjcf", "{tmp}/jointless.xml"], "model has no joint named 'cart_x', 'pole_hinge'"),
     ("malformed-seeds", ["--seeds", "x"], "Error parsing --seeds"),
     ("unknown-flag", ["--bogus", "3"], "Unrecognized options: --bogus"),
+    ("typo", ["--sedes", "3"], "Unrecognized options: --sedes, 3 (did you mean --seeds?)"),
     ("process-id-alone", ["--process-id", "1"], "--num-processes and --process-id need --coordinator"),
     ("process-id-range", ["--coordinator", "localhost:1", "--num-processes", "2", "--process-id", "2"],
      "--process-id must be in 0..1"),
@@ -200,8 +201,10 @@ def test_explain_bad_input_is_one_line_exit_2_nothing_written(tmp_path):
       ([run, "--baseline", "1.5"], "argument --baseline: must be in [0, 1] (the observation range), got 1.5"),
       ([run, "--baseline", "nan"], "argument --baseline: must be in [0, 1]"),
       ([run, "--baseline", "0.5", "0.5"], "argument --baseline: give 1 or 4 values (one per input), got 2"),
-      ([run, "--bogus"], "unrecognized arguments: --bogus"),
-      ([], "the following arguments are required: run_dir"),
+      ([run, "--bogus"], "Unrecognized options: --bogus"),
+      ([run, "--metods", "asga"], "Unrecognized options: --metods, asga (did you mean --methods?)"),
+      ([run, "--methods"], "--methods is empty"),
+      ([], "the following arguments are required: RUN_DIR"),
   ]
   before = _snapshot(tmp)
   # The cases share one folder safely: the workers only wait on processes, every file was made

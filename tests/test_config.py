@@ -364,10 +364,11 @@ def test_a_bad_reading_is_refused_naming_it(changes, message):
     make_plan(TrainConfig(**changes))
 
 
-def test_the_observation_ranges_are_the_envs():
+def test_the_observation_ranges_and_models_are_the_envs():
   from nnrl.envs import wheeled_cartpole
   from nnrl.training import config
   assert config.OBSERVATION_RANGE_CHOICES == wheeled_cartpole.OBSERVATION_RANGE_CHOICES
+  assert set(config.ENV_MODELS) == set(wheeled_cartpole.MODEL_FILES)
 
 
 def test_the_deepbots_preset_is_the_deepbots_agent_and_the_flags_still_win():

@@ -18,8 +18,10 @@ import json
 import math
 import os
 import typing
-from typing import Any
+from typing import Any, Literal
 
+from nnrl.agents.episodic_ppo import ADVANTAGES
+from nnrl.agents.optimizers import OPTIMIZERS
 from nnrl.methods import METHODS
 from nnrl.training.presets import PRESETS
 
@@ -27,6 +29,7 @@ DEFAULT_METHODS = ("asga", "csga-kaiming", "csga-xavier")
 # nnrl.envs.wheeled_cartpole.OBSERVATION_RANGE_CHOICES, repeated so that a bad command line is
 # refused without loading the physics (tests/test_config.py checks that the two agree).
 OBSERVATION_RANGE_CHOICES = ("unit", "symmetric")
+ENV_MODELS = ("rolling", "contact")  # nnrl.envs.wheeled_cartpole.MODEL_FILES, likewise
 INT32_MAX = 2**31 - 1
 
 
@@ -38,10 +41,10 @@ class UsageError(ValueError):
 class TrainConfig:
   """Train non-negative agents on the MJX wheeled cart-pole (Kirtas et al. 2023)."""
 
-  methods: tuple[str, ...] = DEFAULT_METHODS
+  methods: tuple[Literal[tuple(METHODS)], ...] = DEFAULT_METHODS
   """Methods to train, in order: asga, csga-kaiming, csga-xavier, unconstrained (PPO presets);
   dqn-asga, dqn-csga-kaiming, dqn-csga-xavier, dqn (the dqn preset)."""
-  preset: str = "paper"
+  preset: Literal[tuple(PRESETS)] = "paper"
   """Training recipe: paper (Algorithm 1, the default), deepbots (the Deepbots agent's code that
   the paper ran on), vectorised (fast stand-in), tuned (every method balances), dqn (the
   non-negative DQN)."""
@@ -62,7 +65,7 @@ class TrainConfig:
   """Save the full training state every this many chunks (and always at the end)."""
   eval_episodes: int = 100
   """Greedy evaluation episodes per seed, from random starts."""
-  env_model: str = "rolling"
+  env_model: Literal[ENV_MODELS] = "rolling"
   """Cart-pole physics: rolling (contact-free wheels, fast) or contact (wheel-floor friction)."""
   mjcf: str | None = None
   """An MJCF file to use instead of the shipped model."""
@@ -70,7 +73,7 @@ class TrainConfig:
   """Half-width of the uniform start-state perturbation (m, m/s, rad, rad/s), for training and
   evaluation; 0: every episode starts at the upright rest state (Deepbots). Default: the
   preset's (0.05; deepbots 0)."""
-  observation_range: str | None = None
+  observation_range: Literal[OBSERVATION_RANGE_CHOICES] | None = None
   """What the observations are mapped to: unit ([0, 1], clipped: the paper) or symmetric
   ([-1, 1], the cart position not clipped: the Deepbots supervisor). Default: the preset's
   (unit; deepbots symmetric)."""
@@ -82,7 +85,7 @@ class TrainConfig:
   """Override the preset: transitions per gradient step."""
   update_epochs: int | None = None
   """Override the preset: epochs over each rollout (or episode)."""
-  advantage: str | None = None
+  advantage: Literal[ADVANTAGES] | None = None
   """Override the preset (episodic-ppo): gae (the paper's Algorithm 1) or mc (the Deepbots
   agent: the discounted return G_t minus the critic's value, no bootstrap)."""
   max_grad_norm: float | None = None
@@ -106,9 +109,9 @@ class TrainConfig:
   """Override the preset (dqn): exploration rate after the decay, in [0, 1]."""
   epsilon_decay_steps: int | None = None
   """Override the preset (dqn): env steps over which epsilon falls linearly."""
-  actor_optimizer: str | None = None
+  actor_optimizer: Literal[OPTIMIZERS] | None = None
   """Override the preset: the actor's inner optimiser, sgd or adam (the projection stays last)."""
-  critic_optimizer: str | None = None
+  critic_optimizer: Literal[OPTIMIZERS] | None = None
   """Override the preset: the critic's optimiser, sgd or adam."""
   actor_lr: float | None = None
   """Override the preset: actor learning rate."""
@@ -331,13 +334,25 @@ ADDED_SETTINGS = ("observation_range", "advantage", "max_grad_norm", "actor_bias
 RECORD_KEYS = ("format", "plan")
 
 
+def _value_type(annotation):
+  """A ``Literal`` choice's value type (str), any other annotation itself.
+
+  Which of the choices a config.json or a study spec names is :func:`make_plan`'s to check (the
+  command line's tyro checks it on parsing): one message for a bad value wherever it was written.
+  """
+  if typing.get_origin(annotation) is Literal:
+    return type(typing.get_args(annotation)[0])
+  return annotation
+
+
 def _describe(annotation) -> str:
   """A person's name for the JSON values a field of this type takes."""
+  annotation = _value_type(annotation)
   args = typing.get_args(annotation)
   if type(None) in args:
     return "null or " + _describe(next(a for a in args if a is not type(None)))
   if typing.get_origin(annotation) is tuple:
-    return "a list of " + {str: "strings", int: "integers", float: "numbers"}[args[0]]
+    return "a list of " + {str: "strings", int: "integers", float: "numbers"}[_value_type(args[0])]
   return {bool: "true or false", int: "an integer", float: "a number", str: "a string"}[annotation]
 
 
@@ -348,6 +363,7 @@ def _json_value(value, annotation):
   tuples and integers become floats where a float is asked for; nothing else is converted
   (``true`` is no integer, ``"3"`` no number, ``"asga"`` no list of methods).
   """
+  annotation = _value_type(annotation)
   args = typing.get_args(annotation)
   if type(None) in args:
     return None if value is None else _json_value(value, next(a for a in args if a is not type(None)))
