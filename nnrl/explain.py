@@ -8,72 +8,74 @@ Exit codes: 0 done; 2 bad input (one line, nothing written); 74 a write failed; 
 folder is in use by another process; 130 interrupted.
 """
 
-import argparse
+import dataclasses
+import math
 import os
 import sys
+from typing import Annotated
 
-import numpy as np
+import tyro
 
+from nnrl import command_line
 from nnrl.analysis.attribution import DEFAULT_BASELINE
 from nnrl.analysis.explain import INPUT_LR, INPUT_STEPS, explain_run
-from nnrl.analysis.trained_run import EXIT_INTERRUPTED, EXIT_IO, Refused, TrainedRun
+from nnrl.analysis.trained_run import EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE, Refused, TrainedRun
 from nnrl.training import devices, run_folder
+from nnrl.training.config import UsageError
 
 
 NUM_INPUTS = 4  # the cart-pole's observation
 
 
-class _Parser(argparse.ArgumentParser):
-  """argparse, with a malformed command line reported as one line (exit code 2)."""
+@dataclasses.dataclass(frozen=True)
+class ExplainArgs:
+  """Part-based representation (Figure 2), input optimisation (Figure 3), cancellation, and how faithful
+  and how compact each explanation of the trained actors of an nnrl run is (the paper's parts, parts
+  against the baseline, integrated gradients, exact Shapley values)."""
 
-  def error(self, message):
-    self.exit(2, f"nnrl.explain: error: {message} (see python -m nnrl.explain --help)\n")
+  run_dir: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
+  """The run folder, e.g. runs/<name>."""
+  out: Annotated[str | None, command_line.default("RUN_DIR/explain")] = None
+  """Output folder."""
+  methods: Annotated[tuple[str, ...] | None, command_line.methods("all of the run's")] = None
+  """Methods to analyse."""
+  seed: int = 0
+  """The seed whose actor the figures show."""
+  episodes: int = 16
+  """Greedy rollout episodes per actor."""
+  steps: int = INPUT_STEPS
+  """Input optimisation SGD steps."""
+  lr: float = INPUT_LR
+  """Input optimisation learning rate."""
+  baseline: Annotated[tuple[float, ...], tyro.conf.arg(metavar="X [X ...]", help=(
+      "The faithfulness measures' baseline in [0, 1]: one value for every input, or one per input (cart position, "
+      "cart velocity, pole angle, pole angular velocity); the default is centred, still, upright (a run on [-1, 1] "
+      "observations is read on (x + 1) / 2, so the same values mean the same states)."))] = (DEFAULT_BASELINE,)
 
 
-def _positive(kind):
-  def parse(text):
-    value = kind(text)
-    if not (np.isfinite(value) and value > 0):
-      raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
-    return value
-  return parse
-
-
-def _unit(text):
-  value = float(text)
-  if not 0.0 <= value <= 1.0:  # NaN fails too
-    raise argparse.ArgumentTypeError(f"must be in [0, 1] (the observation range), got {text}")
-  return value
+def parse_args(argv: list[str] | None = None) -> ExplainArgs:
+  """The command line as ExplainArgs, each value checked; raises UsageError (one line) for a bad one."""
+  args = command_line.parse(ExplainArgs, argv, command_line.prog("explain"), ExplainArgs.__doc__)
+  for name in ("episodes", "steps", "lr"):
+    value = getattr(args, name)
+    if not (math.isfinite(value) and value > 0):
+      raise UsageError(f"argument --{name}: must be a finite number > 0, got {value}")
+  for value in args.baseline:
+    if not 0.0 <= value <= 1.0:  # NaN fails too
+      raise UsageError(f"argument --baseline: must be in [0, 1] (the observation range), got {value}")
+  if len(args.baseline) not in (1, NUM_INPUTS):
+    raise UsageError(f"argument --baseline: give 1 or {NUM_INPUTS} values (one per input), got {len(args.baseline)}")
+  return args
 
 
 def main(argv=None) -> int:
   devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
-  parser = _Parser(
-      prog="python -m nnrl.explain",
-      description="Part-based representation (Figure 2), input optimisation (Figure 3), cancellation, "
-                  "and how faithful and how compact each explanation of the trained actors of an nnrl run "
-                  "is (the paper's parts, parts against the baseline, integrated gradients, exact Shapley "
-                  "values).")
-  parser.add_argument("run_dir", help="the run folder, e.g. runs/<name>")
-  parser.add_argument("--out", default=None, help="output folder (default: RUN_DIR/explain)")
-  parser.add_argument("--methods", nargs="+", default=None, help="methods to analyse (default: all)")
-  parser.add_argument("--seed", type=int, default=0, help="seed whose actor the figures show")
-  parser.add_argument("--episodes", type=_positive(int), default=16, help="greedy rollout episodes per actor")
-  parser.add_argument("--steps", type=_positive(int), default=INPUT_STEPS, help="input optimisation SGD steps")
-  parser.add_argument("--lr", type=_positive(float), default=INPUT_LR, help="input optimisation learning rate")
-  parser.add_argument("--baseline", type=_unit, nargs="+", default=[DEFAULT_BASELINE], metavar="X",
-                      help="the faithfulness measures' baseline in [0, 1]: one value for every input, or "
-                           "one per input (cart position, cart velocity, pole angle, pole angular velocity); "
-                           f"default {DEFAULT_BASELINE}, centred, still, upright (a run on [-1, 1] observations "
-                           "is read on (x + 1) / 2, so the same values mean the same states)")
-  args = parser.parse_args(argv)
-  if len(args.baseline) not in (1, NUM_INPUTS):
-    parser.error(f"argument --baseline: give 1 or {NUM_INPUTS} values (one per input), got {len(args.baseline)}")
   try:
+    args = parse_args(argv)
     out = _explain(args)
-  except Refused as error:
+  except (UsageError, Refused) as error:
     print(f"nnrl.explain: error: {error}", file=sys.stderr)
-    return error.code
+    return getattr(error, "code", EXIT_USAGE)
   print(f"nnrl.explain: wrote {out}")
   return 0
 

@@ -105,7 +105,9 @@ class TrainedRun:
     return METHODS[method].family if method in METHODS else "ppo"
 
   def check_methods(self, methods: Sequence[str] | None) -> list[str]:
-    """The methods asked for (default all of the run's); Refused names one the run lacks."""
+    """The methods asked for (None: all of the run's); Refused names one the run lacks, or none asked for."""
+    if methods is not None and not methods:  # a bare --methods
+      raise Refused(f"--methods is empty: give one or more of {', '.join(self.methods)}, or leave it out for all")
     unknown = [m for m in (methods or []) if m not in self.methods]
     if unknown:
       raise Refused(f"{self.path!r} has no method {', '.join(unknown)} (it has {', '.join(self.methods)})")
