@@ -235,6 +235,19 @@ def test_cli_without_opengl_draws_the_sketch(fake_run):
   assert frames.shape == (STEPS, 120, 280, 3)
 
 
+def test_cli_out_puts_the_videos_there_and_method_is_still_accepted(fake_run, tmp_path):
+  out = tmp_path / "elsewhere" / "videos"
+  before = _snapshot(fake_run)
+  done = _cli([fake_run, "--method", "unconstrained", "--seed", "0", "--max-steps", "3", "--height", "120",
+               "--width", "280", "--out", str(out)])
+  assert done.returncode == 0, done.stderr
+  assert os.listdir(out) == ["unconstrained_seed0.gif"] and f"to {out}" in done.stderr.splitlines()[-1]
+  after = _snapshot(fake_run)
+  after.pop(run_folder.LOCK_FILE, None)  # the lock the command held
+  before.pop(run_folder.LOCK_FILE, None)
+  assert after == before  # nothing written into the run
+
+
 HIDE_FFMPEG = ("import runpy, sys; sys.modules['imageio_ffmpeg'] = None; sys.argv[0] = 'nnrl.render'; "
                "runpy.run_module('nnrl.render', run_name='__main__')")
 
@@ -244,7 +257,8 @@ HIDE_FFMPEG = ("import runpy, sys; sys.modules['imageio_ffmpeg'] = None; sys.arg
     (["{run}", "--method", "nope"], "has no method nope", None),
     (["{run}", "--method", "csga-kaiming"], "no trained parameters", None),
     (["{run}", "--seed", "2"], "has seeds 0..1", None),
-    (["{run}", "--format", "avi"], "unknown format 'avi'", None),
+    (["{run}", "--format", "avi"], "--format 'avi' is not one of gif, mp4", None),
+    (["{run}", "--out", "{run}/config.json"], "exists and is not a folder", None),
     (["{run}", "--height", "0"], "--height 0", None),
     (["{run}", "--width", "-5"], "--width -5", None),
     (["{run}", "--format", "mp4"], "mp4 needs imageio-ffmpeg", HIDE_FFMPEG),
@@ -266,9 +280,7 @@ def test_cli_rejects_more_bad_input_in_process(fake_run, tmp_path, capsys):
   assert render_cli.main([fake_run, "--episodes", "0"]) == 2
   assert render_cli.main([fake_run, "--max-steps", "-1"]) == 2
   assert render_cli.main([fake_run, "--height", "100000"]) == 2
-  with pytest.raises(SystemExit) as exit_info:
-    render_cli.main([fake_run, "--height", "tall"])
-  assert exit_info.value.code == 2
+  assert render_cli.main([fake_run, "--height", "tall"]) == 2  # a malformed command line too: one line
   lines = capsys.readouterr().err.strip().splitlines()
   assert len(lines) == 5 and all(line.startswith("nnrl.render: error:") for line in lines)
   assert "must be a whole number" in lines[-1]

@@ -132,8 +132,11 @@ class Video(NamedTuple):
 
 def plan_videos(run_dir: str, methods: Sequence[str] | None = None, seed: int | None = None,
                 fmt: str = "gif", height: int = DEFAULT_HEIGHT, width: int = DEFAULT_WIDTH,
-                episodes: int = 1, max_steps: int | None = None) -> tuple[TrainedRun, list[Video]]:
+                episodes: int = 1, max_steps: int | None = None,
+                out: str | None = None) -> tuple[TrainedRun, list[Video]]:
   """Checks a request and loads what it needs, writing nothing.
+
+  ``out``: the folder the videos go to (default ``<run_dir>/videos``).
 
   Returns:
     (the run, the videos to write).
@@ -152,6 +155,11 @@ def plan_videos(run_dir: str, methods: Sequence[str] | None = None, seed: int | 
   if problem:
     raise ValueError(problem)
   run = TrainedRun.open(run_dir)
+  folder = os.path.join(run_dir, "videos") if out is None else out
+  if not folder.strip():
+    raise ValueError("--out is empty: give a folder")
+  if os.path.lexists(folder) and not os.path.isdir(folder):
+    raise ValueError(f"--out {folder!r} exists and is not a folder")
   wanted = run.check_methods(methods)
   if seed is not None and not (isinstance(seed, int) and seed >= 0):
     raise ValueError(f"--seed {seed}: must be a whole number >= 0")
@@ -170,7 +178,7 @@ def plan_videos(run_dir: str, methods: Sequence[str] | None = None, seed: int | 
       raise ValueError(f"--seed {seed}: {method} has seeds 0..{num_runs - 1}")
     chosen = run.best_seed(method, num_runs) if seed is None else seed
     params = jax.tree.map(lambda leaf: np.asarray(leaf[chosen]), acting)
-    videos.append(Video(method, chosen, params, outputs, os.path.join(run_dir, "videos", f"{method}_seed{chosen}.{fmt}")))
+    videos.append(Video(method, chosen, params, outputs, os.path.join(folder, f"{method}_seed{chosen}.{fmt}")))
   if not videos:
     raise ValueError(f"{run_dir!r} has no trained parameters (params/<method>.msgpack)")
   return run, videos
@@ -234,8 +242,8 @@ def render_video(env, video: Video, *, fmt: str, height: int, width: int, episod
 def render_run(run_dir: str, methods: Sequence[str] | None = None, seed: int | None = None,
                episodes: int = 1, fmt: str = "gif", height: int = DEFAULT_HEIGHT,
                width: int = DEFAULT_WIDTH, max_steps: int | None = None, *, env=None,
-               key: int = 0, reference: float | None = None) -> list[str]:
-  """Writes ``<run_dir>/videos/<method>_seed<k>.<fmt>`` for each method; returns the paths.
+               key: int = 0, reference: float | None = None, out: str | None = None) -> list[str]:
+  """Writes ``<run_dir>/videos/<method>_seed<k>.<fmt>`` (or into ``out``) for each method; returns the paths.
 
   Takes no lock: the caller holds the run folder (the trainer, or ``python -m nnrl.render``).
 
@@ -252,11 +260,12 @@ def render_run(run_dir: str, methods: Sequence[str] | None = None, seed: int | N
     key: PRNG seed of the episodes' start states.
     reference: the baseline the panel's parts are measured against; None (default): the
       paper's parts, against 0.
+    out: the folder the videos go to; default ``<run_dir>/videos``.
 
   Raises:
     ValueError: a bad request (see `plan_videos`); nothing is written.
   """
-  run, videos = plan_videos(run_dir, methods, seed, fmt, height, width, episodes, max_steps)
+  run, videos = plan_videos(run_dir, methods, seed, fmt, height, width, episodes, max_steps, out)
   return write_videos(run, videos, fmt=fmt, height=height, width=width, episodes=episodes,
                        max_steps=max_steps, env=env, key=key, reference=reference)
 
@@ -271,7 +280,7 @@ def write_videos(run: TrainedRun, videos: Sequence[Video], *, fmt: str, height: 
   gl_backend()  # first: the env imports mujoco, which an invalid MUJOCO_GL stops at import
   episode_length = run.env_settings()[1]
   env = run.make_env() if env is None else env
-  created = run_folder.make_folders(os.path.join(run.path, "videos"))
+  created = run_folder.make_folders(os.path.dirname(videos[0].path)) if videos else []
   written = []
   try:
     for video in videos:
