@@ -10,27 +10,45 @@ Exit codes: 0 done; 2 bad input (one line, nothing written); 74 a write failed; 
 folder is in use by another process.
 """
 
-import argparse
+import dataclasses
 import sys
+from typing import Annotated
 
+import tyro
+
+from nnrl import command_line
 from nnrl.analysis.diagnostics import CHOSEN_THRESHOLD, HIDDEN_LAYERS, diagnose_run
-from nnrl.analysis.trained_run import EXIT_IO, Refused, TrainedRun
+from nnrl.analysis.trained_run import EXIT_IO, EXIT_USAGE, Refused, TrainedRun
 from nnrl.networks import ACTOR_LAYERS
 from nnrl.training import devices, run_folder
+from nnrl.training.config import UsageError
 
 
-class _Parser(argparse.ArgumentParser):
-  """argparse, with a malformed command line reported as one line (exit code 2)."""
+@dataclasses.dataclass(frozen=True)
+class DiagnoseArgs:
+  """Why an episodic PPO run learned or did not: first-update gradients, when the policy turned
+  deterministic, hidden units that carry nothing."""
 
-  def error(self, message):
-    self.exit(2, f"nnrl.diagnose: error: {message} (see python -m nnrl.diagnose --help)\n")
+  run_dirs: Annotated[tuple[str, ...], tyro.conf.Positional,
+                      tyro.conf.arg(metavar="RUN_DIR [RUN_DIR ...]", help_behavior_hint="(required)")]
+  """Run folders, e.g. runs/paper."""
+  methods: Annotated[tuple[str, ...] | None, command_line.methods("all of each run's")] = None
+  """Methods to measure."""
+  threshold: float = CHOSEN_THRESHOLD
+  """The chosen-action probability called deterministic, in (0.5, 1]."""
+  json: Annotated[str | None, tyro.conf.arg(metavar="PATH"), command_line.default("none")] = None
+  """Also write the numbers to this JSON file."""
 
 
-def _threshold(text):
-  value = float(text)
-  if not 0.5 < value <= 1.0:  # NaN fails too
-    raise argparse.ArgumentTypeError(f"must be in (0.5, 1] (a probability of the chosen one of 2 actions), got {text}")
-  return value
+def parse_args(argv: list[str] | None = None) -> DiagnoseArgs:
+  """The command line as DiagnoseArgs, checked; raises UsageError (one line) for a bad value."""
+  args = command_line.parse(DiagnoseArgs, argv, command_line.prog("diagnose"), DiagnoseArgs.__doc__)
+  if not args.run_dirs:
+    raise UsageError("the following arguments are required: RUN_DIR")
+  if not 0.5 < args.threshold <= 1.0:  # NaN fails too
+    raise UsageError(f"argument --threshold: must be in (0.5, 1] (a probability of the chosen one of 2 actions), "
+                     f"got {args.threshold}")
+  return args
 
 
 def markdown(run_dir: str, found: dict[str, dict], threshold: float) -> str:
@@ -60,16 +78,8 @@ def markdown(run_dir: str, found: dict[str, dict], threshold: float) -> str:
 
 def main(argv=None) -> int:
   devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
-  parser = _Parser(prog="python -m nnrl.diagnose",
-                   description="Why an episodic PPO run learned or did not: first-update gradients, when the "
-                               "policy turned deterministic, hidden units that carry nothing.")
-  parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run folders, e.g. runs/paper")
-  parser.add_argument("--methods", nargs="+", default=None, help="methods to measure (default: all)")
-  parser.add_argument("--threshold", type=_threshold, default=CHOSEN_THRESHOLD,
-                      help=f"the chosen-action probability called deterministic (default {CHOSEN_THRESHOLD})")
-  parser.add_argument("--json", default=None, metavar="PATH", help="also write the numbers to this JSON file")
-  args = parser.parse_args(argv)
   try:
+    args = parse_args(argv)
     found = {}
     for run_dir in args.run_dirs:
       run = TrainedRun.open(run_dir)
@@ -92,9 +102,9 @@ def main(argv=None) -> int:
         run_folder.write_json_atomic(args.json, found)
       except OSError as error:
         raise Refused(f"cannot write {args.json}: {error.strerror or error}", EXIT_IO) from None
-  except Refused as error:
+  except (UsageError, Refused) as error:
     print(f"nnrl.diagnose: error: {error}", file=sys.stderr)
-    return error.code
+    return getattr(error, "code", EXIT_USAGE)
   return 0
 
 
