@@ -32,60 +32,80 @@ by another process; 130 / 143 interrupted by SIGINT / SIGTERM (run the same comm
 continue; Slurm jobs go on, and are collected then).
 """
 
-import argparse
 import dataclasses
 import os
 import shlex
 import signal
 import sys
+import types
+from typing import Annotated, Literal
 
+import tyro
+
+from nnrl import command_line
+from nnrl.studies.executors import CLUSTERS, KINDS
 from nnrl.training.config import UsageError
 from nnrl.training import devices
 from nnrl.training.run_folder import FolderInUse
 
-PROG = "python -m nnrl.study"
+PROG = command_line.prog("study")
+DESCRIPTION = ("A reproduction study, every cell an ordinary nnrl run. SPEC, a TOML file, names a base preset, methods, "
+               "seeds, episodes, a design and factors with named levels (tables of nnrl.train settings; see "
+               "studies/readings.toml); the study folder gets study.md, study.csv and figures. Started again with "
+               "the same command, it keeps the finished cells and resumes the one in progress.")
 
 
-class _Parser(argparse.ArgumentParser):
-  def error(self, message):  # one line, as every other bad input
-    raise UsageError(f"{message} (see {PROG} --help)")
+@dataclasses.dataclass(frozen=True)
+class WhereTheCellsRun:
+  """Flags over the spec's [executor] table (nnrl/studies/executors.py); each is refused by an executor
+  that does not use it."""
+
+  executor: Annotated[Literal[KINDS], tyro.conf.arg(help=(
+      "local: one cell after another, in subprocesses of this process; ray: every cell a Ray task; slurm: every "
+      "cell a Slurm job, through submitit."))] = "local"
+  retries: Annotated[int | None, tyro.conf.arg(metavar="N"), command_line.default("0: the next start of the same "
+                                                                                  "command resumes it")] = None
+  """ray, slurm: retry a cell whose task or job died up to N times, from its last checkpoint."""
+  cpus: Annotated[int | None, tyro.conf.arg(metavar="N"), command_line.default(
+      "its cpu_devices; 0 there, one device per core, asks for a node to itself")] = None
+  """ray, slurm: the cores each cell asks for."""
+  gpus: Annotated[int | None, tyro.conf.arg(metavar="N"), command_line.default("0")] = None
+  """ray, slurm: the GPUs each cell asks for."""
+  ray_address: Annotated[str | None, tyro.conf.arg(metavar="ADDRESS"), command_line.default(
+      "$RAY_ADDRESS, else a local cluster of this machine's cores")] = None
+  """ray: the cluster to connect to."""
+  partition: Annotated[str | None, command_line.default("the cluster's")] = None
+  """slurm: the partition."""
+  time: Annotated[str | None, tyro.conf.arg(metavar="LIMIT"), command_line.default("[executor]'s")] = None
+  """slurm: each job's time limit, minutes or [D-]HH:MM:SS (required here or in [executor])."""
+  cluster: Annotated[Literal[CLUSTERS] | None, command_line.default("slurm")] = None
+  """slurm: slurm, or local: the jobs as processes of this machine, a rehearsal."""
 
 
-def parse_args(argv: list[str] | None) -> argparse.Namespace:
-  parser = _Parser(prog=PROG, description=__doc__.split("\n\n")[0].split(": ", 1)[1],
-                   epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
-  parser.add_argument("spec", help="the study's TOML file")
-  parser.add_argument("--out", help="the study folder (default: runs/studies/<the spec's name>)")
-  parser.add_argument("--seeds", type=int, metavar="N",
-                      help="run every cell with N seeds instead of the spec's (a screening pass: give it its own "
-                           "--out; not for a spec with [[stages]] or [[hypotheses]])")
-  parser.add_argument("--cells", nargs="+", metavar="CELL",
-                      help="run and report only these cells of the spec (not for a spec with [[stages]] or "
-                           "[[hypotheses]]: its stages name their cells)")
-  parser.add_argument("--dry-run", action="store_true",
-                      help="check the spec and the folder, list the cells and their commands, run nothing")
-  from nnrl.studies.executors import CLUSTERS, KINDS
-  where = parser.add_argument_group("where the cells run", "flags over the spec's [executor] table "
-                                    "(nnrl/studies/executors.py); each is refused by an executor that does not use it")
-  where.add_argument("--executor", choices=KINDS, default="local",
-                     help="local: one cell after another, in subprocesses of this process (the default); ray: "
-                          "every cell a Ray task; slurm: every cell a Slurm job, through submitit")
-  where.add_argument("--retries", type=int, metavar="N",
-                     help="ray, slurm: retry a cell whose task or job died up to N times, from its last checkpoint "
-                          "(default 0: the next start of the same command resumes it)")
-  where.add_argument("--cpus", type=int, metavar="N",
-                     help="ray, slurm: the cores each cell asks for (default: its cpu_devices; 0 there, one device "
-                          "per core, asks for a node to itself)")
-  where.add_argument("--gpus", type=int, metavar="N", help="ray, slurm: the GPUs each cell asks for (default 0)")
-  where.add_argument("--ray-address", metavar="ADDRESS",
-                     help="ray: the cluster to connect to (default: $RAY_ADDRESS, else a local cluster of this "
-                          "machine's cores)")
-  where.add_argument("--partition", help="slurm: the partition (default: the cluster's)")
-  where.add_argument("--time", metavar="LIMIT",
-                     help="slurm: each job's time limit, minutes or [D-]HH:MM:SS (required here or in [executor])")
-  where.add_argument("--cluster", choices=CLUSTERS,
-                     help="slurm: slurm (the default), or local: the jobs as processes of this machine, a rehearsal")
-  return parser.parse_args(argv)
+@dataclasses.dataclass(frozen=True)
+class StudyArgs:
+  """A reproduction study, every cell an ordinary nnrl run."""
+
+  spec: Annotated[str, tyro.conf.Positional, tyro.conf.arg(metavar="SPEC")]
+  """The study's TOML file."""
+  out: Annotated[str | None, command_line.default("runs/studies/<the spec's name>")] = None
+  """The study folder."""
+  seeds: Annotated[int | None, command_line.default("the spec's"), tyro.conf.arg(metavar="N", help=(
+      "Run every cell with N seeds (a screening pass: give it its own --out; not for a spec with [[stages]] or "
+      "[[hypotheses]])."))] = None
+  cells: Annotated[tuple[str, ...] | None, command_line.default("all of the spec's"), tyro.conf.arg(
+      metavar="CELL [CELL ...]", help=("Run and report only these cells of the spec (not for a spec with [[stages]] "
+                                       "or [[hypotheses]]: its stages name their cells)."))] = None
+  dry_run: bool = False
+  """Check the spec and the folder, list the cells and their commands, run nothing."""
+  where: Annotated[tyro.conf.OmitArgPrefixes[WhereTheCellsRun], tyro.conf.arg(name="where the cells run")] = (
+      WhereTheCellsRun())
+
+
+def parse_args(argv: list[str] | None) -> types.SimpleNamespace:
+  """The command line, its groups merged (``args.executor``, ...); raises UsageError (one line)."""
+  parsed = command_line.parse(StudyArgs, argv, PROG, DESCRIPTION)
+  return types.SimpleNamespace(**command_line.flatten(parsed))
 
 
 def _os_error(error: BaseException) -> OSError | None:
@@ -127,6 +147,8 @@ def _check(args, locked: bool = False) -> tuple:
   flags = {key: getattr(args, key) for key in executors.USED_BY}
   executor = executors.executor_options(args.executor, flags, spec)
   staged = bool(spec.stages or spec.hypotheses)
+  if args.cells is not None and not args.cells:
+    raise UsageError("--cells is empty: name one or more of the spec's cells, or leave it out for all")
   for flag, value in (("--seeds", args.seeds), ("--cells", args.cells)):
     if staged and value is not None:
       raise UsageError(f"{flag}: {args.spec} has [[stages]] or [[hypotheses]], whose seeds and cells are part of "

@@ -210,8 +210,11 @@ BAD_SPECS = [
     ("out-of-memory", HEAD.replace("seeds = 3", "seeds = 20000").replace("episodes = 50", "episodes = 1000000")
      + "[settings]\nupdates_per_chunk = 10\n[cells.c]\n", ["--dry-run"],
      "GiB of memory"),
-    ("no-spec-argument", "NOARGS", [], "the following arguments are required: spec"),
-    ("unknown-flag", None, ["--bogus"], "unrecognized arguments: --bogus"),
+    ("no-spec-argument", "NOARGS", [], "the following arguments are required: SPEC"),
+    ("unknown-flag", None, ["--bogus"], "Unrecognized options: --bogus"),
+    ("typo", None, ["--sedes", "2"], "Unrecognized options: --sedes, 2 (did you mean --seeds?)"),
+    ("empty-cells", None, ["--cells"], "--cells is empty"),
+    ("unknown-executor", None, ["--executor", "k8s"], "--executor 'k8s' is not one of local, ray, slurm"),
     ("empty-out", None, ["--out", " "], "--out is empty"),
 ]
 
