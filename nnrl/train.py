@@ -155,9 +155,9 @@ def _hint(field: dataclasses.Field, doc: str) -> str | None:
   """What the help says after a setting's text: tyro's "(default: ...)", or once the text has said it."""
   if field.default is not None:
     return None  # tyro's own "(default: value)"
-  if "default" in doc.lower():
+  if "default" in doc.lower() or doc.startswith("Override the preset"):
     return ""  # the text says what leaving it out gives
-  return "(default: the preset's)" if doc.startswith("Override the preset") else "(optional)"
+  return "(optional)"
 
 
 def _command_line_type() -> type:

@@ -18,7 +18,7 @@ HELPS = [
     ("nnrl.train", ["PPO options", "DQN options", "devices and processes options", "outputs options",
                     "--preset {paper,deepbots,vectorised,tuned,dqn}", "--env-model {rolling,contact}",
                     "--actor-optimizer {sgd,adam}", "--observation-range {unit,symmetric}", "--methods [{asga,",
-                    "--seeds INT", "--out STR", "(default: the preset's)"]),
+                    "--seeds INT", "--out STR", "(optional)"]),
     ("nnrl.explain", ["RUN_DIR", "--methods METHOD", "--out STR", "(default: RUN_DIR/explain)"]),
     ("nnrl.render", ["RUN_DIR", "--methods METHOD", "--out STR", "(default: RUN_DIR/videos)", "--format {gif,mp4}",
                      "--reference {0,baseline}"]),
