@@ -54,24 +54,24 @@ def prog(command: str) -> str:
   return script if os.path.basename(sys.argv[0] or "") == script else f"python -m nnrl.{command}"
 
 
-def parse(cls: type[T], argv: list[str] | None, prog: str, description: str) -> T:
-  """The command line ``argv`` (default ``sys.argv[1:]``) as a ``cls``.
+def parse(cls: type[T], argv: list[str] | None, name: str, description: str) -> T:
+  """The command line ``argv`` (default ``sys.argv[1:]``) of the command called ``name`` as a ``cls``.
 
   ``--help`` prints the help and raises SystemExit(0), as tyro does. A ``None`` default cannot be
   given on the command line (``tyro.conf.DisallowNone``): leaving the flag out gives it.
 
   Raises:
-    UsageError: a malformed command line, in one line ending in "(see <prog> --help)".
+    UsageError: a malformed command line, in one line ending in "(see <name> --help)".
   """
   box = io.StringIO()
   try:
     with contextlib.redirect_stderr(box):
-      return tyro.cli(cls, args=argv, prog=prog, description=" ".join(description.split()),
+      return tyro.cli(cls, args=argv, prog=name, description=" ".join(description.split()),
                       config=(tyro.conf.DisallowNone,))
   except SystemExit as exit_:
     if exit_.code in (0, None):  # --help
       raise
-    raise UsageError(f"{one_line(box.getvalue())} (see {prog} --help)") from None
+    raise UsageError(f"{one_line(box.getvalue())} (see {name} --help)") from None
 
 
 def one_line(box: str) -> str:

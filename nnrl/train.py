@@ -167,7 +167,8 @@ def _command_line_type() -> type:
 
   def declare(name):
     help_ = tyro.conf.arg(help=docs.get(name), help_behavior_hint=_hint(fields[name], docs.get(name, "")))
-    return name, Annotated[hints[name], help_], dataclasses.field(default=fields[name].default)
+    default = dataclasses.field(default=fields[name].default, default_factory=fields[name].default_factory)
+    return name, Annotated[hints[name], help_], default
 
   grouped = [name for _, _, names in HELP_GROUPS for name in names]
   unknown = sorted(set(grouped) - set(fields))
