@@ -20,7 +20,8 @@ import os
 import re
 import sys
 import textwrap
-from typing import Any, TypeVar
+import typing
+from typing import Any, Literal, TypeVar
 
 import tyro
 
@@ -71,10 +72,29 @@ def parse(cls: type[T], argv: list[str] | None, name: str, description: str) -> 
   except SystemExit as exit_:
     if exit_.code in (0, None):  # --help
       raise
-    raise UsageError(f"{one_line(box.getvalue())} (see {name} --help)") from None
+    raise UsageError(f"{one_line(box.getvalue(), _choices(cls))} (see {name} --help)") from None
 
 
-def one_line(box: str) -> str:
+def _choices(cls: type) -> dict[str, tuple]:
+  """Each flag of the dataclass ``cls`` (its help groups' included) that takes a ``Literal``: its values, in order.
+
+  tyro names the allowed values of a bad choice, but those of an optional one (``Literal[...] | None``)
+  come in a set's order, with None: the declaration has them as they should be read.
+  """
+  found = {}
+  for name, kind in typing.get_type_hints(cls).items():
+    if dataclasses.is_dataclass(kind):
+      found.update(_choices(kind))
+      continue
+    for part in (kind, *typing.get_args(kind)):  # the type itself, a union's members, a tuple's items
+      if typing.get_origin(part) is tuple:
+        part = typing.get_args(part)[0]
+      if typing.get_origin(part) is Literal:
+        found["--" + name.replace("_", "-")] = typing.get_args(part)
+  return found
+
+
+def one_line(box: str, choices: dict[str, tuple] | None = None) -> str:
   """What tyro's error box says, in one line: its message, a typo's closest flags, the missing arguments.
 
   The box is a title, then sections parted by rules: the message, perhaps the flags it suggests, the
@@ -101,7 +121,7 @@ def one_line(box: str) -> str:
   if body[0].startswith("Missing from"):  # the required arguments not given, one per indented line
     missing = [line.split()[0] for line in body[1:] if line.startswith("    ") and not line.startswith("     ")]
     return f"the following arguments are required: {', '.join(missing) or '(see the help)'}"
-  message = _plain(" ".join(line.strip() for line in body))
+  message = _plain(" ".join(line.strip() for line in body), choices or {})
   suggested = []
   for section in sections[1:]:
     if section and section[0].startswith(_SUGGESTIONS):
@@ -112,18 +132,19 @@ def one_line(box: str) -> str:
   return message + (f" (did you mean {' or '.join(suggested)}?)" if suggested else "")
 
 
-def _plain(message: str) -> str:
-  """tyro's (and Python's) wording of a bad value, as nnrl's other messages put it."""
+def _plain(message: str, choices: dict[str, tuple]) -> str:
+  """tyro's (and Python's) wording of a bad value, as nnrl's other messages put it (``choices``: see _choices)."""
   choice = re.fullmatch(r"invalid choice (.+?) for argument '(.+?)'\. Expected one of (\(.*\)) ?\.?", message)
   if choice:
-    value, flag, choices = choice.groups()
+    value, flag, listed = choice.groups()
     try:
-      allowed = ", ".join(str(c) for c in ast.literal_eval(choices))
+      allowed = choices.get(flag) or [c for c in ast.literal_eval(listed) if c != "None"]
     except (ValueError, SyntaxError):
-      allowed = choices
-    return f"{flag} {value} is not one of {allowed}"
+      allowed = [listed]
+    return f"{flag} {value} is not one of {', '.join(str(c) for c in allowed)}"
   # An optional value (``int | None``) reports why each type of the union failed: only int or float can.
-  message = re.sub(r"no type matching \S+ could be instantiated from .+?\. Got errors: - <class '\w+'>: ", "", message)
+  message = re.sub(r"no type matching \S+ could be instantiated from .+?\. Got errors: - "
+                   r"(?:<class '\w+'>|typing\.Literal\[.*?\]): ", "", message)
   message = re.sub(r"invalid literal for int\(\) with base 10: (.+)$", r"must be a whole number, got \1", message)
   return re.sub(r"could not convert string to float: (.+)$", r"must be a number, got \1", message)
 

@@ -6,7 +6,9 @@
 * tyro's error boxes, Unicode or ASCII, wrapped or not, become one line.
 """
 
+import dataclasses
 import os
+from typing import Literal
 
 import pytest
 
@@ -127,3 +129,20 @@ BAD_NUMBER = """\
 ], ids=["wrapped-choice", "ascii-typo", "missing", "bad-number", "unframed", "unframed-typo", "not-a-box", "empty"])
 def test_a_box_becomes_one_line(box, line):
   assert command_line.one_line(box) == line
+
+
+@dataclasses.dataclass(frozen=True)
+class _Choices:
+  optimizer: Literal["sgd", "adam"] | None = None
+  preset: Literal["paper", "dqn"] = "paper"
+
+
+@pytest.mark.parametrize("args, line", [
+    (["--optimizer", "foo"], "--optimizer 'foo' is not one of sgd, adam (see p --help)"),  # in order, without None
+    (["--optimizer", "None"], "Error parsing --optimizer: ['None'] does not match choices ('sgd', 'adam')"),
+    (["--preset", "foo"], "--preset 'foo' is not one of paper, dqn (see p --help)"),
+])
+def test_a_bad_choice_names_the_choices_as_declared(args, line):
+  with pytest.raises(command_line.UsageError) as error:
+    command_line.parse(_Choices, args, "p", "")
+  assert str(error.value).startswith(line.removesuffix(" (see p --help)")) and str(error.value).endswith("(see p --help)")
