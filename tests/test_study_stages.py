@@ -401,4 +401,11 @@ def test_the_readings_study_declares_its_stages_as_the_issue_asks():
   assert (budget.cells, budget.episodes, budget.seeds) == (("authors-guess",), 30_000, 32)
   assert not budget.reuse and set(budget.seed_range).isdisjoint(range(0, 64))
   assert [c.name for c in design_cells(spec)][-1] == "authors-guess"
+  # Its confirmatory family: declared for the confirm stage's fresh seeds only, and the paper's
+  # order of claim (a) as the paper gives it (not as the screen showed it).
+  assert {(h.stage, h.first_seed, h.seeds) for h in spec.hypotheses} == {("confirm", 32, 32)}
+  assert {h.cell for h in spec.hypotheses} == {"base", "authors-guess"}
+  order = next(h for h in spec.hypotheses if h.name == "a-order")
+  assert (order.methods, order.direction, order.statistic) == (("asga", "csga-kaiming", "csga-xavier"), "greater", "mean")
+  assert sum(len(h.methods) - 1 for h in spec.hypotheses) == 7  # the tests Holm corrects over
 
