@@ -126,6 +126,10 @@ def _reference_update(agent, state, episode, key):
     ("asga", 30, False, {"advantage": "mc", "minibatch_size": 30}),
     ("unconstrained", 17, True, {"advantage": "mc", "minibatch_size": 30, "max_grad_norm": 0.0}),
     ("csga-kaiming", 17, True, {"max_grad_norm": 0.0}),
+    # Minibatches of more than networks.FEW_ROWS samples, computed in blocks of 16: 20 + 20 + 5
+    # (blocks 16 + 4, 16 + 4, 5), and a whole 40-step episode as one minibatch (16 + 16 + 8).
+    ("asga", 45, False, {"minibatch_size": 20, "episode_length": 60}),
+    ("csga-kaiming", 40, True, {"advantage": "mc", "minibatch_size": 60, "episode_length": 60}),
 ])
 def test_one_update_equals_the_plain_loop(env, method, length, terminated, changes):
   agent = _agent(env, method, **changes)
@@ -133,7 +137,7 @@ def test_one_update_equals_the_plain_loop(env, method, length, terminated, chang
   # where nothing clips the steps: float32's rounding would grow with them).
   unclipped = changes.get("max_grad_norm") == 0
   state = _state(agent, seed=3, actor_lr=0.05 if unclipped else 0.5, critic_lr=0.005 if unclipped else 0.05)
-  episode = _episode(agent, state, length, terminated)
+  episode = _episode(agent, state, length, terminated, steps=agent.config.episode_length)
   key = jax.random.PRNGKey(7)
   (actor, critic, *_), _ = jax.jit(agent.learn)(state, episode, key)
   expected_actor, expected_critic = _reference_update(agent, state, episode, key)
