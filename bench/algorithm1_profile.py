@@ -1,11 +1,12 @@
 """Algorithm 1's speed, before and after a change: env steps/s and ops per loop body, per cell.
 
-``python bench/algorithm1_profile.py [--trees OLD NEW] [--seeds 32] [--episodes 200] [--repeats 3] [--no-append]``
+``python bench/algorithm1_profile.py [--trees OLD NEW] [--seeds 32] [--episodes 200] [--repeats 3] [--method asga]
+[--trained RUN_DIR] [--no-append]``
 
 For the ``base`` cell (the ``paper`` preset) and the ``authors-guess`` cell of
 studies/readings.toml (Monte-Carlo advantage, the whole episode as one minibatch, rest starts,
-zero actor biases), one method (asga) and ``--seeds`` runs on one device: compiles one chunk
-of ``--episodes`` episodes from each run's initial state, runs it twice, and reports
+zero actor biases), one method (``--method``, asga) and ``--seeds`` runs on one device: compiles
+one chunk of ``--episodes`` episodes from each run's initial state, runs it twice, and reports
 
 * env steps/s of the second call (the first warms the caches);
 * the instructions of the rollout's and the minibatch step's while bodies in the compiled
@@ -20,6 +21,11 @@ of ``--episodes`` episodes from each run's initial state, runs it twice, and rep
 * the arithmetic of a minibatch step (multiply-adds of both networks' forward and backward
   passes, 3x the forward's, for every run) and the rate it achieves;
 * the latency floor: one iteration of an empty vmapped ``lax.while_loop`` over the same runs.
+
+A chunk from the initial state measures a young policy's short episodes. ``--trained RUN_DIR``
+starts it from the actors and critics that run trained instead (``RUN_DIR/params/<method>.msgpack``,
+its first ``--seeds`` runs): the late phase of a run, whose episodes are as long as it learned
+to balance. Give a run of the same cell.
 
 Each tree (a checkout of nnrl: by default this one and, with ``--trees``, others such as a
 ``git worktree`` of an earlier commit) runs in a child process of its own, its nnrl first on
@@ -45,7 +51,8 @@ CELLS = {
 }
 
 
-def child(cell: str, seeds: int, episodes: int, repeats: int = 1) -> dict:
+def child(cell: str, seeds: int, episodes: int, repeats: int = 1, method: str = "asga",
+          trained: str | None = None) -> dict:
   from nnrl.training import devices  # pylint: disable=g-import-not-at-top
   if hasattr(devices, "cap_vector_isa"):
     devices.cap_vector_isa()
@@ -62,11 +69,18 @@ def child(cell: str, seeds: int, episodes: int, repeats: int = 1) -> dict:
   preset = PRESETS["paper"]
   config = dataclasses.replace(preset.config, **settings, episodes=10_000, updates_per_chunk=episodes)
   env = WheeledCartPole(**({} if reset_noise is None else {"reset_noise": reset_noise}))
-  agent = make_episodic_ppo(config, env, METHODS["asga"])
+  agent = make_episodic_ppo(config, env, METHODS[method])
   layout = devices.run_layout(seeds, jax.devices()[:1])
   keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(seeds))
   hparams = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,)), preset.hparams())
-  state = layout.place(jax.jit(jax.vmap(agent.init))(keys, hparams))
+  state = jax.jit(jax.vmap(agent.init))(keys, hparams)
+  if trained:
+    import flax.serialization  # pylint: disable=g-import-not-at-top
+    with open(os.path.join(trained, "params", f"{method}.msgpack"), "rb") as f:
+      params = flax.serialization.msgpack_restore(f.read())
+    first_runs = lambda tree: jax.tree.map(lambda x: jnp.asarray(x[:seeds], jnp.float32), tree)
+    state = state.replace(actor_params=first_runs(params["actor"]), critic_params=first_runs(params["critic"]))
+  state = layout.place(state)
   compiled = jax.jit(layout.vmap(agent.run_chunk), compiler_options=devices.compiler_options()).lower(state).compile()
   hlo = compiled.as_text()
   first, _ = jax.block_until_ready(compiled(state))
@@ -142,7 +156,9 @@ def run_child(tree: str, cell: str, args) -> dict:
   env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
   env["PYTHONPATH"] = os.path.abspath(tree)
   command = [sys.executable, os.path.join(HERE, "algorithm1_profile.py"), "--child", cell, "--seeds", str(args.seeds),
-             "--episodes", str(args.episodes), "--repeats", str(args.repeats)]
+             "--episodes", str(args.episodes), "--repeats", str(args.repeats), "--method", args.method]
+  if args.trained:
+    command += ["--trained", os.path.abspath(args.trained)]
   done = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True)
   if done.returncode:
     raise RuntimeError(f"{tree} {cell}: {done.stderr[-2000:]}")
@@ -156,17 +172,21 @@ def main():
   parser.add_argument("--seeds", type=int, default=32)
   parser.add_argument("--episodes", type=int, default=200)
   parser.add_argument("--repeats", type=int, default=1, help="time each chunk this many times, keep the fastest")
+  parser.add_argument("--method", default="asga", help="the method whose runs are timed")
+  parser.add_argument("--trained", help="start from this run's trained actors and critics (the late phase)")
   parser.add_argument("--no-append", action="store_true")
   parser.add_argument("--child", help=argparse.SUPPRESS)
   args = parser.parse_args()
   if args.child:
-    print(json.dumps(child(args.child, args.seeds, args.episodes, args.repeats)))
+    print(json.dumps(child(args.child, args.seeds, args.episodes, args.repeats, args.method, args.trained)))
     return
   import _common  # pylint: disable=g-import-not-at-top
   results = {(tree, cell): run_child(tree, cell, args) for cell in args.cells for tree in args.trees}
   lines = [f"### Algorithm 1 profile: {_common.machine()}", "",
            f"`python bench/algorithm1_profile.py --trees {' '.join(args.trees)} --seeds {args.seeds} --episodes "
-           f"{args.episodes} --repeats {args.repeats}`, asga, one device, load {_common.load_average()}; ops = instructions of a while "
+           f"{args.episodes} --repeats {args.repeats} --method {args.method}"
+           + (f" --trained {args.trained}`, from that run's trained actors and critics" if args.trained else "`")
+           + f", one device, load {_common.load_average()}; ops = instructions of a while "
            "body of the compiled chunk (the rollout's is the one with the env step; the largest two listed):", "",
            "| cell | tree | env steps/s | ratio to the first tree | mean episode | largest while bodies: ops (fusions, copies) |",
            "| --- | --- | ---: | ---: | ---: | --- |"]

@@ -126,8 +126,8 @@ def _reference_update(agent, state, episode, key):
     ("asga", 30, False, {"advantage": "mc", "minibatch_size": 30}),
     ("unconstrained", 17, True, {"advantage": "mc", "minibatch_size": 30, "max_grad_norm": 0.0}),
     ("csga-kaiming", 17, True, {"max_grad_norm": 0.0}),
-    # Minibatches of more than networks.FEW_ROWS samples, computed in blocks of 16: 20 + 20 + 5
-    # (blocks 16 + 4, 16 + 4, 5), and a whole 40-step episode as one minibatch (16 + 16 + 8).
+    # Minibatches of more than networks.FEW_ROWS (16) samples, whose Dense products are matrix
+    # products: 20 + 20 + 5 in a 60-step buffer, and a whole 40-step episode as one minibatch of 60.
     ("asga", 45, False, {"minibatch_size": 20, "episode_length": 60}),
     ("csga-kaiming", 40, True, {"advantage": "mc", "minibatch_size": 60, "episode_length": 60}),
 ])

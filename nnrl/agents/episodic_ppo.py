@@ -18,9 +18,7 @@ Fixed shapes, variable work. An episode lives in a buffer of ``episode_length`` 
 its true length ``n`` decides the work: the rollout is a ``lax.while_loop`` that stops at
 the episode's end, and the update a ``lax.while_loop`` over ``update_epochs * ceil(n /
 minibatch_size)`` minibatch steps whose samples past ``n`` are masked out of every mean. So a
-10-step episode costs 10 env steps and 10 minibatch steps, not 195 and 125. A minibatch of more
-than ``networks.FEW_ROWS`` (16) samples, such as the whole episode as one (the Deepbots agent's),
-is computed 16 samples at a time, so that its cost too follows the episode. Under ``vmap``
+10-step episode costs 10 env steps and 10 minibatch steps, not 195 and 125. Under ``vmap``
 (seeds) a loop runs until the longest run of its device is done, the others masked;
 ``nnrl.training.devices`` gives every device its own loops. Padding changes nothing: tested against a
 plain Python loop over the same minibatches (tests/test_episodic_ppo.py).
@@ -49,7 +47,7 @@ from nnrl.agents.ppo import actor_loss, critic_loss, discounted_returns, gae, in
 from nnrl.agents.shuffle import shuffle_indices
 from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
-from nnrl.networks import FEW_ROWS, Actor, Critic
+from nnrl.networks import Actor, Critic
 
 ADVANTAGES = ("gae", "mc")
 
@@ -314,14 +312,13 @@ class EpisodicPPO:
     if self.distillation is not None:
       loss = functools.partial(student_actor_loss, setup=self.distillation, teacher=state.teacher,
                                scale=distillation_scale(self.distillation.schedule, state.episodes, cfg.episodes))
-    # Minibatches of more than FEW_ROWS samples are computed in blocks of FEW_ROWS (below).
-    # Not with a teacher: PKT's loss compares every pair of a minibatch's samples.
-    blocked = cfg.minibatch_size > FEW_ROWS and self.distillation is None
-    if blocked:  # a block read past the last minibatch reads padding, never a shifted slice
-      orders = jnp.pad(orders, ((0, 0), (0, FEW_ROWS)))
 
-    def gradients(actor_params, critic_params, index, mask, count=None):
-      """Both losses (and the actor's aux) and gradients on the samples ``index`` [R] (real where ``mask``)."""
+    def minibatch_step(carry):
+      j, actor_params, critic_params, actor_opt, critic_opt, sums = carry
+      start = (j % jnp.maximum(per_pass, 1)) * cfg.minibatch_size
+      position = start + jnp.arange(cfg.minibatch_size)
+      index = jax.lax.dynamic_slice(orders[j // jnp.maximum(per_pass, 1)], (start,), (cfg.minibatch_size,))
+      mask = (position < episode.length).astype(jnp.float32)
       obs, action, log_prob = episode.obs[index], episode.action[index], episode.log_prob[index]
       if cfg.advantage == "mc":
         # The Deepbots agent's G_t - V(s_t): V from the critic as this minibatch step finds it
@@ -329,61 +326,17 @@ class EpisodicPPO:
         advantage = returns[index] - self.critic.apply({"params": critic_params}, obs)
       else:
         advantage = advantages[index]
-      counted = {} if count is None else {"count": count}
       (a_loss, aux), actor_grads = jax.value_and_grad(loss, argnums=1, has_aux=True)(
           self.network, actor_params, obs, action, log_prob, advantage, cfg.clip_eps, cfg.entropy_coef,
-          mask, **counted)
-      # The critic's loss uses the critic as the step finds it, so it does not wait for the actor's update.
-      c_loss, critic_grads = jax.value_and_grad(critic_loss, argnums=1)(
-          self.critic, critic_params, obs, returns[index], mask, **counted)
-      return (a_loss, c_loss, *aux), actor_grads, critic_grads
-
-    def blocked_gradients(actor_params, critic_params, order, start, end):
-      """`gradients` of the minibatch at positions [start, end) of ``order``, FEW_ROWS samples at a time.
-
-      Why: a whole episode as one minibatch (the Deepbots agent's, minibatch_size 195) has
-      about 20 real samples in 195 rows when the policy is young, and the rows past the
-      episode cost as much as the real ones. In blocks, a minibatch costs its own samples,
-      rounded up to FEW_ROWS (each block takes networks.few_rows_dot's elementwise product).
-      Every term is a sum over samples divided by the minibatch's count, so the blocks' losses
-      and gradients add up to the minibatch's: the same update, summed in another order (it
-      can differ in the last bits from one product over all rows).
-      """
-      count = jnp.maximum(end - start, 1).astype(jnp.float32)
-
-      def block(carry):
-        b, totals, actor_grads, critic_grads = carry
-        offset = start + b * FEW_ROWS
-        index = jax.lax.dynamic_slice(order, (offset,), (FEW_ROWS,))
-        mask = (offset + jnp.arange(FEW_ROWS) < end).astype(jnp.float32)
-        values, actor_block, critic_block = gradients(actor_params, critic_params, index, mask, count)
-        add = functools.partial(jax.tree.map, jnp.add)
-        return b + 1, add(totals, values), add(actor_grads, actor_block), add(critic_grads, critic_block)
-
-      zeros = functools.partial(jax.tree.map, jnp.zeros_like)
-      carry = (jnp.int32(0), (jnp.float32(0),) * 4, zeros(actor_params), zeros(critic_params))
-      blocks = (end - start + FEW_ROWS - 1) // FEW_ROWS
-      _, values, actor_grads, critic_grads = self.loop(lambda carry: carry[0] < blocks, block, carry,
-                                                       -(-cfg.minibatch_size // FEW_ROWS))
-      return values, actor_grads, critic_grads
-
-    def minibatch_step(carry):
-      j, actor_params, critic_params, actor_opt, critic_opt, sums = carry
-      start = (j % jnp.maximum(per_pass, 1)) * cfg.minibatch_size
-      order = orders[j // jnp.maximum(per_pass, 1)]
-      if blocked:
-        end = jnp.minimum(start + cfg.minibatch_size, episode.length)
-        values, actor_grads, critic_grads = blocked_gradients(actor_params, critic_params, order, start, end)
-      else:
-        index = jax.lax.dynamic_slice(order, (start,), (cfg.minibatch_size,))
-        mask = (start + jnp.arange(cfg.minibatch_size) < episode.length).astype(jnp.float32)
-        values, actor_grads, critic_grads = gradients(actor_params, critic_params, index, mask)
+          mask)
       actor_updates, actor_opt = self.actor_tx.update(actor_grads, actor_opt, actor_params)
       actor_params = optax.apply_updates(actor_params, actor_updates)
+      c_loss, critic_grads = jax.value_and_grad(critic_loss, argnums=1)(
+          self.critic, critic_params, obs, returns[index], mask)
       critic_updates, critic_opt = self.critic_tx.update(critic_grads, critic_opt, critic_params)
       critic_params = optax.apply_updates(critic_params, critic_updates)
       # Summed one step at a time, not reduced afterwards (see nnrl.training.devices).
-      sums = jax.tree.map(jnp.add, sums, values)
+      sums = jax.tree.map(jnp.add, sums, (a_loss, c_loss, *aux))
       return j + 1, actor_params, critic_params, actor_opt, critic_opt, sums
 
     carry = (jnp.int32(0), state.actor_params, state.critic_params, state.actor_opt_state,

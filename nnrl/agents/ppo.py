@@ -88,21 +88,16 @@ def discounted_returns(rewards: jax.Array, gamma: float) -> jax.Array:
   return returns
 
 
-def masked_mean(x: jax.Array, mask: jax.Array | None, count: jax.Array | None = None) -> jax.Array:
-  """Mean of x [N], over the samples where mask [N] is 1 when a mask is given.
-
-  ``count``: the number of samples to divide by, when ``x`` holds only some of them (one
-  block of a minibatch: the blocks' terms then add up to the minibatch's mean).
-  """
+def masked_mean(x: jax.Array, mask: jax.Array | None) -> jax.Array:
+  """Mean of x [N], over the samples where mask [N] is 1 when a mask is given."""
   if mask is None:
     return x.mean()
-  return jnp.sum(mask * x) / (jnp.maximum(jnp.sum(mask), 1.0) if count is None else count)
+  return jnp.sum(mask * x) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
 def actor_loss(actor, actor_params, obs: jax.Array, action: jax.Array, old_log_prob: jax.Array,
                advantage: jax.Array, clip_eps: float, entropy_coef: float = 0.0,
-               mask: jax.Array | None = None,
-               count: jax.Array | None = None) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
+               mask: jax.Array | None = None) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
   """The negated PPO clipped surrogate (a loss to minimise), minus the entropy bonus.
 
   Args:
@@ -112,7 +107,6 @@ def actor_loss(actor, actor_params, obs: jax.Array, action: jax.Array, old_log_p
     clip_eps: the ratio clipping epsilon.
     entropy_coef: weight of the entropy bonus.
     mask: [N] sample weights (1 real, 0 padding), or None for a plain mean.
-    count: divide the masked sums by this, not by ``sum(mask)`` (`masked_mean`).
 
   Returns:
     (loss [], (entropy [], approximate KL [])).
@@ -122,13 +116,12 @@ def actor_loss(actor, actor_params, obs: jax.Array, action: jax.Array, old_log_p
   ratio = jnp.exp(log_prob - old_log_prob)
   # Standard PPO; the paper's printed min(r_clip A, r_clip A) is a typo.
   surrogate = jnp.minimum(ratio * advantage, jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps) * advantage)
-  entropy = masked_mean(-jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1), mask, count)
-  approx_kl = masked_mean((ratio - 1.0) - (log_prob - old_log_prob), mask, count)
-  return -masked_mean(surrogate, mask, count) - entropy_coef * entropy, (entropy, approx_kl)
+  entropy = masked_mean(-jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1), mask)
+  approx_kl = masked_mean((ratio - 1.0) - (log_prob - old_log_prob), mask)
+  return -masked_mean(surrogate, mask) - entropy_coef * entropy, (entropy, approx_kl)
 
 
 def critic_loss(critic, critic_params, obs: jax.Array, returns: jax.Array,
-                mask: jax.Array | None = None, count: jax.Array | None = None) -> jax.Array:
-  """Mean squared error of the critic's values on obs [N, obs] to the returns [N]: [] (``mask``,
-  ``count``: as `actor_loss`'s)."""
-  return masked_mean((critic.apply({"params": critic_params}, obs) - returns) ** 2, mask, count)
+                mask: jax.Array | None = None) -> jax.Array:
+  """Mean squared error of the critic's values on obs [N, obs] to the returns [N]: []."""
+  return masked_mean((critic.apply({"params": critic_params}, obs) - returns) ** 2, mask)
