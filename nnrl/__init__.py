@@ -5,24 +5,29 @@ for Explainable Deep Reinforcement Learning" (ECML PKDD 2023): a PPO agent whose
 actor is initialised from an exponential distribution and kept non-negative by
 ASGA, ``theta <- |theta + eta * grad|``.
 
-The optax pieces import light; the environment and trainer (which load MuJoCo
-and MJX) are imported on first use.
+Every name below is imported on first use (PEP 562): ``import nnrl`` loads nothing, so that
+``python -m nnrl.train`` and the other command lines, which import ``nnrl`` first, refuse a
+bad command line without loading JAX, optax, flax or MuJoCo (issue 29). ``nnrl.asga`` then
+loads optax and JAX; the environment and the trainer load MuJoCo and MJX too.
 """
 
 import importlib
 from typing import TYPE_CHECKING
 
-from nnrl.initializers import exponential
-from nnrl.optim import asga, csga, non_negative
-
 if TYPE_CHECKING:  # what the lazy names below are, for type checkers and IDEs; never run
   from nnrl.agents import AGENTS, EpisodicPPOConfig, HParams, VectorisedPPOConfig, make_agent
   from nnrl.envs import WheeledCartPole, wrap_for_training
+  from nnrl.initializers import exponential
   from nnrl.methods import METHODS
+  from nnrl.optim import asga, csga, non_negative
   from nnrl.policy import evaluate, rollout
   from nnrl.training.presets import PRESETS
 
 _LAZY = {
+    "asga": "nnrl.optim",
+    "csga": "nnrl.optim",
+    "exponential": "nnrl.initializers",
+    "non_negative": "nnrl.optim",
     "WheeledCartPole": "nnrl.envs",
     "wrap_for_training": "nnrl.envs",
     "AGENTS": "nnrl.agents",
@@ -36,7 +41,7 @@ _LAZY = {
     "rollout": "nnrl.policy",
 }
 
-__all__ = ["asga", "csga", "exponential", "non_negative", *_LAZY]
+__all__ = [*_LAZY]
 __version__ = "0.1.0"
 
 

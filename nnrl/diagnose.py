@@ -17,10 +17,10 @@ from typing import Annotated
 import tyro
 
 from nnrl import command_line
-from nnrl.analysis.diagnostics import CHOSEN_THRESHOLD, HIDDEN_LAYERS, diagnose_run
+from nnrl.analysis.defaults import CHOSEN_THRESHOLD
 from nnrl.analysis.trained_run import EXIT_IO, EXIT_USAGE, Refused, TrainedRun
-from nnrl.networks import ACTOR_LAYERS
-from nnrl.training import devices, run_folder
+from nnrl.architecture import ACTOR_LAYERS, HIDDEN_LAYERS
+from nnrl.training import run_folder, vector_isa
 from nnrl.training.config import UsageError
 
 
@@ -77,7 +77,7 @@ def markdown(run_dir: str, found: dict[str, dict], threshold: float) -> str:
 
 
 def main(argv=None) -> int:
-  devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
+  vector_isa.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
   try:
     args = parse_args(argv)
     found = {}
@@ -91,6 +91,7 @@ def main(argv=None) -> int:
       missing = [m for m in methods if not run.has_params(m)]
       if missing:
         raise Refused(f"{run_dir!r} has no trained parameters for {missing[0]} (params/{missing[0]}.msgpack)")
+      from nnrl.analysis.diagnostics import diagnose_run  # JAX loads here: bad input is refused without it (issue 29)
       try:
         found[run_dir] = diagnose_run(run_dir, methods, args.threshold)
       except ValueError as error:

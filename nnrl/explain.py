@@ -17,10 +17,9 @@ from typing import Annotated
 import tyro
 
 from nnrl import command_line
-from nnrl.analysis.attribution import DEFAULT_BASELINE
-from nnrl.analysis.explain import INPUT_LR, INPUT_STEPS, explain_run
+from nnrl.analysis.defaults import DEFAULT_BASELINE, INPUT_LR, INPUT_STEPS
 from nnrl.analysis.trained_run import EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE, Refused, TrainedRun
-from nnrl.training import devices, run_folder
+from nnrl.training import run_folder, vector_isa
 from nnrl.training.config import UsageError
 
 
@@ -69,7 +68,7 @@ def parse_args(argv: list[str] | None = None) -> ExplainArgs:
 
 
 def main(argv=None) -> int:
-  devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
+  vector_isa.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
   try:
     args = parse_args(argv)
     out = _explain(args)
@@ -92,6 +91,7 @@ def _explain(args) -> str:
   out = args.out or os.path.join(args.run_dir, "explain")
   if os.path.lexists(out) and not os.path.isdir(out):
     raise Refused(f"--out {out!r} exists and is not a folder")
+  from nnrl.analysis.explain import explain_run  # JAX loads here: a bad command line is refused without it (issue 29)
   with run.locked("nnrl.explain"):
     try:
       created = run_folder.make_folders(out)

@@ -19,18 +19,20 @@ method                 family  initialisation               projection (last in 
 
 CSGA's initial parameters are clipped to ``max(0, theta)`` so that the network it
 trains is non-negative from the start, as the clipping rule implies.
+
+The methods are plain data: the command line lists and checks them without importing JAX,
+flax or optax (issue 29), which load when a projection or an actor is first built.
 """
+
+from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-import jax
-import jax.numpy as jnp
-import optax
-
-from nnrl.initializers import exponential
-from nnrl.networks import Actor
-from nnrl.optim import asga, csga
+if TYPE_CHECKING:
+  import jax
+  import optax
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,16 +42,25 @@ class Method:
   Attributes:
     name: the name used on the command line and in outputs.
     init: "exponential", "kaiming", "xavier" or "lecun".
-    projection: factory of the projection chained last, or None.
+    projection_name: the projection chained last, by its name in ``nnrl.optim`` ("asga",
+      "csga"), or None; ``projection`` is its factory.
     clip_init: whether the initial parameters are clipped at 0.
     family: the agents it trains: "ppo" (an actor) or "dqn" (a Q-network).
   """
 
   name: str
   init: str
-  projection: Callable[[], optax.GradientTransformation] | None
+  projection_name: str | None
   clip_init: bool = False
   family: str = "ppo"
+
+  @property
+  def projection(self) -> Callable[[], optax.GradientTransformation] | None:
+    """The factory of the projection chained last (``nnrl.asga``, ``nnrl.csga``), or None."""
+    if self.projection_name is None:
+      return None
+    from nnrl import optim  # optax loads here, when an optimiser is built (module docstring)
+    return getattr(optim, self.projection_name)
 
   @property
   def network_name(self) -> str:
@@ -60,13 +71,13 @@ class Method:
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
-        Method("asga", "exponential", asga),
-        Method("csga-kaiming", "kaiming", csga, clip_init=True),
-        Method("csga-xavier", "xavier", csga, clip_init=True),
+        Method("asga", "exponential", "asga"),
+        Method("csga-kaiming", "kaiming", "csga", clip_init=True),
+        Method("csga-xavier", "xavier", "csga", clip_init=True),
         Method("unconstrained", "lecun", None),
-        Method("dqn-asga", "exponential", asga, family="dqn"),
-        Method("dqn-csga-kaiming", "kaiming", csga, clip_init=True, family="dqn"),
-        Method("dqn-csga-xavier", "xavier", csga, clip_init=True, family="dqn"),
+        Method("dqn-asga", "exponential", "asga", family="dqn"),
+        Method("dqn-csga-kaiming", "kaiming", "csga", clip_init=True, family="dqn"),
+        Method("dqn-csga-xavier", "xavier", "csga", clip_init=True, family="dqn"),
         Method("dqn", "lecun", None, family="dqn"),
     )
 }
@@ -88,6 +99,11 @@ def init_actor(method: Method, key: jax.Array, observation_size: int, num_action
       draws only the weights from Exp(rate) and ``fill_bias`` sets the biases to a constant
       (eakirtas/nn_isomorphics_24, ``nnn/init/initializers.py``).
   """
+  import jax  # here, not at the top: reading METHODS needs no JAX (module docstring)
+  import jax.numpy as jnp
+
+  from nnrl.initializers import exponential
+  from nnrl.networks import Actor
   if method.init == "exponential":
     init = exponential(exponential_rate)
     actor = Actor(num_actions=num_actions, kernel_init=init, bias_init=init)

@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 from jax.nn.initializers import Initializer
 
-# Names of the actor's Dense layers, in order; nnrl.analysis.explain reads them.
-ACTOR_LAYERS = ("hidden_0", "hidden_1", "output")
+from nnrl.architecture import ACTOR_LAYERS, HIDDEN_LAYERS
+
 RELU_CAP = 2.0
 # The most rows (samples) a Dense layer's product is written out elementwise for (few_rows_dot).
 FEW_ROWS = 16
@@ -78,7 +78,7 @@ class Actor(nn.Module):
   @nn.compact
   def __call__(self, observation: jax.Array) -> jax.Array:
     x = observation
-    for name, width in zip(ACTOR_LAYERS[:-1], self.hidden_sizes, strict=True):
+    for name, width in zip(HIDDEN_LAYERS, self.hidden_sizes, strict=True):
       x = relu2(nn.Dense(width, kernel_init=self.kernel_init, bias_init=self.bias_init, dot_general=few_rows_dot,
                          name=name)(x))
     return nn.Dense(

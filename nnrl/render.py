@@ -17,11 +17,11 @@ from typing import Annotated, Literal
 import tyro
 
 from nnrl import command_line
-from nnrl.analysis.attribution import DEFAULT_BASELINE
+from nnrl.analysis.defaults import DEFAULT_BASELINE
 from nnrl.analysis.trained_run import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE, Refused, check_free
 from nnrl.video.render import DEFAULT_HEIGHT, DEFAULT_WIDTH, FORMATS, plan_videos, write_videos
 from nnrl.video.scene import one_line
-from nnrl.training import devices
+from nnrl.training import vector_isa
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,7 +59,7 @@ def _renamed(argv: list[str]) -> list[str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-  devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
+  vector_isa.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
   try:
     args = command_line.parse(RenderArgs, _renamed(sys.argv[1:] if argv is None else list(argv)),
                               command_line.prog("render"), RenderArgs.__doc__)

@@ -45,7 +45,7 @@ import tyro
 from nnrl import command_line
 from nnrl.studies.executors import CLUSTERS, KINDS
 from nnrl.training.config import UsageError
-from nnrl.training import devices
+from nnrl.training import vector_isa
 from nnrl.training.run_folder import FolderInUse
 
 PROG = command_line.prog("study")
@@ -141,7 +141,7 @@ def _check(args, locked: bool = False) -> tuple:
 
   ``locked``: this process holds the study folder's lock (the checks again, before the first write).
   """
-  from nnrl.studies import executors, hypotheses, runner
+  from nnrl.studies import executors, runner
   from nnrl.studies.spec import check_stage_cells, load_spec, stage_dir
   spec = load_spec(args.spec)
   flags = {key: getattr(args, key) for key in executors.USED_BY}
@@ -171,6 +171,7 @@ def _check(args, locked: bool = False) -> tuple:
         raise UsageError(f"--cells: {unknown[0]!r} is not a cell of {args.spec}: its cells are {', '.join(names)}")
       stages = [(stages[0][0], [cell for cell in all_cells if cell.name in args.cells])]
   started = [stage.name for stage, cells in stages if runner.stage_started(stage_dir(study_dir, stage), cells)]
+  from nnrl.studies import hypotheses  # its statistics load numpy, scipy and JAX: the spec is checked without them
   hypotheses.check_record(spec, study_dir, started)
   return spec, stages, study_dir, executor
 
@@ -239,7 +240,7 @@ def _run_stages(spec, stages, study_dir: str, options: str, loops: list, session
 
 
 def main(argv: list[str] | None = None) -> int:
-  devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
+  vector_isa.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
   from nnrl.studies import executors, runner
   loops = []
   try:

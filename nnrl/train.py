@@ -33,7 +33,7 @@ import tyro
 
 from nnrl import command_line
 from nnrl.training.config import TrainConfig, UsageError
-from nnrl.training import devices
+from nnrl.training import vector_isa
 from nnrl.training.output import resolve
 
 EXIT_USAGE, EXIT_IO, EXIT_BUSY = 2, 74, 75  # and 1 (finishing failed) and 130 / 143 from the runner
@@ -206,7 +206,7 @@ def _say(message: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-  devices.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
+  vector_isa.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
   from nnrl.training.run_folder import FolderInUse
   stop, plan = StopRequest(), None
   try:

@@ -28,3 +28,15 @@ def test_py_typed_and_the_licence_ship():
   assert project["project"]["license"] == {"text": "Apache-2.0"}
   assert "Apache License" in licence and "Version 2.0, January 2004" in licence
   assert "Typing :: Typed" in project["project"]["classifiers"]
+
+
+def test_the_agents_type_checking_imports_name_every_lazy_export():
+  import nnrl.agents as agents
+  tree = ast.parse(inspect.getsource(agents))
+  block = next(node for node in tree.body if isinstance(node, ast.If) and ast.unparse(node.test) == "TYPE_CHECKING")
+  imported = {alias.asname or alias.name: (node.module, alias.name)
+              for node in block.body if isinstance(node, ast.ImportFrom) for alias in node.names}
+  assert imported == agents._LAZY
+  for name, (module, attribute) in agents._LAZY.items():
+    assert getattr(agents, name) is getattr(importlib.import_module(module), attribute)
+  assert {name: config for name, (config, _) in agents.AGENTS.items()} == agents.CONFIGS

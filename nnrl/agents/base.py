@@ -8,7 +8,7 @@ kept to a :class:`Agent` protocol and a plain dict of agents (``nnrl.agents.AGEN
 
 * ``init(key, hparams) -> state`` and ``run_chunk(state) -> (state, metrics)``, where a chunk
   is ``config.updates_per_chunk`` updates in one ``lax.scan``, and ``config.max_chunks``
-  chunks certainly complete ``config.episodes`` episodes (:func:`chunks_needed`);
+  chunks certainly complete ``config.episodes`` episodes (``nnrl.agents.configs.chunks_needed``);
 * ``acting_params(state)``: the parameters of ``network``, the module whose argmax over its
   outputs is the greedy action (``nnrl.policy``: evaluation, explanation, rendering);
 * ``saved_params(state)``: what ``params/<method>/`` keeps, e.g. ``{"actor", "critic"}``.
@@ -19,12 +19,11 @@ flag; the runner logs every other field to TensorBoard as ``update/<name>``.
 
 Shared here, not the algorithms (PPO epochs and DQN replay stay apart), as plain functions:
 the traced hyperparameters, the run-status counters of a fresh state (:func:`initial_status`),
-the chunk count, the whole run as one program (:func:`whole_run`), the settings checks every
-config makes, and the non-finite guard; the episode log is ``nnrl.episode_log``.
+the whole run as one program (:func:`whole_run`) and the non-finite guard; the episode log is
+``nnrl.episode_log``, the chunk count and the settings checks every config makes are
+``nnrl.agents.configs``'s.
 """
 
-import math
-from collections.abc import Iterable
 from typing import Any, NamedTuple, Protocol
 
 import jax
@@ -109,11 +108,6 @@ def initial_status(hparams: HParams, episodes: int) -> dict[str, Any]:
               hparams=HParams(*(jnp.asarray(h, jnp.float32) for h in hparams)), episode_log=empty_log(episodes))
 
 
-def chunks_needed(config) -> int:
-  """Chunks of ``config.updates_per_chunk`` updates that hold ``config.max_updates``."""
-  return math.ceil(config.max_updates / config.updates_per_chunk)
-
-
 def whole_run(agent, key: jax.Array, hparams: HParams, *teacher):
   """The whole run as one program: ``config.max_chunks`` chunks (metrics leaves [C, U, ...]).
 
@@ -123,27 +117,3 @@ def whole_run(agent, key: jax.Array, hparams: HParams, *teacher):
   return jax.lax.scan(lambda s, _: agent.run_chunk(s), state, length=agent.config.max_chunks)
 
 
-def check_positive(config, names: Iterable[str]) -> None:
-  """ValueError naming the first of ``names`` that is not a positive integer (flag spelling)."""
-  for name in names:
-    value = getattr(config, name)
-    if not isinstance(value, int) or value <= 0:
-      raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {value}")
-
-
-def check_actor_bias(config) -> None:
-  """ValueError unless ``config.actor_bias_init`` is None or a finite number >= 0.
-
-  Non-negative: a non-negative actor (asga, csga) must start non-negative.
-  """
-  value = config.actor_bias_init
-  if value is not None and not (math.isfinite(value) and value >= 0):
-    raise ValueError(f"actor-bias-init must be a number >= 0 (every actor bias starts at it), got {value}")
-
-
-def check_choice(config, names: Iterable[str], choices: Iterable[str]) -> None:
-  """ValueError naming the first of ``names`` whose value is not one of ``choices``."""
-  choices = tuple(choices)
-  for name in names:
-    if getattr(config, name) not in choices:
-      raise ValueError(f"{name.replace('_', '-')} {getattr(config, name)!r} is not one of {', '.join(choices)}")

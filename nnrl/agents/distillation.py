@@ -1,4 +1,4 @@
-"""Distillation of a trained teacher actor into a PPO student: the losses and their settings.
+"""Distillation of a trained teacher actor into a PPO student: the losses.
 
 The paper's last item of future work (issue 31): guide a non-negative actor with an
 unconstrained one. Two terms, each with a traced weight, are added to the student's PPO loss
@@ -12,7 +12,8 @@ unconstrained one. Two terms, each with a traced weight, are added to the studen
 The teacher is the student's architecture (``nnrl.networks.Actor``) with parameters of its
 own; they reach the compiled program as data (:class:`Teacher`, part of the training state), so
 one program serves any teacher and the runs beside it. The projection (ASGA, CSGA) stays last
-in the student's optimiser chain: distillation only changes the gradient it projects.
+in the student's optimiser chain: distillation only changes the gradient it projects. The
+static settings (which layer, schedule, states) are :class:`~nnrl.agents.configs.Distillation`.
 
 References:
   Rusu et al., "Policy Distillation", ICLR 2016 (arXiv:1511.06295).
@@ -22,42 +23,20 @@ References:
   Learning", ECML PKDD 2023, Section 6 (future work).
 """
 
-import dataclasses
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 
+from nnrl.agents.configs import Distillation
 from nnrl.agents.optimizers import remaining_share
 from nnrl.agents.ppo import actor_loss, masked_mean
-from nnrl.networks import ACTOR_LAYERS, relu2
+from nnrl.networks import relu2
 
-HIDDEN_LAYERS = ACTOR_LAYERS[:-1]
-SCHEDULES = ("constant", "linear")
-STATES = ("student", "teacher")
 # Floor of a representation's norm (a dead layer's zero vector has no direction) and of a
 # conditional distribution's normaliser: the eps of Passalis and Tefas's own code.
 PKT_EPS = 1e-7
-
-
-@dataclasses.dataclass(frozen=True)
-class Distillation:
-  """The static settings of distillation (they shape the compiled program).
-
-  Attributes:
-    layer: the hidden layer PKT matches (``HIDDEN_LAYERS``: its ReLU2 response).
-    schedule: "constant" weights, or "linear": both weights fall linearly to 0 over the run's
-      episodes, so the student ends on its own PPO objective.
-    pure: train the actor by distillation alone (no PPO surrogate); the critic still learns.
-    states: whose episodes give the states: "student" (its own rollouts; PPO needs them) or,
-      with ``pure``, "teacher" (the teacher acts; the episode log is then the teacher's).
-  """
-
-  layer: str = "hidden_1"
-  schedule: str = "constant"
-  pure: bool = False
-  states: str = "student"
 
 
 class Teacher(NamedTuple):

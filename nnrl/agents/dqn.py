@@ -56,129 +56,21 @@ References:
 """
 
 import dataclasses
-import math
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, NamedTuple
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import HParams, all_finite, check_choice, check_positive, chunks_needed, initial_status, keep_where, whole_run
+from nnrl.agents.base import HParams, all_finite, initial_status, keep_where, whole_run
+from nnrl.agents.configs import DQNConfig
 from nnrl.agents.dqn_losses import dueling_q, q_loss
-from nnrl.agents.optimizers import OPTIMIZERS, anneal_learning_rates, init_with_rate, make_optimizer
+from nnrl.agents.optimizers import anneal_learning_rates, init_with_rate, make_optimizer
 from nnrl.agents.replay import Replay, ReplayBatch
 from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method, init_actor
 from nnrl.networks import Actor, Critic
-
-
-@dataclasses.dataclass(frozen=True)
-class DQNConfig:
-  """Static settings of DQN (baked into the compiled program).
-
-  The defaults are the ``dqn`` preset's (``nnrl.training.presets``, where each choice has its reason).
-
-  Attributes:
-    num_envs: parallel environments per seed; each update takes one step in each.
-    episodes: training episodes per seed; the run ends when every seed has them.
-    episode_length: time limit (truncation) in control steps.
-    updates_per_chunk: updates per jitted chunk (progress and checkpoint granularity).
-    buffer_size: transitions the replay ring buffer holds; the oldest are overwritten.
-    minibatch_size: transitions per gradient step, drawn uniformly (with replacement) from
-      the filled part of the buffer.
-    learning_starts: transitions the buffer must hold before the first gradient step.
-    gradient_steps: gradient steps per update (per ``num_envs`` env steps).
-    target_update_period: updates between two copies of the online parameters into the
-      target network.
-    gamma: discount.
-    reward_scale: factor on the env's reward (+1 per step) in the TD targets, so that the
-      Q-values come out in a range the ReLU2 network reaches easily (the logged returns are
-      the env's own).
-    epsilon_start, epsilon_end: exploration rate at the start and after the decay.
-    epsilon_decay_steps: env steps of the run (all its envs together) over which epsilon
-      falls linearly from ``epsilon_start`` to ``epsilon_end``.
-    huber_delta: where the Huber loss turns from quadratic to linear in the TD error.
-    optimizer: "sgd" or "adam" (the inner optimiser; the projection stays last).
-    max_grad_norm: global-norm gradient clipping.
-    double_dqn: the target's action is the online network's argmax, valued by the target
-      network (double DQN); the target network's own max otherwise.
-    anneal_lr: decay the learning rates linearly to 0 over the run's episodes; fixed otherwise.
-    dueling: Q-values ``V(s) + A(s, a) - mean_a A(s, a)`` (:func:`dueling_q`), with the
-      method's (non-negative) network as the advantage stream A and an unconstrained
-      :class:`~nnrl.networks.Critic` as the value stream V, trained at ``hparams.critic_lr``;
-      the method's network alone gives the Q-values otherwise (plain DQN, which a
-      non-negative network cannot learn here: see the module docstring).
-  """
-
-  family: ClassVar[str] = "dqn"  # the methods it trains (nnrl.methods.Method.family): a DQN's Q-network
-
-  num_envs: int = 16
-  episodes: int = 3_000
-  episode_length: int = 195
-  updates_per_chunk: int = 1_000
-  buffer_size: int = 50_000
-  minibatch_size: int = 512
-  learning_starts: int = 1_000
-  gradient_steps: int = 1
-  target_update_period: int = 50
-  gamma: float = 0.98
-  reward_scale: float = 0.02
-  epsilon_start: float = 1.0
-  epsilon_end: float = 0.05
-  epsilon_decay_steps: int = 20_000
-  huber_delta: float = 1.0
-  optimizer: str = "adam"
-  max_grad_norm: float = 10.0
-  double_dqn: bool = True
-  anneal_lr: bool = False
-  dueling: bool = True
-
-  @property
-  def batch_size(self) -> int:
-    """Env steps per update."""
-    return self.num_envs
-
-  @property
-  def max_updates(self) -> int:
-    """Updates that certainly complete ``episodes``.
-
-    Every env ends an episode at least every ``episode_length`` steps, so after
-    ``k * episode_length`` updates each has at least ``k``: ``k = ceil(episodes / num_envs)``.
-    """
-    return math.ceil(self.episodes / self.num_envs) * self.episode_length
-
-  @property
-  def max_chunks(self) -> int:
-    return chunks_needed(self)
-
-  def validate(self) -> None:
-    """Raises ValueError naming the first bad setting, in command-line spelling."""
-    flag = lambda name: name.replace("_", "-")
-    check_positive(self, ("num_envs", "episodes", "episode_length", "updates_per_chunk", "buffer_size",
-                          "minibatch_size", "gradient_steps", "target_update_period", "epsilon_decay_steps"))
-    if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
-      raise ValueError(f"learning-starts must be a non-negative integer, got {self.learning_starts}")
-    if self.buffer_size < self.minibatch_size:
-      raise ValueError(f"buffer-size {self.buffer_size} is smaller than a minibatch ({self.minibatch_size})")
-    if self.buffer_size < self.num_envs:
-      # One update writes num_envs slots at once; fewer slots would collide.
-      raise ValueError(f"buffer-size {self.buffer_size} is smaller than one update's transitions "
-                       f"(num-envs {self.num_envs})")
-    if self.learning_starts > self.buffer_size:
-      raise ValueError(f"learning-starts {self.learning_starts} exceeds buffer-size {self.buffer_size}: "
-                       "learning would never start")
-    for name in ("epsilon_start", "epsilon_end"):
-      if not 0 <= getattr(self, name) <= 1:
-        raise ValueError(f"{flag(name)} must be in [0, 1], got {getattr(self, name)}")
-    if not 0 < self.gamma <= 1:
-      raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
-    check_choice(self, ("optimizer",), OPTIMIZERS)
-    for name in ("huber_delta", "reward_scale"):
-      if not getattr(self, name) > 0:
-        raise ValueError(f"{flag(name)} must be > 0, got {getattr(self, name)}")
-    if not self.max_grad_norm >= 0:
-      raise ValueError(f"{flag('max_grad_norm')} must be >= 0 (0: no clipping), got {self.max_grad_norm}")
 
 
 def epsilon_at(config: DQNConfig, env_steps: jax.Array) -> jax.Array:

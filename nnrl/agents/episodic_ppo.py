@@ -31,98 +31,22 @@ References:
 
 import dataclasses
 import functools
-import math
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, NamedTuple
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import (HParams, all_finite, check_actor_bias, check_choice, check_positive, chunks_needed,
-                              initial_status, keep_where, whole_run)
-from nnrl.agents.distillation import Distillation, Teacher, behaviour_params, distillation_scale, student_actor_loss
-from nnrl.agents.optimizers import OPTIMIZERS, make_optimizer
+from nnrl.agents.base import HParams, all_finite, initial_status, keep_where, whole_run
+from nnrl.agents.configs import Distillation, EpisodicPPOConfig
+from nnrl.agents.distillation import Teacher, behaviour_params, distillation_scale, student_actor_loss
+from nnrl.agents.optimizers import make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, discounted_returns, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
 from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
-
-ADVANTAGES = ("gae", "mc")
-
-
-@dataclasses.dataclass(frozen=True)
-class EpisodicPPOConfig:
-  """Static settings of Algorithm 1 (baked into the compiled program).
-
-  Attributes:
-    minibatch_size: transitions per gradient step (the last of a pass holds the remainder).
-    update_epochs: passes over each episode (the paper's T_epochs).
-    actor_optimizer, critic_optimizer: "sgd" (the paper) or "adam" (the Deepbots agent).
-    advantage: "gae" (the paper's Algorithm 1, line 8: GAE with ``gae_lambda``) or "mc" (the
-      Deepbots agent: the episode's discounted return G_t minus the critic's value, recomputed
-      with the critic of each minibatch step, and G_t the critic's target; no bootstrap).
-    gamma: discount. gae_lambda: GAE lambda.
-    clip_eps: PPO ratio clipping epsilon.
-    max_grad_norm: global-norm gradient clipping of each network; 0: none.
-    entropy_coef: entropy bonus weight.
-    normalize_advantages: standardise each episode's advantages.
-    episodes: training episodes per run (the paper's T_episodes).
-    episode_length: time limit in control steps (at most this many per episode).
-    updates_per_chunk: episodes (one update each) per jitted chunk: progress granularity.
-    actor_bias_init: None (the method's own actor biases) or the constant every actor bias
-      starts at (``nnrl.methods.init_actor``).
-  """
-
-  family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
-
-  minibatch_size: int = 8
-  update_epochs: int = 5
-  actor_optimizer: str = "sgd"
-  critic_optimizer: str = "sgd"
-  gamma: float = 0.99
-  gae_lambda: float = 0.95
-  clip_eps: float = 0.2
-  max_grad_norm: float = 0.5
-  entropy_coef: float = 0.0
-  normalize_advantages: bool = False
-  episodes: int = 10_000
-  episode_length: int = 195
-  updates_per_chunk: int = 200
-  advantage: str = "gae"
-  actor_bias_init: float | None = None
-
-  @property
-  def max_minibatches(self) -> int:
-    """Minibatches of the longest episode's pass."""
-    return math.ceil(self.episode_length / self.minibatch_size)
-
-  @property
-  def max_updates(self) -> int:
-    return self.episodes
-
-  @property
-  def max_chunks(self) -> int:
-    return chunks_needed(self)
-
-  def validate(self) -> None:
-    """Raises ValueError naming the first bad setting."""
-    check_positive(self, ("minibatch_size", "update_epochs", "episodes", "episode_length", "updates_per_chunk"))
-    if self.minibatch_size > self.episode_length:
-      raise ValueError(f"minibatch-size {self.minibatch_size} is larger than an episode can be "
-                       f"(at most {self.episode_length} steps)")
-    check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
-    check_choice(self, ("advantage",), ADVANTAGES)
-    check_actor_bias(self)
-    if self.advantage == "mc" and self.normalize_advantages:
-      raise ValueError("advantage 'mc' is G_t - V(s_t) as it is (the Deepbots agent's): it is not normalised")
-    if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-      raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
-    if self.clip_eps <= 0:
-      raise ValueError(f"clip-eps must be > 0, got {self.clip_eps}")
-    if not self.max_grad_norm >= 0:
-      raise ValueError(f"max-grad-norm must be >= 0 (0: no clipping), got {self.max_grad_norm}")
 
 
 @flax.struct.dataclass

@@ -18,9 +18,6 @@ import jax
 import jax.numpy as jnp
 import optax
 
-OPTIMIZERS = ("sgd", "adam")
-
-
 def clip_by_global_norm(max_norm: float) -> optax.GradientTransformation:
   """``optax.clip_by_global_norm`` with one multiplication per element.
 

@@ -27,104 +27,22 @@ References:
 
 import dataclasses
 import functools
-import math
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, NamedTuple
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import (HParams, all_finite, check_actor_bias, check_choice, check_positive, chunks_needed,
-                              initial_status, keep_where, whole_run)
-from nnrl.agents.distillation import Distillation, Teacher, behaviour_params, distillation_scale, student_actor_loss
-from nnrl.agents.optimizers import OPTIMIZERS, anneal_learning_rates, make_optimizer
+from nnrl.agents.base import HParams, all_finite, initial_status, keep_where, whole_run
+from nnrl.agents.configs import Distillation, VectorisedPPOConfig
+from nnrl.agents.distillation import Teacher, behaviour_params, distillation_scale, student_actor_loss
+from nnrl.agents.optimizers import anneal_learning_rates, make_optimizer
 from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
 from nnrl.agents.shuffle import shuffle_indices
 from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
 from nnrl.networks import Actor, Critic
-
-
-@dataclasses.dataclass(frozen=True)
-class VectorisedPPOConfig:
-  """Static settings of vectorised PPO (baked into the compiled program).
-
-  Attributes:
-    num_envs: parallel environments per seed.
-    rollout_length: control steps per environment between two updates.
-    minibatch_size: transitions per gradient step.
-    update_epochs: passes over each rollout.
-    actor_optimizer: "sgd" (the paper) or "adam".
-    critic_optimizer: "sgd" (the paper) or "adam" (the Deepbots agent).
-    gamma: discount.
-    gae_lambda: GAE lambda.
-    clip_eps: PPO ratio clipping epsilon.
-    max_grad_norm: global-norm gradient clipping of each network (Deepbots: 0.5); 0: none.
-    entropy_coef: entropy bonus weight (the paper uses none).
-    normalize_advantages: standardise advantages over each rollout.
-    anneal_lr: decay both learning rates linearly to 0 over the run's episodes
-      (as CleanRL's PPO does over its steps); a fixed rate otherwise.
-    episodes: training episodes per seed; the run ends when every seed has them.
-    episode_length: time limit (truncation) in control steps.
-    updates_per_chunk: PPO updates per jitted chunk (progress granularity).
-    actor_bias_init: None (the method's own actor biases) or the constant every actor bias
-      starts at (``nnrl.methods.init_actor``).
-  """
-
-  family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
-
-  num_envs: int = 64
-  rollout_length: int = 32
-  minibatch_size: int = 8
-  update_epochs: int = 5
-  actor_optimizer: str = "sgd"
-  critic_optimizer: str = "sgd"
-  gamma: float = 0.99
-  gae_lambda: float = 0.95
-  clip_eps: float = 0.2
-  max_grad_norm: float = 0.5
-  entropy_coef: float = 0.0
-  normalize_advantages: bool = True
-  anneal_lr: bool = False
-  episodes: int = 10_000
-  episode_length: int = 195
-  updates_per_chunk: int = 10
-  actor_bias_init: float | None = None
-
-  @property
-  def batch_size(self) -> int:
-    return self.num_envs * self.rollout_length
-
-  @property
-  def num_minibatches(self) -> int:
-    return self.batch_size // self.minibatch_size
-
-  @property
-  def max_updates(self) -> int:
-    """Updates that certainly complete ``episodes`` (every episode at the limit)."""
-    return math.ceil(self.episodes * self.episode_length / self.batch_size) + 1
-
-  @property
-  def max_chunks(self) -> int:
-    return chunks_needed(self)
-
-  def validate(self) -> None:
-    """Raises ValueError naming the first bad setting."""
-    check_positive(self, ("num_envs", "rollout_length", "minibatch_size", "update_epochs", "episodes",
-                          "episode_length", "updates_per_chunk"))
-    if self.batch_size % self.minibatch_size:
-      raise ValueError(
-          f"minibatch-size {self.minibatch_size} does not divide the batch "
-          f"num-envs x rollout-length = {self.batch_size}")
-    check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
-    check_actor_bias(self)
-    if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
-      raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
-    if self.clip_eps <= 0:
-      raise ValueError(f"clip-eps must be > 0, got {self.clip_eps}")
-    if not self.max_grad_norm >= 0:
-      raise ValueError(f"max-grad-norm must be >= 0 (0: no clipping), got {self.max_grad_norm}")
 
 
 @flax.struct.dataclass

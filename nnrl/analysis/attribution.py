@@ -40,9 +40,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nnrl.analysis.defaults import DEFAULT_BASELINE  # noqa: F401 (re-exported: nnrl.analysis.explain reads it here)
 from nnrl.networks import ACTOR_LAYERS, RELU_CAP
 
-DEFAULT_BASELINE = 0.5  # observations in [0, 1]: centred, still, upright
 IG_STEPS = 64
 MAX_SHAPLEY_INPUTS = 12  # 2^12 = 4096 evaluations of the network per state
 

@@ -60,6 +60,7 @@ import optax
 
 from nnrl import policy
 from nnrl.analysis import attribution, faithfulness
+from nnrl.analysis.defaults import INPUT_LR, INPUT_STEPS
 from nnrl.analysis.trained_run import TrainedRun
 from nnrl.training import run_folder
 from nnrl.networks import ACTOR_LAYERS, Actor, relu2
@@ -76,10 +77,6 @@ STATE_LABELS = ("pole falling to the front", "pole falling to the rear")
 # Figure 3 starts: 0.5 everywhere, then NUM_RANDOM_STARTS draws of N(0.5, 0.2) clipped to [0, 1].
 START_MEAN, START_STD, NUM_RANDOM_STARTS = 0.5, 0.2, 2
 PAPER_EPOCHS = 5  # the paper optimises the input for 5 epochs
-# Input optimisation defaults. Sharp actors (large weights) overshoot at lr 0.1 into a
-# saturated region where the softmax's gradient vanishes; lr 0.01 does not, and 2000 steps
-# leave soft actors time to converge. The loss curve in the figure shows whether they did.
-INPUT_STEPS, INPUT_LR = 2000, 0.01
 CONVERGED_DELTA = 1e-6
 # A mean input change below this (0.1% of the observation range) is not named as "moved".
 MOVED_THRESHOLD = 1e-3

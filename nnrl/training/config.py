@@ -8,6 +8,11 @@ folder a run may take is ``nnrl.training.output``'s to say, and the checks that 
 physics or the machine's memory are made when the runner is built (``nnrl.training.runner``,
 ``nnrl.training.memory``).
 
+It imports nothing heavy: the methods, the presets and the agents' settings it checks against
+are plain data (``nnrl.methods``, ``nnrl.training.presets``, ``nnrl.agents.configs``), so a bad
+command line is refused before JAX, optax, flax or MuJoCo load (issue 29;
+tests/test_light_imports.py).
+
 This module is the one home of ``UsageError``: the command line, the runner and the run
 folder all raise and catch this class, so ``python -m nnrl.train`` (which loads the
 command-line module twice, as ``__main__`` and as ``nnrl.train``) never misses one.
@@ -20,9 +25,8 @@ import os
 import typing
 from typing import Any, Literal
 
-from nnrl.agents.distillation import HIDDEN_LAYERS, SCHEDULES, STATES, Distillation
-from nnrl.agents.episodic_ppo import ADVANTAGES
-from nnrl.agents.optimizers import OPTIMIZERS
+from nnrl.agents.configs import ADVANTAGES, OPTIMIZERS, SCHEDULES, STATES, Distillation
+from nnrl.architecture import HIDDEN_LAYERS
 from nnrl.methods import METHODS
 from nnrl.training.presets import PRESETS
 

@@ -15,11 +15,11 @@ from seed k of a 32-seed run. Three things in XLA:CPU break that, and all are av
   Measured on an AMD EPYC (AVX2): the observation ``0.5 + x * scale`` of one env step
   takes different bits for runs 0 and 1 in batches of 2, 4, 8, 16, 17 than in batches
   of 1, 3, 5-7, 9-15, from identical inputs, with the same optimised HLO for every
-  batch (bench/batch_invariance.py). :func:`cap_vector_isa` compiles everything for
-  AVX, which has no FMA: every element is then a product rounded and a sum rounded,
-  whatever the vector width. XLA reads this cap (``--xla_cpu_max_isa``) only from
-  ``XLA_FLAGS`` when its CPU backend starts (as a per-program compiler option it is
-  accepted and ignored, measured), so nnrl's command lines set it in their own
+  batch (bench/batch_invariance.py). :func:`cap_vector_isa` (``nnrl.training.vector_isa``)
+  compiles everything for AVX, which has no FMA: every element is then a product rounded
+  and a sum rounded, whatever the vector width. XLA reads this cap (``--xla_cpu_max_isa``)
+  only from ``XLA_FLAGS`` when its CPU backend starts (as a per-program compiler option it
+  is accepted and ignored, measured), so nnrl's command lines set it in their own
   process before JAX starts, and never in a process that imports nnrl as a library.
   (Cost: 0.81x and 1.05x the env steps/s without it, 32 runs of two Algorithm 1 cells,
   bench/algorithm1_profile.py, one noisy run.)
@@ -51,10 +51,6 @@ last bits (the golden digests record which CPU they belong to). Other backends
 not checked here.
 """
 
-import os
-import platform
-import re
-import sys
 from typing import Any, NamedTuple
 
 import jax
@@ -62,14 +58,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+# Re-exported: the cap is set before JAX starts, so it lives in a module that needs no JAX.
+from nnrl.training.vector_isa import MAX_ISA, X86_ISAS, X86_MACHINES, cap_vector_isa, capped_xla_flags  # noqa: F401
+
 RUN_AXIS = "runs"
 MIN_RUNS_PER_DEVICE = 2  # see the module docstring: a size-1 axis compiles differently
-# The widest vector ISA nnrl's processes compile for on x86: AVX, the last without FMA (module
-# docstring). XLA's names, narrowest first.
-MAX_ISA = "AVX"
-X86_ISAS = ("SSE4_2", "AVX", "AVX2", "AVX512", "AVX512_VNNI", "AVX512_BF16", "AMX")
-X86_MACHINES = ("x86_64", "amd64")
-_ISA_FLAG = re.compile(r"--xla_cpu_max_isa=(\S*)")
 
 
 class RunLayout(NamedTuple):
@@ -158,43 +151,6 @@ def compiler_options() -> dict[str, str]:
   changes nothing else in the user's process.
   """
   return {"xla_cpu_experimental_ynn_fusion_type": ""} if jax.default_backend() == "cpu" else {}
-
-
-def capped_xla_flags(flags: str) -> str:
-  """``flags`` (an ``XLA_FLAGS`` value) with the vector ISA capped at :data:`MAX_ISA`.
-
-  A lower cap already there (``SSE4_2``) is kept; a higher one (``AVX2``) or none becomes
-  ``MAX_ISA``. Any other flag is kept as it is.
-  """
-  found = _ISA_FLAG.findall(flags)
-  current = found[-1].upper() if found else None
-  if current in X86_ISAS and X86_ISAS.index(current) <= X86_ISAS.index(MAX_ISA):
-    return flags
-  return " ".join([_ISA_FLAG.sub("", flags).strip(), f"--xla_cpu_max_isa={MAX_ISA}"]).strip()
-
-
-def cap_vector_isa() -> bool:
-  """Caps this process's XLA:CPU at :data:`MAX_ISA` (module docstring); returns whether it holds.
-
-  Called by nnrl's command lines first thing, before JAX starts its CPU backend: the cap is
-  read then and never again. Only on x86 (elsewhere it returns False and changes nothing). If
-  the backend already runs without the cap (nnrl.train.main called from a process that used
-  JAX before), it says so on stderr once and returns False: runs then train as they would, but
-  their bits may depend on the runs beside them.
-  """
-  if platform.machine().lower() not in X86_MACHINES:
-    return False
-  flags = os.environ.get("XLA_FLAGS", "")
-  capped = capped_xla_flags(flags)
-  if capped == flags:
-    return True
-  from jax._src import xla_bridge  # pylint: disable=g-import-not-at-top
-  if xla_bridge.backends_are_initialized():
-    print(f"nnrl: JAX started before the vector-ISA cap could be set (XLA_FLAGS={capped!r} is what nnrl's command "
-          f"lines use); a run's last bits may depend on the runs beside it", file=sys.stderr)
-    return False
-  os.environ["XLA_FLAGS"] = capped
-  return True
 
 
 def pad_runs(tree, size: int):

@@ -14,12 +14,20 @@ preset         agent               use it for
 ``dqn``        ``dqn``             non-negative DQN (the paper's future work): dueling, double DQN,
                                    16 envs, replay; the ``dqn-*`` methods
 =============  ==================  ============================================================
+
+A preset is plain data (the agents' configs are ``nnrl.agents.configs``'s): the command line
+lists and checks them without loading JAX (issue 29).
 """
 
-import dataclasses
-from typing import Any
+from __future__ import annotations
 
-from nnrl.agents import DQNConfig, EpisodicPPOConfig, HParams, VectorisedPPOConfig, agent_name
+import dataclasses
+from typing import TYPE_CHECKING, Any
+
+from nnrl.agents.configs import DQNConfig, EpisodicPPOConfig, VectorisedPPOConfig, agent_name
+
+if TYPE_CHECKING:
+  from nnrl.agents.base import HParams
 
 
 @dataclasses.dataclass(frozen=True)
@@ -29,7 +37,7 @@ class Preset:
   Attributes:
     name: the name used by ``--preset``.
     description: one line.
-    config: the agent's static settings (its type names the agent, ``nnrl.agents.AGENTS``).
+    config: the agent's static settings (its type names the agent, ``nnrl.agents.configs.CONFIGS``).
     actor_lr, critic_lr: learning rates (traced: a sweep varies them).
     exponential_rate: rate of the actor's exponential initialiser (asga).
     reset_noise, observation_range: the env's start-state noise and observation range
@@ -55,6 +63,7 @@ class Preset:
     return self.config.family
 
   def hparams(self) -> HParams:
+    from nnrl.agents.base import HParams  # JAX arrays: a preset itself is plain data, read without JAX (issue 29)
     return HParams.create(self.actor_lr, self.critic_lr, self.exponential_rate)
 
 

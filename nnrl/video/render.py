@@ -34,7 +34,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-from nnrl.analysis.attribution import to_unit_range, unit_range_params
 from nnrl.analysis.trained_run import TrainedRun
 from nnrl.training import run_folder
 from nnrl.video.panel import ExplanationPanel, decision_values
@@ -203,7 +202,8 @@ def render_video(env, video: Video, *, fmt: str, height: int, width: int, episod
   baseline the panel's parts are measured against, None for the paper's parts (against 0).
   An env with observations in [-1, 1] is explained on (x + 1) / 2, as nnrl.explain reads it.
   """
-  import jax
+  import jax  # JAX here, not at the top: nnrl.render checks its command line without it (issue 29)
+  from nnrl.analysis.attribution import to_unit_range, unit_range_params
   from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES
   from nnrl.networks import ACTOR_LAYERS
   timings = dict.fromkeys(("rollout", "scene", "panel", "encode"), 0.0)
