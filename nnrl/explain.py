@@ -18,7 +18,8 @@ import tyro
 
 from nnrl import command_line
 from nnrl.analysis.defaults import DEFAULT_BASELINE, INPUT_LR, INPUT_STEPS
-from nnrl.analysis.trained_run import EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE, Refused, TrainedRun
+from nnrl.analysis.trained_run import Refused, TrainedRun
+from nnrl.exit_codes import EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE
 from nnrl.training import run_folder, vector_isa
 from nnrl.training.config import UsageError
 

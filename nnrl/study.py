@@ -43,6 +43,7 @@ from typing import Annotated, Literal
 import tyro
 
 from nnrl import command_line
+from nnrl.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE
 from nnrl.studies.executors import CLUSTERS, KINDS
 from nnrl.training.config import UsageError
 from nnrl.training import vector_isa
@@ -199,7 +200,7 @@ def _run_stages(spec, stages, study_dir: str, options: str, loops: list, session
         runner.say(f"error: stage {stage.name!r} is confirmatory, and {spec.path} declares no [[hypotheses]] for "
                    f"it: declare them from the earlier stages' results ({done or 'none'}), commit the spec, and run "
                    "the same command again")
-        return runner.EXIT_USAGE
+        return EXIT_USAGE
       record = hypotheses.write_record(spec, study_dir, stage)
       runner.say(f"{label or 'the study '}: {len(spec.hypotheses)} hypotheses recorded in "
                  f"{os.path.join(study_dir, hypotheses.FILE)} (sha256 {record['digest'][:12]}...)")
@@ -267,10 +268,10 @@ def main(argv: list[str] | None = None) -> int:
       session.close()
   except UsageError as error:
     runner.say(f"error: {error}")
-    return runner.EXIT_USAGE
+    return EXIT_USAGE
   except FolderInUse as error:
     runner.say(f"error: {error}")
-    return runner.EXIT_BUSY
+    return EXIT_BUSY
   except KeyboardInterrupt:
     runner.say("interrupted; run the same command again to continue")
     return 128 + ((loops[-1].signal if loops else None) or signal.SIGINT)
@@ -280,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
       raise
     runner.say(f"error: cannot write {os_error.filename or 'the study folder'}: {os_error.strerror or os_error}; "
                "the finished cells are kept: run the same command again to continue")
-    return runner.EXIT_IO
+    return EXIT_IO
 
 
 if __name__ == "__main__":

@@ -32,11 +32,11 @@ from typing import Annotated
 import tyro
 
 from nnrl import command_line
+from nnrl.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE  # and 1, 130 / 143 from the runner
 from nnrl.training.config import TrainConfig, UsageError
 from nnrl.training import vector_isa
 from nnrl.training.output import resolve
 
-EXIT_USAGE, EXIT_IO, EXIT_BUSY = 2, 74, 75  # and 1 (finishing failed) and 130 / 143 from the runner
 
 
 class StopRequest:

@@ -24,12 +24,11 @@ import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
+from nnrl.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE
 from nnrl.methods import METHODS
 from nnrl.training import run_folder
 from nnrl.training.config import json_settings
 
-# Exit codes of the readers' command lines (nnrl.explain, nnrl.render); nnrl.train's agree.
-EXIT_FAILED, EXIT_USAGE, EXIT_IO, EXIT_BUSY, EXIT_INTERRUPTED = 1, 2, 74, 75, 130
 
 # What the acting network's outputs are: a PPO actor's logits (softmax: the action
 # probabilities), a plain DQN's Q-values, or a dueling DQN's advantage stream (whose argmax

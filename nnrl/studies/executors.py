@@ -67,6 +67,7 @@ import signal
 import time
 from typing import Any, Protocol
 
+from nnrl.exit_codes import EXIT_FAILED
 from nnrl.studies import runner
 from nnrl.studies.spec import Cell, Spec, cell_dir, stage_dir, train_config
 from nnrl.studies.toml_checks import check_keys, type_name
@@ -316,13 +317,13 @@ class ClusterLoop:
   def _ended(self, entry: _Pending, code: int | None, died: str) -> int | None:
     """The study's code for an ended cell (0: finished), or None where it was submitted again."""
     finished = runner.cell_state(cell_dir(self.study_dir, entry.cell), self.spec.methods) == "finished"
-    if finished and code in (0, runner.EXIT_FAILED, None):
+    if finished and code in (0, EXIT_FAILED, None):
       if code:
         runner.say(f"{entry.head}: trained, but its explanation failed (its log); its scores are complete")
       runner.say(f"{entry.head}: finished in {time.monotonic() - entry.start:.0f} s")
       return 0
     if self.signal is not None:
-      return runner.EXIT_FAILED  # not reported: the study stops, interrupted
+      return EXIT_FAILED  # not reported: the study stops, interrupted
     what = (f"its {self.cells_on.what} died ({died})" if code is None else
             f"python -m nnrl.train exited with code {code}")
     if (code is None or runner.resumable(code)) and entry.retries < self.options.retries:
@@ -332,7 +333,7 @@ class ClusterLoop:
       return None
     if code is None:
       runner.say(f"error: {entry.head}: {what}; run the same command again to continue from its last checkpoint")
-      return runner.EXIT_FAILED
+      return EXIT_FAILED
     study_code, message = runner.cell_failure(entry.head, code)
     runner.say(message)
     return study_code

@@ -45,6 +45,7 @@ import subprocess
 import sys
 import time
 
+from nnrl.exit_codes import EXIT_BUSY, EXIT_FAILED, EXIT_IO, EXIT_USAGE
 from nnrl.training import run_folder
 from nnrl.training.config import INVOCATION_SETTINGS, TrainConfig, UsageError, config_to_json, json_settings
 from nnrl.studies.spec import Cell, Spec, Stage, cell_dir, train_command, train_config
@@ -57,7 +58,6 @@ FILES = (STUDY_FILE, run_folder.LOCK_FILE, "study.md", "study.csv", "variances.c
 STAGED_FILES = (STUDY_FILE, run_folder.LOCK_FILE, "study.md", "hypotheses.json", "confirmatory.csv")
 FILE_PATTERNS = ("*.png",)
 JOBS = "slurm"  # the folder of the Slurm executor's records (nnrl.studies.slurm_cells)
-EXIT_FAILED, EXIT_USAGE, EXIT_IO, EXIT_BUSY = 1, 2, 74, 75
 PR_SET_PDEATHSIG = 1
 
 

@@ -10,12 +10,13 @@ commands that finish the job, and keeps the training outputs.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 
 from nnrl.analysis import report
+from nnrl.exit_codes import interrupted_by
 from nnrl.methods import METHODS
 
-EXIT_INTERRUPTED = {2: 130, 15: 143}  # SIGINT, SIGTERM: the shell's 128 + signal
 # What a method's episode log holds in its CHOSEN column (nnrl.episode_log), by family.
 CHOSEN_LABELS = {"ppo": "probability of the chosen action", "dqn": "share of greedy actions"}
 
@@ -83,6 +84,6 @@ def finish(plan, outcomes: dict, stop, env) -> int:
   except KeyboardInterrupt:
     print(f"\ninterrupted while writing the report; the training outputs are kept. Finish with:\n  {redo}",
           file=sys.stderr)
-    return EXIT_INTERRUPTED.get(stop.signal or 2, 130)
+    return interrupted_by(stop.signal or signal.SIGINT)
   print(f"outputs in {plan.out}/", file=sys.stderr)
   return 0

@@ -18,7 +18,7 @@ Failure modes and what they leave:
   propagates at once; every checkpoint already committed is intact, and ``--resume``
   continues from the last one;
 * a signal: a checkpoint at the next chunk boundary, then an exit code
-  (``nnrl.training.finish.EXIT_INTERRUPTED``);
+  (``nnrl.exit_codes.interrupted_by``);
   in the finishing phase (report, explanations) it stops at once, keeping what is written.
 """
 
@@ -44,7 +44,8 @@ from nnrl.methods import METHODS
 from nnrl.training import devices, output, run_folder
 from nnrl.training.checkpoint import CheckpointError, Checkpointer
 from nnrl.training.config import Plan, UsageError
-from nnrl.training.finish import EXIT_INTERRUPTED, finish
+from nnrl.exit_codes import interrupted_by
+from nnrl.training.finish import finish
 from nnrl.training.memory import check_memory
 from nnrl.training.outcome import MethodOutcome, method_results
 from nnrl.training.scalar_log import PointBuffer
@@ -201,7 +202,7 @@ class Runner:
         bar.close()
         print(f"interrupted: checkpoint {chunks_done} of {method} saved. Resume with:\n"
               f"  python -m nnrl.train --resume {plan.out}", file=sys.stderr)
-        return EXIT_INTERRUPTED.get(stop.signal, 1)
+        return interrupted_by(stop.signal, otherwise=1)
       tick = time.perf_counter()
       state, metrics = chunk(state)
       view, metrics = self.layout.to_host((_HostView.of(state), metrics))  # waits for the chunk
