@@ -22,7 +22,9 @@ starts only once the spec declares the ``[[hypotheses]]`` it tests (from the ear
 reports); they are recorded with a digest in ``<out>/hypotheses.json`` as it starts, and a
 spec whose hypotheses changed after that is refused. At the end ``<out>/study.md`` lists the
 stages and gives the confirmatory tests (estimates, 95% intervals, p-values, Holm-corrected
-verdicts). A spec without stages is one stage in ``<out>`` itself; ``--seeds`` and ``--cells``
+verdicts). ``--stages NAME ...`` runs only the named stages (a confirmatory stage whose
+hypotheses are declared, say, while the exploratory screen is unfinished); the overview then marks
+the others "not finished", and gives the tests once the stage they name has finished. A spec without stages is one stage in ``<out>`` itself; ``--seeds`` and ``--cells``
 then run a pass of it (a screen at fewer seeds, say) in a folder of its own.
 
 Exit codes: 0 done; 1 a cell failed (or its Ray task or Slurm job died); 2 bad input (one line,
@@ -97,6 +99,11 @@ class StudyArgs:
   cells: Annotated[tuple[str, ...] | None, command_line.default("all of the spec's"), tyro.conf.arg(
       metavar="CELL [CELL ...]", help=("Run and report only these cells of the spec (not for a spec with [[stages]] "
                                        "or [[hypotheses]]: its stages name their cells)."))] = None
+  stages: Annotated[tuple[str, ...] | None, command_line.default("every stage, in order"), tyro.conf.arg(
+      metavar="STAGE [STAGE ...]", help=(
+          "Run only these stages of a spec with [[stages]], in the spec's order; the others are neither run nor "
+          "changed. For a confirmatory stage whose hypotheses are declared while an exploratory stage is still "
+          "running: its seeds are fresh whatever order the stages run in."))] = None
   dry_run: bool = False
   """Check the spec and the folder, list the cells and their commands, run nothing."""
   where: Annotated[tyro.conf.OmitArgPrefixes[WhereTheCellsRun], tyro.conf.arg(name="where the cells run")] = (
@@ -154,6 +161,16 @@ def _check(args, locked: bool = False) -> tuple:
     if staged and value is not None:
       raise UsageError(f"{flag}: {args.spec} has [[stages]] or [[hypotheses]], whose seeds and cells are part of "
                        "what it declares: change the spec, not the command line")
+  if args.stages is not None:
+    names = [stage.name for stage in spec.stages]
+    if not names:
+      raise UsageError(f"--stages: {args.spec} has no [[stages]]: leave --stages out")
+    if not args.stages:
+      raise UsageError(f"--stages is empty: name one or more of the spec's stages ({', '.join(names)}), or leave it "
+                       "out for all")
+    unknown = [name for name in args.stages if name not in names]
+    if unknown:
+      raise UsageError(f"--stages: {unknown[0]!r} is not a stage of {args.spec}: its stages are {', '.join(names)}")
   if args.seeds is not None:
     spec = dataclasses.replace(spec, seeds=args.seeds)  # checked with every cell, as the spec's own
   study_dir = args.out if args.out is not None else os.path.join("runs", "studies", spec.name)
@@ -185,13 +202,25 @@ def _check_physics(spec, stages, study_dir: str) -> None:
     runner.check_physics(spec.stage_spec(stage), cells, stage_dir(study_dir, stage))
 
 
-def _run_stages(spec, stages, study_dir: str, options: str, loops: list, session) -> int:
-  """Every stage in order (module docstring); returns the exit code. ``loops`` collects the cell loops,
-  ``session`` (an ``executors.Session``) makes them."""
+def _stage_finished(spec, stage, cells, study_dir: str) -> bool:
+  """Whether every cell of ``stage`` has finished and its report is written."""
+  from nnrl.studies import runner
+  from nnrl.studies.spec import cell_dir, stage_dir
+  folder = stage_dir(study_dir, stage)
+  return os.path.isfile(os.path.join(folder, "study.md")) and all(
+      runner.cell_state(cell_dir(folder, cell), spec.methods) == "finished" for cell in cells)
+
+
+def _run_stages(spec, stages, study_dir: str, options: str, loops: list, session,
+                selected: tuple[str, ...] | None = None) -> int:
+  """Every stage in order, or the ``selected`` ones (module docstring); returns the exit code. ``loops``
+  collects the cell loops, ``session`` (an ``executors.Session``) makes them."""
   from nnrl.studies import hypotheses, report, runner
   from nnrl.studies.spec import stage_dir
   sections, notes = [], {stage.name: hypotheses.seeds_note(spec, stage) for stage, _ in stages}
   for index, (stage, cells) in enumerate(stages):
+    if selected is not None and stage.name not in selected:
+      continue
     folder, stage_spec = stage_dir(study_dir, stage), spec.stage_spec(stage)
     label = f"stage {stage.name!r} " if stage.name else ""
     if stage.confirmatory:
@@ -202,7 +231,7 @@ def _run_stages(spec, stages, study_dir: str, options: str, loops: list, session
                    "the same command again")
         return EXIT_USAGE
       record = hypotheses.write_record(spec, study_dir, stage)
-      runner.say(f"{label or 'the study '}: {len(spec.hypotheses)} hypotheses recorded in "
+      runner.say(f"{label.rstrip() or 'the study'}: {len(spec.hypotheses)} hypotheses recorded in "
                  f"{os.path.join(study_dir, hypotheses.FILE)} (sha256 {record['digest'][:12]}...)")
     lock = None
     if stage.name:
@@ -230,12 +259,17 @@ def _run_stages(spec, stages, study_dir: str, options: str, loops: list, session
       if lock is not None:
         lock.release()
   if spec.stages:
-    if spec.hypotheses:
+    unfinished = [stage.name for stage, cells in stages if not _stage_finished(spec, stage, cells, study_dir)]
+    tested = sorted({h.stage for h in spec.hypotheses})
+    if spec.hypotheses and not set(tested) & set(unfinished):
       rows = hypotheses.evaluate(spec, study_dir)
       hypotheses.write_csv(study_dir, rows)
       sections = hypotheses.markdown(spec, hypotheses.read_record(study_dir), rows)
+    elif spec.hypotheses:  # (with --stages) tested once their stage has finished, on every seed it declares
+      sections = ["", "## Confirmatory tests", "", f"Not yet made: stage {', '.join(map(repr, tested))} has not "
+                  "finished (`--stages` ran the others)."]
     report.write_overview(study_dir, spec, [(stage, cells, notes[stage.name]) for stage, cells in stages],
-                          sections=sections)
+                          sections=sections, unfinished=unfinished)
     runner.say(f"done: {os.path.join(study_dir, 'study.md')}")
   return 0
 
@@ -261,7 +295,7 @@ def main(argv: list[str] | None = None) -> int:
         _check(args, locked=True)  # again, under the lock: another process may have written meanwhile
         options = (f" --seeds {args.seeds}" if args.seeds is not None else "") + (
             f" --cells {' '.join(args.cells)}" if args.cells else "")
-        return _run_stages(spec, stages, study_dir, options, loops, session)
+        return _run_stages(spec, stages, study_dir, options, loops, session, selected=args.stages)
       finally:
         lock.release()
     finally:

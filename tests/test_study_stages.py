@@ -409,3 +409,49 @@ def test_the_readings_study_declares_its_stages_as_the_issue_asks():
   assert (order.methods, order.direction, order.statistic) == (("asga", "csga-kaiming", "csga-xavier"), "greater", "mean")
   assert sum(len(h.methods) - 1 for h in spec.hypotheses) == 7  # the tests Holm corrects over
 
+
+
+def test_stages_runs_the_named_stages_alone_and_the_rest_later(tmp_path, capsys):
+  """--stages confirm runs the confirmatory stage before the screen (its seeds are fresh whatever the
+  order), leaves the screen untouched, and tests the hypotheses; the screen runs later, the tests unchanged."""
+  out = str(tmp_path / "study")
+  spec_path = _spec(tmp_path, HEAD + SCREEN + CONFIRM + CHAIN)
+  assert study.main([spec_path, "--out", out, "--stages", "confirm"]) == 0
+  err = capsys.readouterr().err
+  assert "stage 'confirm' cell 1/1 'base': training" in err and "stage 'screen'" not in err
+  assert not os.path.exists(os.path.join(out, "screen", "cells", "base", "config.json"))
+  markdown = open(os.path.join(out, "study.md")).read()
+  assert "| screen | every cell | 0-7 | 50 | exploratory | the study's first stage | not finished |" in markdown
+  assert "| xavier | asga > csga-xavier, mean training, cell base | confirmed |" in markdown
+  tests = open(os.path.join(out, hypotheses.CSV_FILE)).read()
+
+  assert study.main([spec_path, "--out", out, "--stages", "screen"]) == 0
+  err = capsys.readouterr().err
+  assert "stage 'screen' cell 2/2 'other': training" in err and "stage 'confirm'" not in err
+  markdown = open(os.path.join(out, "study.md")).read()
+  assert "not finished" not in markdown and "[screen/study.md](screen/study.md)" in markdown
+  assert open(os.path.join(out, hypotheses.CSV_FILE)).read() == tests
+  assert study.main([spec_path, "--out", out]) == 0  # every stage: all kept
+  assert capsys.readouterr().err.count("finished earlier, kept") == 3
+
+
+def test_stages_before_its_confirmatory_stage_ran_says_the_tests_wait(tmp_path, capsys):
+  out = str(tmp_path / "study")
+  assert study.main([_spec(tmp_path, HEAD + SCREEN + CONFIRM + CHAIN), "--out", out, "--stages", "screen"]) == 0
+  markdown = open(os.path.join(out, "study.md")).read()
+  assert "Not yet made: stage 'confirm' has not finished" in markdown and "| confirm | base | 8-15 |" in markdown
+  assert not os.path.exists(os.path.join(out, hypotheses.FILE))  # its seeds have not run: nothing recorded
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--stages", "budget"], "--stages: 'budget' is not a stage of "),
+    (["--stages"], "--stages is empty: name one or more of the spec's stages (screen, confirm)"),
+])
+def test_a_bad_stages_option_is_one_line(tmp_path, capsys, argv, message):
+  _refused(capsys, tmp_path, [_spec(tmp_path, HEAD + SCREEN + CONFIRM + CHAIN), "--out", str(tmp_path / "s")] + argv,
+           message)
+
+
+def test_stages_is_refused_for_a_spec_without_stages(tmp_path, capsys):
+  _refused(capsys, tmp_path, [_spec(tmp_path, HEAD), "--out", str(tmp_path / "s"), "--stages", "screen"],
+           "has no [[stages]]: leave --stages out")

@@ -263,10 +263,11 @@ def study_markdown(spec: Spec, cells: Sequence[Cell], rows: Sequence[dict], reps
 
 
 def overview_markdown(spec: Spec, stages: Sequence[tuple[Stage, Sequence[Cell], str]], options: str = "",
-                      sections: Sequence[str] = ()) -> str:
+                      sections: Sequence[str] = (), unfinished: Sequence[str] = ()) -> str:
   """The study's own study.md when it runs in stages: each stage's cells, seeds and report, then ``sections``.
 
-  ``stages``: (stage, its cells, a note on its seeds: fresh, or which earlier stages' it reuses).
+  ``stages``: (stage, its cells, a note on its seeds: fresh, or which earlier stages' it reuses);
+  ``unfinished``: the names of the stages not yet finished (``--stages`` ran the others).
   """
   lines = [f"# Study `{spec.name}`", "",
            f"`python -m nnrl.study {spec.path}{options}`: base preset `{spec.preset}`, methods "
@@ -278,8 +279,9 @@ def overview_markdown(spec: Spec, stages: Sequence[tuple[Stage, Sequence[Cell], 
   for stage, cells, note in stages:
     names = "every cell" if stage.cells is None else ", ".join(c.name for c in cells)
     kind = "confirmatory" if stage.confirmatory else "exploratory"
+    link = "not finished" if stage.name in unfinished else f"[{stage.name}/study.md]({stage.name}/study.md)"
     lines.append(f"| {stage.name} | {names} | {seed_ranges(stage.seed_range)} | {stage.episodes:,} | {kind} | "
-                 f"{note} | [{stage.name}/study.md]({stage.name}/study.md) |")
+                 f"{note} | {link} |")
   lines += list(sections)
   return "\n".join(lines) + "\n"
 
@@ -418,6 +420,7 @@ def write_report(study_dir: str, spec: Spec, cells: Sequence[Cell], reps: int = 
 
 
 def write_overview(study_dir: str, spec: Spec, stages: Sequence[tuple[Stage, Sequence[Cell], str]],
-                   options: str = "", sections: Sequence[str] = ()) -> None:
+                   options: str = "", sections: Sequence[str] = (), unfinished: Sequence[str] = ()) -> None:
   """Writes the study's own study.md for a study in stages (:func:`overview_markdown`)."""
-  run_folder.write_atomic(os.path.join(study_dir, "study.md"), overview_markdown(spec, stages, options, sections))
+  run_folder.write_atomic(os.path.join(study_dir, "study.md"),
+                          overview_markdown(spec, stages, options, sections, unfinished))
