@@ -16,6 +16,7 @@ import pytest
 import scipy.stats
 
 from nnrl.analysis import attribution, faithfulness
+from nnrl.analysis.decomposition import decompose
 
 
 def _actor(w0, b0, w1, b1, w2, b2):
@@ -55,7 +56,7 @@ HAND = _actor(w0=[[1.0, 0.5], [0.0, 2.0]], b0=[0.1, -0.2], w1=[[1.0, 0.0], [0.0,
 ])
 def test_parts_in_each_relu2_piece_are_the_hand_values_and_sum_to_the_margin(obs, logits, parts, rest, chosen,
                                                                           margin_parts, margin_rest):
-  values = attribution.decompose(HAND, jnp.asarray(obs))
+  values = decompose(HAND, jnp.asarray(obs))
   np.testing.assert_allclose(values["output"], logits, atol=1e-6)
   np.testing.assert_allclose(values["parts"], parts, atol=1e-6)
   np.testing.assert_allclose(values["rest"], rest, atol=1e-6)
@@ -266,12 +267,12 @@ def test_a_symmetric_range_actor_reads_the_same_on_the_unit_range():
   obs = jax.random.uniform(jax.random.PRNGKey(6), (16, 4), minval=-1.0, maxval=1.0)
   unit = attribution.unit_range_params(params)
   mapped = attribution.to_unit_range(obs)
-  np.testing.assert_allclose(attribution.decompose(unit, mapped)["output"], attribution.decompose(params, obs)["output"],
+  np.testing.assert_allclose(decompose(unit, mapped)["output"], decompose(params, obs)["output"],
                              rtol=1e-5, atol=1e-5)
   assert float(mapped.min()) >= 0.0 and float(mapped.max()) <= 1.0
   assert bool(jnp.all(unit["hidden_0"]["kernel"] >= 0))  # still a non-negative actor's kernel
-  assert bool(jnp.all(attribution.decompose(unit, mapped)["parts"] >= 0))  # the paper's reading holds
-  assert bool(jnp.any(attribution.decompose(params, obs)["parts"] < 0))  # it does not on [-1, 1]
+  assert bool(jnp.all(decompose(unit, mapped)["parts"] >= 0))  # the paper's reading holds
+  assert bool(jnp.any(decompose(params, obs)["parts"] < 0))  # it does not on [-1, 1]
 
 
 @hypothesis.settings(max_examples=25, deadline=None)
@@ -281,7 +282,7 @@ def test_parts_sum_to_the_outputs_and_a_non_negative_actor_has_no_negative_part(
   key, obs_key = jax.random.split(jax.random.PRNGKey(seed))
   params = init_actor(METHODS["asga"], key, 4, 2, rate)
   obs = jax.random.uniform(obs_key, (16, 4))
-  values = attribution.decompose(params, obs)
+  values = decompose(params, obs)
   np.testing.assert_allclose(values["parts"].sum(-2) + values["rest"], values["output"], rtol=1e-5, atol=1e-5)
   assert bool(jnp.all(values["parts"] >= 0))  # non-negative weights and inputs in [0, 1]
   split = attribution.margin_parts(params, obs)

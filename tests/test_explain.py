@@ -12,134 +12,24 @@ import jax.numpy as jnp
 import matplotlib.image
 import numpy as np
 import pytest
+from hand_actors import drawn_actor, hand_actor, uniform_states
 
 import nnrl
 from nnrl import explain as explain_cli
 from nnrl.analysis import explain, faithfulness
 from nnrl.training import run_folder
 from nnrl.analysis.trained_run import TrainedRun
-from nnrl.networks import Actor
 
 OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angular velocity")
 ACTION_NAMES = ("forward", "backward")
 OUTPUTS = ("part_based.png", "input_optimisation.png", "deletion.png", "explain.json", "explain.md")
 
 
-def _actor(kernel_init, bias_init=jax.nn.initializers.zeros, seed=0):
-  """4 -> 10 -> 10 -> 2 actor params drawn directly (faster than flax's eager init)."""
-  keys = iter(jax.random.split(jax.random.key(seed), 6))
-  shapes = {"hidden_0": (4, 10), "hidden_1": (10, 10), "output": (10, 2)}
-  return {name: {"kernel": kernel_init(next(keys), shape), "bias": bias_init(next(keys), shape[1:])}
-          for name, shape in shapes.items()}
-
-
-def _layers(*kernels_and_biases):
-  """Hand-made actor params from (kernel, bias) pairs, one per layer of ACTOR_LAYERS."""
-  return {name: {"kernel": jnp.asarray(k, jnp.float32), "bias": jnp.asarray(b, jnp.float32)}
-          for name, (k, b) in zip(("hidden_0", "hidden_1", "output"), kernels_and_biases)}
-
-
-def _pole_angle_actor():
-  """Non-negative actor: forward logit 3 * min(2 * pole angle, 2), backward logit 3.
-
-  At pole angle 0.5 both actions have probability 0.5; forward wins above, backward below.
-  """
-  hidden_0 = np.zeros((4, 10)); hidden_0[2, 0] = 2.0
-  hidden_1 = np.zeros((10, 10)); hidden_1[0, 0] = 1.0
-  output = np.zeros((10, 2)); output[0, 0] = 3.0
-  return _layers((hidden_0, np.zeros(10)), (hidden_1, np.zeros(10)), (output, [0.0, 3.0]))
-
-
-def _states(n=64, seed=0):
-  return jax.random.uniform(jax.random.key(seed), (n, 4))
-
-
-def test_layer_responses_match_the_flax_actor():
-  params = Actor().init(jax.random.key(0), jnp.zeros((4,)))["params"]
-  obs = _states(8)
-  responses = explain.layer_responses(params, obs)
-  np.testing.assert_allclose(responses["output"], Actor().apply({"params": params}, obs), rtol=1e-5, atol=1e-6)
-  np.testing.assert_allclose(responses["probabilities"].sum(-1), 1.0, rtol=1e-6)
-  assert responses["hidden_0"].shape == responses["hidden_1"].shape == (8, 10)
-  assert float(responses["hidden_0"].min()) >= 0.0 and float(responses["hidden_0"].max()) <= 2.0
-
-
-def test_cancellation_ratio_one_layer_by_hand():
-  # Input [1, 1], weights [1, -1]: terms 1 and -1, so half the evidence cancels. The unit's
-  # response is 0, so the later layers have no non-zero term and score 0.
-  params = _layers(([[1.0], [-1.0]], [0.0]), ([[3.0]], [0.0]), ([[2.0, -5.0]], [0.0, 0.0]))
-  ratios = explain.cancellation_ratio(params, jnp.ones((1, 2)))
-  assert float(ratios["total"]) == 0.5
-  assert float(ratios["hidden_0"]) == 0.5
-  assert float(ratios["hidden_1"]) == 0.0 and float(ratios["output"]) == 0.0
-
-
-def test_cancellation_ratio_three_layers_by_hand():
-  # h0 = relu2(2 - 1) = 1, h1 = 1, logits terms 1 and -3.
-  # Negative: 1 + 0 + 3 = 4 of total 3 + 1 + 4 = 8.
-  params = _layers(([[2.0], [-1.0]], [0.0]), ([[1.0]], [0.0]), ([[1.0, -3.0]], [0.0, 0.0]))
-  ratios = explain.cancellation_ratio(params, jnp.ones((1, 2)))
-  np.testing.assert_allclose([ratios[k] for k in ("total", "hidden_0", "hidden_1", "output")],
-                             [0.5, 1 / 3, 0.0, 0.75], rtol=1e-6)
-
-
-def test_cancellation_ratio_biases_and_mask():
-  # Bias -1 is one more negative term: (1 + 1) / (1 + 1 + 1) with biases, 1 / 2 without.
-  params = _layers(([[1.0], [-1.0]], [-1.0]), ([[1.0]], [0.0]), ([[1.0, 1.0]], [0.0, 0.0]))
-  states = jnp.ones((1, 2))
-  assert float(explain.cancellation_ratio(params, states)["total"]) == 0.5
-  np.testing.assert_allclose(explain.cancellation_ratio(params, states, include_biases=True)["total"], 2 / 3)
-  # A masked-out state does not count: [1, 0] alone has no negative term.
-  masked = explain.cancellation_ratio(params, jnp.array([[1.0, 0.0], [1.0, 1.0]]), jnp.array([1.0, 0.0]))
-  assert float(masked["hidden_0"]) == 0.0
-
-
-def test_cancellation_ratio_is_zero_for_non_negative_actor_and_positive_otherwise():
-  non_negative = _actor(nnrl.exponential(1.0), nnrl.exponential(10.0))
-  signed = _actor(jax.nn.initializers.lecun_normal())
-  states = _states()
-  ratios = explain.cancellation_ratio(non_negative, states)
-  assert all(float(r) == 0.0 for r in ratios.values())
-  assert float(explain.cancellation_ratio(signed, states)["total"]) > 0.1
-
-
 def test_parameter_stats():
-  params = _layers(([[0.0], [2.0]], [0.0]), ([[-1.0]], [0.5]), ([[1.0, 3.0]], [0.0, 4.0]))
+  params = hand_actor(([[0.0], [2.0]], [0.0]), ([[-1.0]], [0.5]), ([[1.0, 3.0]], [0.0, 4.0]))
   stats = explain.parameter_stats(params)  # 9 parameters, 3 of them exactly 0
   assert float(stats["min_param"]) == -1.0
   np.testing.assert_allclose(stats["zero_share"], 1 / 3, rtol=1e-6)
-
-
-# ASGA reflects at 0, so a descent that wants to go below 0 settles where |x - lr * g| = x,
-# at x = lr * g / 2: about 0.0013 at lr 0.1 here, 0.015 at lr 1.
-@pytest.mark.parametrize("lr, zero_tolerance", [(0.1, 0.01), (1.0, 0.05)])
-def test_input_optimisation_stays_in_the_box_and_reaches_the_target(lr, zero_tolerance):
-  params = _pole_angle_actor()
-  starts = explain.input_starts(jax.random.key(3))
-  out = explain.input_optimisation(params, starts, steps=200, lr=lr)
-  assert out["results"].shape == (3, 2, 4) and out["losses"].shape == (3, 2, 201)
-  assert float(out["results"].min()) >= 0.0 and float(out["results"].max()) <= 1.0
-  assert np.all(np.asarray(out["result_probabilities"]) > np.asarray(out["start_probabilities"]))
-  # Only the pole angle carries a gradient; it goes to the edge of the box the action wants.
-  np.testing.assert_allclose(out["results"][:, :, [0, 1, 3]], np.broadcast_to(starts[:, None, [0, 1, 3]], (3, 2, 3)))
-  np.testing.assert_allclose(out["results"][:, 0, 2], 1.0, atol=1e-3)
-  np.testing.assert_array_less(out["results"][:, 1, 2], zero_tolerance)
-
-
-def test_input_optimisation_stays_in_the_box_with_a_huge_learning_rate():
-  # Steps of about 1e3 * 0.75 leave [0, 1] on both sides unless reflected at 0 and clipped at 1.
-  starts = explain.input_starts(jax.random.key(1))
-  results = explain.input_optimisation(_pole_angle_actor(), starts, steps=3, lr=1e3)["results"]
-  assert float(results.min()) >= 0.0 and float(results.max()) <= 1.0
-  assert float(results.max()) == 1.0
-
-
-def test_input_optimisation_does_not_recompile():
-  starts = explain.input_starts(jax.random.key(0))
-  explain.input_optimisation(_pole_angle_actor(), starts, steps=20, lr=0.1)
-  size = explain.input_optimisation._cache_size()
-  explain.input_optimisation(_actor(nnrl.exponential(1.0)), starts, steps=20, lr=0.3)
-  assert explain.input_optimisation._cache_size() == size
 
 
 def _assert_png(path, min_bytes=20_000):
@@ -162,7 +52,7 @@ def fake_run(tmp_path_factory):
     json.dump(config, f)
   inits = {"asga": nnrl.exponential(3.0), "unconstrained": jax.nn.initializers.lecun_normal()}
   for method, init in inits.items():
-    actors = [_actor(init, seed=s) for s in range(2)]
+    actors = [drawn_actor(init, seed=s) for s in range(2)]
     critics = [{"Dense_0": {"kernel": jnp.zeros((4, 1)), "bias": jnp.zeros(1)}}] * 2  # unused
     stack = lambda trees: jax.tree.map(lambda *x: jnp.stack(x), *trees)
     run_folder.save_params(run_dir, method, {"actor": stack(actors), "critic": stack(critics)})
@@ -174,7 +64,7 @@ def explained(fake_run):
   """explain_run on the fake run's given states, once for the tests that read its outputs: (results, stderr)."""
   stderr = io.StringIO()
   with contextlib.redirect_stderr(stderr):
-    results = explain.explain_run(fake_run, states=_states(32), steps=50)
+    results = explain.explain_run(fake_run, states=uniform_states(32), steps=50)
   return results, stderr.getvalue()
 
 
@@ -282,7 +172,7 @@ def test_a_symmetric_range_run_is_read_on_the_unit_range(fake_run, tmp_path, cap
     json.dump(config, f)
   saved = run_folder.load_params(fake_run, "asga")
   run_folder.save_params(unit_run, "asga", {**saved, "actor": jax.vmap(attribution.unit_range_params)(saved["actor"])})
-  states = 2 * _states(32) - 1
+  states = 2 * uniform_states(32) - 1
   read = explain.explain_run(symmetric_run, states=states, methods=["asga"], steps=50)
   assert "warning" not in capsys.readouterr().err
   unit = explain.explain_run(unit_run, states=(states + 1) / 2, methods=["asga"], steps=50)

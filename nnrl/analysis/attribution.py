@@ -7,9 +7,9 @@ units in the linear piece and ``rest`` gathers the biases and the constant outpu
 at 0 or at the cap. The *decision margin* of the chosen action ``c`` against the other ``o`` is
 ``output_c - output_o``. The explanations, each an attribution of the margin to the inputs:
 
-* **the paper's parts** (:func:`decompose`, :func:`margin_parts`): ``x_i (J_ic - J_io)``, an input
-  measured against 0, the lower edge of its range; with the rest they sum to the margin to
-  float precision. In a non-negative actor each logit's parts are >= 0; the margin's parts are
+* **the paper's parts** (``nnrl.analysis.decomposition.decompose``, :func:`margin_parts`):
+  ``x_i (J_ic - J_io)``, an input measured against 0, the lower edge of its range; with the rest
+  they sum to the margin to float precision. In a non-negative actor each logit's parts are >= 0; the margin's parts are
   differences of two logits' parts and can be negative.
 * **parts against a baseline** (:func:`baseline_parts`, :func:`margin_parts_against`):
   ``(x_i - b_i) J_i``, the same linear piece (that of ``x``), the input measured against the
@@ -40,45 +40,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from nnrl.analysis.decomposition import decompose
 from nnrl.analysis.defaults import DEFAULT_BASELINE  # noqa: F401 (re-exported: nnrl.analysis.explain reads it here)
-from nnrl.networks import ACTOR_LAYERS, RELU_CAP
+from nnrl.architecture import ACTOR_LAYERS
 
 IG_STEPS = 64
 MAX_SHAPLEY_INPUTS = 12  # 2^12 = 4096 evaluations of the network per state
-
-
-def decompose(params: dict, obs, xp=jnp) -> dict:
-  """The network's outputs on ``obs`` as a sum of one part per input and a rest.
-
-  The one decomposition that the faithfulness numbers, nnrl.explain and the video panel
-  (``nnrl.video.panel``, in float64 numpy: ``xp=numpy``) share.
-
-  Args:
-    params: the acting network's flax params (layers named by ``nnrl.networks.ACTOR_LAYERS``).
-    obs: observations [..., inputs].
-    xp: the array module, ``jax.numpy`` (jittable) or ``numpy``.
-
-  Returns:
-    {"output": [..., A], "parts": [..., inputs, A] (``x_i * J_ia``), "rest": [..., A] (biases and
-    the constants of the saturated units: ``output - sum_i parts``), "jacobian": [..., inputs, A]
-    (``J``), "linear": [..., units of every hidden layer] (True where a unit is in its linear
-    piece), and each hidden layer's response by its name}.
-  """
-  x, jacobian, responses, linear_units = obs, None, {}, []  # jacobian [..., inputs, units] so far
-  for name in ACTOR_LAYERS:
-    kernel, bias = params[name]["kernel"], params[name]["bias"]
-    pre = x @ kernel + bias
-    jacobian = xp.broadcast_to(kernel, obs.shape[:-1] + kernel.shape) if jacobian is None else jacobian @ kernel
-    if name == ACTOR_LAYERS[-1]:
-      x = pre
-    else:
-      linear = (pre > 0) & (pre < RELU_CAP)  # the unit passes changes of its input on
-      linear_units.append(linear)
-      jacobian = jacobian * linear[..., None, :]
-      x = responses[name] = xp.clip(pre, 0.0, RELU_CAP)
-  parts = obs[..., :, None] * jacobian
-  return {**responses, "output": x, "parts": parts, "rest": x - parts.sum(axis=-2), "jacobian": jacobian,
-          "linear": xp.concatenate(linear_units, axis=-1)}
 
 
 def pick(values, action):
@@ -118,12 +85,12 @@ def baseline_parts(params: dict, obs, baseline, xp=jnp) -> dict:
 
   Args:
     params: the acting network's params; obs: [..., inputs]; baseline: [inputs] or as obs.
-    xp: the array module, as :func:`decompose`.
+    xp: the array module, as ``decompose``'s.
 
   Returns:
     {"output": [..., A] ``f(x)``, "at_baseline": [..., A] ``f(b)``, "parts": [..., inputs, A],
     "piece_change": [..., A] ``f_x(b) - f(b)`` (module docstring), "rest": [..., A]
-    ``f(b) + piece_change`` (so that ``output == parts.sum(-2) + rest``, as :func:`decompose`'s),
+    ``f(b) + piece_change`` (so that ``output == parts.sum(-2) + rest``, as ``decompose``'s),
     "same_piece": [...] True where every unit is in the same ReLU2 piece at ``x`` and ``b``
     (``piece_change`` is then 0)}. ``output - at_baseline == parts.sum(-2) + piece_change``.
   """

@@ -35,8 +35,9 @@ import optax
 
 from nnrl.agents import HParams, make_agent
 from nnrl.agents.ppo import actor_loss
+from nnrl.analysis.decomposition import layer_responses
 from nnrl.analysis.defaults import CHOSEN_THRESHOLD
-from nnrl.analysis.explain import greedy_rollout_states, layer_responses
+from nnrl.analysis.explain import greedy_rollout_states
 from nnrl.analysis.report import read_episode_column
 from nnrl.analysis.trained_run import TrainedRun
 from nnrl.architecture import HIDDEN_LAYERS

@@ -19,20 +19,13 @@ under ``runs/<name>/explain/``:
   and explanations compared paired over seeds).
 * ``deletion.png``: per method, every explanation's normalised deletion and insertion curves.
 
-Definitions (also written into explain.md):
+This module is the numbers of each method (:func:`analyse_method`) and the orchestrator that
+reads a run and writes them (:func:`explain_run`). What it measures is defined where it is
+computed: the cancellation ratio and the network's layer responses in
+``nnrl.analysis.decomposition``, the explanations in ``nnrl.analysis.attribution`` and
+``nnrl.analysis.faithfulness``, Figure 3's input optimisation in
+``nnrl.analysis.input_optimisation``, the figures and explain.md in ``nnrl.analysis.plots``.
 
-* Contributions of layer ``k`` on state ``s`` are the terms ``x_i * W_ij`` [in, out], with
-  ``x`` the observation for the first layer and the ReLU2 response of the layer below after.
-  The cancellation ratio is ``sum |min(term, 0)| / sum |term|`` pooled over states, units
-  and (for the total) layers. Biases are not terms by default (``include_biases=False``):
-  the ratio measures how much of the evidence the weights bring in is cancelled.
-* Input optimisation minimises ``mean((softmax(actor(x)) - one_hot(action))^2)`` over ``x``
-  with ``optax.chain(optax.sgd(lr), nnrl.asga())``: ASGA keeps ``x >= 0`` by reflection at 0
-  (the paper's sign-preserving update); after each step ``x`` is clipped at 1, the top of
-  the environment's observation range. The reflection never lands on 0: an input pushed
-  down settles where ``|x - lr * g| = x``, at ``lr * g / 2``. The default is a fixed
-  `INPUT_STEPS` steps at `INPUT_LR` (the paper: 5 epochs); explain.md reports the loss after
-  5 steps and after all of them, and the figure draws the loss curves.
 * A run trained on observations in [-1, 1] (``--observation-range symmetric``) is read as the
   same actor on ``(x + 1) / 2`` in [0, 1] (``attribution.unit_range_params``): the part-based
   reading, the cancellation ratio and the input optimisation's box all assume non-negative
@@ -56,15 +49,15 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from nnrl import policy
 from nnrl.analysis import attribution, faithfulness
+from nnrl.analysis.decomposition import cancellation_ratio, layer_responses
 from nnrl.analysis.defaults import INPUT_LR, INPUT_STEPS
+from nnrl.analysis.input_optimisation import CONVERGED_DELTA, PAPER_EPOCHS, input_optimisation, input_starts
 from nnrl.analysis.trained_run import TrainedRun
 from nnrl.training import run_folder
-from nnrl.networks import ACTOR_LAYERS, Actor, relu2
-from nnrl.optim import asga
+from nnrl.networks import ACTOR_LAYERS, Actor
 from nnrl.analysis.plots import markdown_report, plot_deletion_curves, plot_input_optimisation, plot_part_based
 
 # Constructed states of Figure 2, (cart position, cart velocity, pole angle, pole angular
@@ -74,10 +67,6 @@ FALLING_FRONT = (0.5, 0.5, 0.8, 0.8)
 FALLING_REAR = (0.5, 0.5, 0.2, 0.2)
 STATE_LABELS = ("pole falling to the front", "pole falling to the rear")
 
-# Figure 3 starts: 0.5 everywhere, then NUM_RANDOM_STARTS draws of N(0.5, 0.2) clipped to [0, 1].
-START_MEAN, START_STD, NUM_RANDOM_STARTS = 0.5, 0.2, 2
-PAPER_EPOCHS = 5  # the paper optimises the input for 5 epochs
-CONVERGED_DELTA = 1e-6
 # A mean input change below this (0.1% of the observation range) is not named as "moved".
 MOVED_THRESHOLD = 1e-3
 # A seed whose greedy return reaches this share of the best seed's balances (balanced_return).
@@ -100,134 +89,10 @@ def observation_and_action_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
   return OBSERVATION_NAMES, ACTION_NAMES
 
 
-def layer_responses(actor_params: dict, obs: jax.Array) -> dict[str, jax.Array]:
-  """Every layer's response of the actor (same maths as `nnrl.networks.Actor`).
-
-  Args:
-    actor_params: the actor's flax params, layers named by `ACTOR_LAYERS`.
-    obs: observations [..., 4].
-
-  Returns:
-    {"observation": [..., 4], "hidden_0": [..., 10] and "hidden_1": [..., 10] (ReLU2),
-    "output": logits [..., 2], "probabilities": softmax [..., 2]}.
-  """
-  responses = {"observation": obs}
-  x = obs
-  for name in ACTOR_LAYERS:
-    x = x @ actor_params[name]["kernel"] + actor_params[name]["bias"]
-    x = x if name == ACTOR_LAYERS[-1] else relu2(x)
-    responses[name] = x
-  responses["probabilities"] = jax.nn.softmax(x, axis=-1)
-  return responses
-
-
-@functools.partial(jax.jit, static_argnames=("include_biases",))
-def cancellation_ratio(actor_params: dict, states: jax.Array, mask: jax.Array | None = None,
-                       include_biases: bool = False) -> dict[str, jax.Array]:
-  """Share of the actor's weighted evidence that is negative, i.e. cancels other evidence.
-
-  Args:
-    actor_params: the actor's flax params.
-    states: observations [..., 4].
-    mask: optional weights [...] (1 = a state to count, 0 = padding), e.g. rollout liveness.
-    include_biases: whether each bias counts as one more term (input 1) per unit and state.
-
-  Returns:
-    {"total": [], and one [] per layer name}: ``sum |negative terms| / sum |terms|`` pooled
-    over states and units; 0 where there are no non-zero terms.
-  """
-  responses = layer_responses(actor_params, states)
-  weight = jnp.ones(states.shape[:-1]) if mask is None else jnp.asarray(mask, jnp.float32)
-  layer_inputs = ("observation",) + ACTOR_LAYERS[:-1]
-  negative, total, ratios = 0.0, 0.0, {}
-  for name, input_name in zip(ACTOR_LAYERS, layer_inputs):
-    terms = responses[input_name][..., :, None] * actor_params[name]["kernel"]  # [..., in, out]
-    terms = terms.reshape(terms.shape[:-2] + (-1,))
-    if include_biases:
-      bias = actor_params[name]["bias"]
-      bias = jnp.broadcast_to(bias, terms.shape[:-1] + bias.shape)
-      terms = jnp.concatenate([terms, bias], axis=-1)
-    layer_negative = jnp.sum(weight * jnp.sum(jnp.abs(jnp.minimum(terms, 0.0)), -1))
-    layer_total = jnp.sum(weight * jnp.sum(jnp.abs(terms), -1))
-    ratios[name] = jnp.where(layer_total > 0, layer_negative / jnp.maximum(layer_total, 1e-30), 0.0)
-    negative, total = negative + layer_negative, total + layer_total
-  ratios["total"] = jnp.where(total > 0, negative / jnp.maximum(total, 1e-30), 0.0)
-  return ratios
-
-
 def parameter_stats(actor_params: dict) -> dict[str, jax.Array]:
   """{"min_param": [], "zero_share": []} over all actor kernels and biases."""
   flat = jnp.concatenate([jnp.ravel(leaf) for leaf in jax.tree.leaves(actor_params)])
   return {"min_param": jnp.min(flat), "zero_share": jnp.mean(flat == 0.0)}
-
-
-def input_loss(actor_params: dict, obs: jax.Array, target_action: jax.Array) -> jax.Array:
-  """MSE between the policy at obs [4] and the one-hot target action (int []): []."""
-  probabilities = layer_responses(actor_params, obs)["probabilities"]
-  one_hot = jax.nn.one_hot(target_action, probabilities.shape[-1])
-  return jnp.mean((probabilities - one_hot) ** 2)
-
-
-def optimise_input(actor_params: dict, start: jax.Array, target_action: jax.Array,
-                   steps: int = INPUT_STEPS, lr: float = INPUT_LR) -> tuple[jax.Array, jax.Array]:
-  """Optimises one observation toward an action with the actor frozen (jit-able).
-
-  Args:
-    actor_params: the actor's flax params (not changed).
-    start: the initial observation [4] in [0, 1].
-    target_action: int [], the action whose probability is raised.
-    steps: number of SGD steps (static).
-    lr: SGD learning rate.
-
-  Returns:
-    (the optimised observation [4] in [0, 1], the loss before each step and after the
-    last one [steps + 1]).
-  """
-  optimiser = optax.chain(optax.sgd(lr), asga())
-
-  def step(carry, _):
-    obs, state = carry
-    loss, grad = jax.value_and_grad(input_loss, argnums=1)(actor_params, obs, target_action)
-    updates, state = optimiser.update(grad, state, obs)
-    # ASGA already keeps obs >= 0; observations never exceed 1 either, so clip there.
-    obs = jnp.minimum(optax.apply_updates(obs, updates), 1.0)
-    return (obs, state), loss
-
-  (obs, _), losses = jax.lax.scan(step, (start, optimiser.init(start)), length=steps)
-  final_loss = input_loss(actor_params, obs, target_action)
-  return obs, jnp.concatenate([losses, final_loss[None]])
-
-
-@functools.partial(jax.jit, static_argnames=("num_actions", "steps"))
-def input_optimisation(actor_params: dict, starts: jax.Array, num_actions: int = 2,
-                       steps: int = INPUT_STEPS, lr: float = INPUT_LR) -> dict[str, jax.Array]:
-  """Every start optimised toward every action (vmapped; Figure 3).
-
-  Args:
-    actor_params: the actor's flax params.
-    starts: initial observations [R, 4].
-    num_actions: a static int; the number of actions A.
-    steps, lr: as in `optimise_input`.
-
-  Returns:
-    {"starts": [R, 4], "results": [R, A, 4], "losses": [R, A, steps + 1],
-    "start_probabilities" / "result_probabilities": [R, A] of the target action}.
-  """
-  actions = jnp.arange(num_actions)
-  per_action = jax.vmap(optimise_input, in_axes=(None, None, 0, None, None))
-  results, losses = jax.vmap(per_action, in_axes=(None, 0, None, None, None))(
-      actor_params, starts, actions, steps, lr)
-  start_probabilities = layer_responses(actor_params, starts)["probabilities"]  # [R, A]
-  result_probabilities = layer_responses(actor_params, results)["probabilities"]  # [R, A, A]
-  return {"starts": starts, "results": results, "losses": losses,
-          "start_probabilities": start_probabilities,
-          "result_probabilities": jnp.diagonal(result_probabilities, axis1=-2, axis2=-1)}
-
-
-def input_starts(key: jax.Array, num_inputs: int = 4) -> jax.Array:
-  """Figure 3's starts [1 + NUM_RANDOM_STARTS, num_inputs]: 0.5, then clipped N(0.5, 0.2)."""
-  draws = START_MEAN + START_STD * jax.random.normal(key, (NUM_RANDOM_STARTS, num_inputs))
-  return jnp.concatenate([jnp.full((1, num_inputs), START_MEAN), jnp.clip(draws, 0.0, 1.0)])
 
 
 def greedy_rollout_states(env, actor_params: dict, key: jax.Array, episodes: int = 16,

@@ -51,6 +51,7 @@ import numpy as np
 import scipy.stats
 
 from nnrl.analysis import attribution
+from nnrl.analysis.decomposition import decompose
 
 COVERAGE = 0.9
 NEAR_ZERO = 1e-2  # mean |f(x) - f(b)| below this (a probability: one percentage point) is no change to share out
@@ -69,7 +70,7 @@ COMPARED = ("aopc_deletion_normalised", "aopc_insertion_normalised", "parts_for_
 
 def score(params: dict, obs: jax.Array, chosen: jax.Array, other: jax.Array, probability: bool) -> jax.Array:
   """What deletion watches: the chosen action's probability (a policy), else its margin [...]."""
-  output = attribution.decompose(params, obs)["output"]
+  output = decompose(params, obs)["output"]
   if probability:
     return attribution.pick(jax.nn.softmax(output, axis=-1), chosen)
   return attribution.pick(output, chosen) - attribution.pick(output, other)

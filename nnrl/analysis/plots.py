@@ -74,7 +74,7 @@ def plot_part_based(actor_params: dict, responses: dict, state_labels: Sequence[
 
   Args:
     actor_params: one actor's params (numpy leaves, no seed axis).
-    responses: `nnrl.analysis.explain.layer_responses` of the two states (every leaf [2, width]).
+    responses: `nnrl.analysis.decomposition.layer_responses` of the two states (every leaf [2, width]).
     state_labels: the names of the two states.
     path: PNG file to write.
     observation_names, action_names: axis labels.
@@ -145,7 +145,7 @@ def plot_input_optimisation(optimised: dict, path: str, observation_names: Seque
   """The paper's Figure 3: inputs optimised toward each action, and the loss curves.
 
   Args:
-    optimised: one actor's `nnrl.analysis.explain.input_optimisation` (numpy, no seed axis):
+    optimised: one actor's `nnrl.analysis.input_optimisation.input_optimisation` (numpy, no seed axis):
       "starts" [R, 4], "results" [R, A, 4], "losses" [R, A, steps + 1],
       "start_probabilities" [R, A], "result_probabilities" [R, A].
     path: PNG file to write.

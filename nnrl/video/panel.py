@@ -38,13 +38,13 @@ def decision_values(params: dict, obs: np.ndarray, reference: float | None = Non
       input) that the parts are measured against.
 
   Returns:
-    `nnrl.analysis.explain.layer_responses` (numpy; "output" [T, A] the logits or Q-values), and
+    `nnrl.analysis.decomposition.layer_responses` (numpy; "output" [T, A] the logits or Q-values), and
     "parts" [T, inputs, A]: ``x_i * J_ia`` (or ``(x_i - b_i) J_ia``); "rest" [T, A]: the output
     less its parts (biases and saturated units, or the output at the baseline and the change
     of piece; see the module docstring).
   """
-  from nnrl.analysis.attribution import baseline_parts, decompose
-  from nnrl.analysis.explain import layer_responses
+  from nnrl.analysis.attribution import baseline_parts
+  from nnrl.analysis.decomposition import decompose, layer_responses
   from nnrl.networks import ACTOR_LAYERS
   responses = {k: np.asarray(v, np.float64) for k, v in layer_responses(params, obs).items()}
   params64 = {name: {k: np.asarray(v, np.float64) for k, v in params[name].items()} for name in ACTOR_LAYERS}
