@@ -10,6 +10,11 @@ method's mean; ``asga - M [95% CI]`` holds ``mean_difference [difference_low, di
 of method M, and ``P(asga > M) [95% CI]`` holds ``p_improvement [p_low, p_high]``. Each printed
 number must be the csv's value rounded to the digits printed. ``score=column`` reads each row's
 score from its second column (``training``, ``training, all episodes`` or ``evaluation``).
+
+The confirmatory tests are checked the same way against the study's confirmatory.csv: a table
+after ``<!-- tests: reproduction/<study>/confirmatory.csv -->`` has the columns of study.md's
+tests table (hypothesis, test, seeds, runs, ``estimate [95% CI]``, r, ``p (one-sided)``,
+``Holm p``, rejected), and every row must be a row of the csv with those values.
 """
 
 import csv
@@ -21,17 +26,19 @@ import pytest
 DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs")
 REPORT = os.path.join(DOCS, "reproduction.md")
 SOURCE = re.compile(r"<!-- numbers: (\S+) score=(\S+) -->")
-NUMBER = re.compile(r"[-+]?\d[\d,]*(?:\.\d+)?")
+TESTS = re.compile(r"<!-- tests: (\S+) -->")
+NUMBER = re.compile(r"[-+]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?")
 DIFFERENCE = re.compile(r"^asga - (\S+) \[95% CI\]$")
 IMPROVEMENT = re.compile(r"^P\(asga > (\S+)\) \[95% CI\]$")
 SCORE_NAMES = {"training": "training", "training, all episodes": "training-all", "evaluation": "evaluation"}
 
 
-def sourced_tables(text: str) -> list[tuple[str, str, list[str], list[list[str]]]]:
-  """(csv path, score, header, rows) of every table with a ``numbers:`` comment."""
+def sourced_tables(text: str, pattern: re.Pattern = SOURCE) -> list[tuple]:
+  """(csv path, score, header, rows) of every table with a ``numbers:`` comment (``pattern``'s groups, then
+  the header and rows: for ``TESTS``, (csv path, header, rows))."""
   lines, tables = text.splitlines(), []
   for i, line in enumerate(lines):
-    match = SOURCE.fullmatch(line.strip())
+    match = pattern.fullmatch(line.strip())
     if not match:
       continue
     cells = lambda row: [c.strip() for c in row.strip().strip("|").split("|")]
@@ -40,7 +47,7 @@ def sourced_tables(text: str) -> list[tuple[str, str, list[str], list[list[str]]
       if not row.startswith("|"):
         break
       rows.append(cells(row))
-    tables.append((match.group(1), match.group(2), header, rows))
+    tables.append((*match.groups(), header, rows))
   return tables
 
 
@@ -48,7 +55,8 @@ def numbers(text: str) -> list[tuple[float, int]]:
   """The numbers printed in a table cell, each with its count of decimals."""
   found = []
   for token in NUMBER.findall(text):
-    decimals = len(token.split(".")[1]) if "." in token else 0
+    mantissa, _, exponent = token.partition("e")
+    decimals = (len(mantissa.split(".")[1]) if "." in mantissa else 0) - int(exponent or 0)
     found.append((float(token.replace(",", "")), decimals))
   return found
 
@@ -94,6 +102,44 @@ def check_table(source: str, score: str, header: list[str], rows: list[list[str]
   return checked
 
 
+TEST_COLUMNS = {"estimate [95% CI]": ("estimate", "low", "high"), "r": ("correlation",), "p (one-sided)": ("p",),
+                "Holm p": ("holm_p",)}
+
+
+def check_tests_table(source: str, header: list[str], rows: list[list[str]]) -> int:
+  """Asserts every row of a confirmatory-tests table against its confirmatory.csv; returns the values checked."""
+  with open(os.path.join(DOCS, source), newline="") as f:
+    data = {(r["hypothesis"], r["test"]): r for r in csv.DictReader(f)}
+  assert header[:2] == ["hypothesis", "test"] and "rejected" in header, header
+  checked = 0
+  for row in rows:
+    values = dict(zip(header, (c.replace("*", "").strip() for c in row)))
+    key = (values["hypothesis"], values["test"])
+    assert key in data, f"{source}: no test {key!r}"
+    truth = data[key]
+    assert values["rejected"] == ("yes" if truth["rejected"] == "True" else "no"), f"{key}: rejected"
+    assert "seeds" not in values or values["seeds"] == truth["seeds"], f"{key}: seeds"
+    assert "runs" not in values or values["runs"] == truth["runs"], f"{key}: runs"
+    for column, fields in TEST_COLUMNS.items():
+      if column not in values or values[column] == "-":
+        continue
+      printed = numbers(values[column])
+      assert len(printed) == len(fields), f"{key} / {column}: {values[column]!r} does not print {len(fields)} numbers"
+      for (value, decimals), field in zip(printed, fields):
+        assert abs(value - float(truth[field])) <= 0.5 * 10**-decimals + 1e-9, (
+            f"{source} {key} / {column}: the report prints {value}, the csv holds {truth[field]}")
+        checked += 1
+    checked += 1
+  return checked
+
+
+def test_every_confirmatory_test_the_report_prints_is_its_csvs():
+  with open(REPORT) as f:
+    tables = sourced_tables(f.read(), TESTS)
+  for table in tables:
+    assert check_tests_table(*table) > 0
+
+
 def test_every_sourced_table_of_the_report_matches_its_csv():
   with open(REPORT) as f:
     tables = sourced_tables(f.read())
@@ -114,4 +160,21 @@ def test_a_number_that_disagrees_with_the_csv_is_caught(tmp_path):
 
 def test_numbers_reads_signs_thousands_and_decimals():
   assert numbers("**+10.7 [+3.2, -18.50]**") == [(10.7, 1), (3.2, 1), (-18.5, 2)]
+  assert numbers("1e-05 and 2.5e-03") == [(1e-05, 5), (2.5e-03, 4)]
   assert numbers("2,634.05") == [(2634.05, 2)]
+
+
+def test_a_confirmatory_test_that_disagrees_with_its_csv_is_caught():
+  with open(REPORT) as f:
+    tables = sourced_tables(f.read(), TESTS)
+  assert tables, "docs/reproduction.md prints no confirmatory tests table: its verdicts go unchecked"
+  source, header, rows = tables[0]
+  holm = header.index("Holm p")
+  bad = [list(r) for r in rows]
+  bad[0][holm] = f"{float(bad[0][holm]) + 0.01:.3g}"
+  with pytest.raises(AssertionError, match="the report prints"):
+    check_tests_table(source, header, bad)
+  flipped = [list(r) for r in rows]
+  flipped[0][header.index("rejected")] = "no" if flipped[0][header.index("rejected")] == "yes" else "yes"
+  with pytest.raises(AssertionError, match="rejected"):
+    check_tests_table(source, header, flipped)

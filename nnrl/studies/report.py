@@ -271,9 +271,10 @@ def overview_markdown(spec: Spec, stages: Sequence[tuple[Stage, Sequence[Cell], 
   """
   lines = [f"# Study `{spec.name}`", "",
            f"`python -m nnrl.study {spec.path}{options}`: base preset `{spec.preset}`, methods "
-           f"{', '.join(spec.methods)}, design {spec.design}, in {len(stages)} stages run in order. Each stage is a "
-           "study folder of its own (its study.md, study.csv, variances.csv and figures; every cell an nnrl run "
-           "folder); a stage's seeds are fresh (never run by an earlier stage) unless it says reuse = true.", "",
+           f"{', '.join(spec.methods)}, design {spec.design}, in {len(stages)} stages, run in the spec's order (or "
+           "some alone, with --stages). Each stage is a study folder of its own (its study.md, study.csv, "
+           "variances.csv and figures; every cell an nnrl run folder); a stage's seeds are fresh (never run by an "
+           "earlier stage) unless it says reuse = true.", "",
            "## Stages", "", "| stage | cells | seeds | episodes | kind | seeds fresh? | report |",
            "| --- | --- | --- | ---: | --- | --- | --- |"]
   for stage, cells, note in stages:
