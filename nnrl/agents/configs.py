@@ -46,40 +46,47 @@ def check_choice(config, names: Iterable[str], choices: Iterable[str]) -> None:
       raise ValueError(f"{name.replace('_', '-')} {getattr(config, name)!r} is not one of {', '.join(choices)}")
 
 
-def check_ppo(config) -> None:
-  """ValueError naming the first bad one of the PPO agents' shared gamma, gae-lambda, clip-eps, max-grad-norm."""
-  if not 0 < config.gamma <= 1 or not 0 <= config.gae_lambda <= 1:
-    raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {config.gamma}, {config.gae_lambda}")
-  if config.clip_eps <= 0:
-    raise ValueError(f"clip-eps must be > 0, got {config.clip_eps}")
-  if not config.max_grad_norm >= 0:
-    raise ValueError(f"max-grad-norm must be >= 0 (0: no clipping), got {config.max_grad_norm}")
-
-
 def chunks_needed(config) -> int:
   """Chunks of ``config.updates_per_chunk`` updates that hold ``config.max_updates``."""
   return math.ceil(config.max_updates / config.updates_per_chunk)
 
 
-@dataclasses.dataclass(frozen=True)
-class EpisodicPPOConfig:
-  """Static settings of Algorithm 1 (baked into the compiled program).
+def recorded_in_order(*names: str):
+  """Class decorator: the dataclass's fields listed in this order (``dataclasses.fields``, ``asdict``).
+
+  A dataclass lists a base's fields before its own; each PPO agent's settings were recorded in
+  config.json (``agent_config``) in its own order before they shared :class:`PPOConfig`, and a
+  run folder keeps reading as it did. Construction is by keyword only, so the order of
+  ``__init__``'s parameters does not matter.
+  """
+  def reorder(cls):
+    if sorted(names) != sorted(f.name for f in dataclasses.fields(cls)):
+      raise TypeError(f"{cls.__name__}: name each of its fields once, got {names}")
+    fields = cls.__dataclass_fields__  # the fields in order, then its ClassVars
+    cls.__dataclass_fields__ = {**{name: fields[name] for name in names}, **fields}
+    return cls
+  return reorder
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class PPOConfig:
+  """The settings both PPO agents have (``EpisodicPPOConfig``, ``VectorisedPPOConfig``), and their checks.
 
   Attributes:
-    minibatch_size: transitions per gradient step (the last of a pass holds the remainder).
-    update_epochs: passes over each episode (the paper's T_epochs).
-    actor_optimizer, critic_optimizer: "sgd" (the paper) or "adam" (the Deepbots agent).
-    advantage: "gae" (the paper's Algorithm 1, line 8: GAE with ``gae_lambda``) or "mc" (the
-      Deepbots agent: the episode's discounted return G_t minus the critic's value, recomputed
-      with the critic of each minibatch step, and G_t the critic's target; no bootstrap).
-    gamma: discount. gae_lambda: GAE lambda.
+    minibatch_size: transitions per gradient step.
+    update_epochs: passes over each update's data (the paper's T_epochs).
+    actor_optimizer: "sgd" (the paper) or "adam" (the Deepbots agent).
+    critic_optimizer: "sgd" (the paper) or "adam" (the Deepbots agent).
+    gamma: discount.
+    gae_lambda: GAE lambda.
     clip_eps: PPO ratio clipping epsilon.
-    max_grad_norm: global-norm gradient clipping of each network; 0: none.
-    entropy_coef: entropy bonus weight.
-    normalize_advantages: standardise each episode's advantages.
-    episodes: training episodes per run (the paper's T_episodes).
+    max_grad_norm: global-norm gradient clipping of each network (Deepbots: 0.5); 0: none.
+    entropy_coef: entropy bonus weight (the paper uses none).
+    normalize_advantages: standardise each update's advantages.
+    episodes: training episodes per run (the paper's T_episodes); the run ends when every
+      seed has them.
     episode_length: time limit in control steps (at most this many per episode).
-    updates_per_chunk: episodes (one update each) per jitted chunk: progress granularity.
+    updates_per_chunk: updates per jitted chunk: progress and checkpoint granularity.
     actor_bias_init: None (the method's own actor biases) or the constant every actor bias
       starts at (``nnrl.methods.init_actor``).
   """
@@ -95,12 +102,49 @@ class EpisodicPPOConfig:
   clip_eps: float = 0.2
   max_grad_norm: float = 0.5
   entropy_coef: float = 0.0
-  normalize_advantages: bool = False
+  normalize_advantages: bool  # each agent's default: its own
   episodes: int = 10_000
   episode_length: int = 195
+  updates_per_chunk: int  # each agent's default: its own
+  actor_bias_init: float | None = None
+
+  @property
+  def max_chunks(self) -> int:
+    return chunks_needed(self)
+
+  def validate(self) -> None:
+    """Raises ValueError naming the first bad shared setting (an agent's ``validate`` then checks its own)."""
+    check_positive(self, ("minibatch_size", "update_epochs", "episodes", "episode_length", "updates_per_chunk"))
+    check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
+    check_actor_bias(self)
+    if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
+      raise ValueError(f"gamma must be in (0, 1] and gae-lambda in [0, 1], got {self.gamma}, {self.gae_lambda}")
+    if self.clip_eps <= 0:
+      raise ValueError(f"clip-eps must be > 0, got {self.clip_eps}")
+    if not self.max_grad_norm >= 0:
+      raise ValueError(f"max-grad-norm must be >= 0 (0: no clipping), got {self.max_grad_norm}")
+
+
+@recorded_in_order("minibatch_size", "update_epochs", "actor_optimizer", "critic_optimizer", "gamma", "gae_lambda",
+                   "clip_eps", "max_grad_norm", "entropy_coef", "normalize_advantages", "episodes", "episode_length",
+                   "updates_per_chunk", "advantage", "actor_bias_init")
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class EpisodicPPOConfig(PPOConfig):
+  """Static settings of Algorithm 1 (baked into the compiled program); the shared ones are :class:`PPOConfig`'s.
+
+  Attributes:
+    minibatch_size: as :class:`PPOConfig`; the last minibatch of a pass holds the remainder.
+    update_epochs: passes over each episode.
+    normalize_advantages: standardise each episode's advantages.
+    updates_per_chunk: episodes (one update each) per jitted chunk.
+    advantage: "gae" (the paper's Algorithm 1, line 8: GAE with ``gae_lambda``) or "mc" (the
+      Deepbots agent: the episode's discounted return G_t minus the critic's value, recomputed
+      with the critic of each minibatch step, and G_t the critic's target; no bootstrap).
+  """
+
+  normalize_advantages: bool = False
   updates_per_chunk: int = 200
   advantage: str = "gae"
-  actor_bias_init: float | None = None
 
   @property
   def max_minibatches(self) -> int:
@@ -111,69 +155,39 @@ class EpisodicPPOConfig:
   def max_updates(self) -> int:
     return self.episodes
 
-  @property
-  def max_chunks(self) -> int:
-    return chunks_needed(self)
-
   def validate(self) -> None:
     """Raises ValueError naming the first bad setting."""
-    check_positive(self, ("minibatch_size", "update_epochs", "episodes", "episode_length", "updates_per_chunk"))
+    super().validate()
     if self.minibatch_size > self.episode_length:
       raise ValueError(f"minibatch-size {self.minibatch_size} is larger than an episode can be "
                        f"(at most {self.episode_length} steps)")
-    check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
     check_choice(self, ("advantage",), ADVANTAGES)
-    check_actor_bias(self)
     if self.advantage == "mc" and self.normalize_advantages:
       raise ValueError("advantage 'mc' is G_t - V(s_t) as it is (the Deepbots agent's): it is not normalised")
-    check_ppo(self)
 
 
-@dataclasses.dataclass(frozen=True)
-class VectorisedPPOConfig:
-  """Static settings of vectorised PPO (baked into the compiled program).
+@recorded_in_order("num_envs", "rollout_length", "minibatch_size", "update_epochs", "actor_optimizer",
+                   "critic_optimizer", "gamma", "gae_lambda", "clip_eps", "max_grad_norm", "entropy_coef",
+                   "normalize_advantages", "anneal_lr", "episodes", "episode_length", "updates_per_chunk",
+                   "actor_bias_init")
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class VectorisedPPOConfig(PPOConfig):
+  """Static settings of vectorised PPO (baked into the compiled program); the shared ones are :class:`PPOConfig`'s.
 
   Attributes:
     num_envs: parallel environments per seed.
     rollout_length: control steps per environment between two updates.
-    minibatch_size: transitions per gradient step.
-    update_epochs: passes over each rollout.
-    actor_optimizer: "sgd" (the paper) or "adam".
-    critic_optimizer: "sgd" (the paper) or "adam" (the Deepbots agent).
-    gamma: discount.
-    gae_lambda: GAE lambda.
-    clip_eps: PPO ratio clipping epsilon.
-    max_grad_norm: global-norm gradient clipping of each network (Deepbots: 0.5); 0: none.
-    entropy_coef: entropy bonus weight (the paper uses none).
     normalize_advantages: standardise advantages over each rollout.
     anneal_lr: decay both learning rates linearly to 0 over the run's episodes
       (as CleanRL's PPO does over its steps); a fixed rate otherwise.
-    episodes: training episodes per seed; the run ends when every seed has them.
     episode_length: time limit (truncation) in control steps.
-    updates_per_chunk: PPO updates per jitted chunk (progress granularity).
-    actor_bias_init: None (the method's own actor biases) or the constant every actor bias
-      starts at (``nnrl.methods.init_actor``).
   """
-
-  family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
 
   num_envs: int = 64
   rollout_length: int = 32
-  minibatch_size: int = 8
-  update_epochs: int = 5
-  actor_optimizer: str = "sgd"
-  critic_optimizer: str = "sgd"
-  gamma: float = 0.99
-  gae_lambda: float = 0.95
-  clip_eps: float = 0.2
-  max_grad_norm: float = 0.5
-  entropy_coef: float = 0.0
   normalize_advantages: bool = True
   anneal_lr: bool = False
-  episodes: int = 10_000
-  episode_length: int = 195
   updates_per_chunk: int = 10
-  actor_bias_init: float | None = None
 
   @property
   def batch_size(self) -> int:
@@ -188,21 +202,14 @@ class VectorisedPPOConfig:
     """Updates that certainly complete ``episodes`` (every episode at the limit)."""
     return math.ceil(self.episodes * self.episode_length / self.batch_size) + 1
 
-  @property
-  def max_chunks(self) -> int:
-    return chunks_needed(self)
-
   def validate(self) -> None:
     """Raises ValueError naming the first bad setting."""
-    check_positive(self, ("num_envs", "rollout_length", "minibatch_size", "update_epochs", "episodes",
-                          "episode_length", "updates_per_chunk"))
+    super().validate()
+    check_positive(self, ("num_envs", "rollout_length"))
     if self.batch_size % self.minibatch_size:
       raise ValueError(
           f"minibatch-size {self.minibatch_size} does not divide the batch "
           f"num-envs x rollout-length = {self.batch_size}")
-    check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
-    check_actor_bias(self)
-    check_ppo(self)
 
 
 @dataclasses.dataclass(frozen=True)
