@@ -51,10 +51,7 @@ class MaskedScanPPO(episodic_ppo.EpisodicPPO):
 def time_agent(agent_class, episodes: int, seeds: int):
   preset = PRESETS["paper"]
   config = dataclasses.replace(preset.config, episodes=episodes, updates_per_chunk=episodes)
-  config.validate()
-  env = WheeledCartPole()
-  agent = agent_class(config, METHODS["asga"], env, episodic_ppo.Actor(num_actions=env.action_size),
-                      episodic_ppo.Critic())
+  agent = agent_class.make(config, WheeledCartPole(), METHODS["asga"], critic=episodic_ppo.Critic())
   return time_one_chunk(agent, preset, seeds)
 
 

@@ -40,9 +40,8 @@ greedy decision reads "these parts made forward worth more than backward"; what 
 is worth as a whole is the value stream's, not the parts'.
 
 ``DQN`` is an agent (``nnrl.agents.base.Agent``) with pure functions of one run's
-:class:`DQNState`: ``init(key, hparams)``, ``run_chunk(state) -> (state, DQNMetrics)``
-(``config.updates_per_chunk`` updates in one ``lax.scan``) and ``train(key, hparams)`` (the
-whole run). A run that has its ``config.episodes`` or whose update went non-finite stops
+:class:`DQNState`: ``init(key, hparams)`` and ``update(state) -> (state, DQNMetrics)``, which
+``run_chunk`` and ``train`` scan (``nnrl.agents.base.AgentCore``). A run that has its ``config.episodes`` or whose update went non-finite stops
 changing (parameters, buffer, envs and counters are masked, not branched) and logs nothing
 more, so seeds that finish at different times stay one program and a chunked run equals the
 whole run bit for bit.
@@ -63,14 +62,14 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import HParams, all_finite, initial_status, keep_where, whole_run
+from nnrl.agents.base import AgentCore, HParams, RunStatus, apply_if_finite, initial_status, keep_where
 from nnrl.agents.configs import DQNConfig
 from nnrl.agents.dqn_losses import dueling_q, q_loss
 from nnrl.agents.optimizers import anneal_learning_rates, init_with_rate, make_optimizer
 from nnrl.agents.replay import Replay, ReplayBatch
 from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method, init_actor
-from nnrl.networks import Actor, Critic
+from nnrl.networks import Critic
 
 
 def epsilon_at(config: DQNConfig, env_steps: jax.Array) -> jax.Array:
@@ -79,9 +78,9 @@ def epsilon_at(config: DQNConfig, env_steps: jax.Array) -> jax.Array:
   return jnp.float32(config.epsilon_start + (config.epsilon_end - config.epsilon_start) * progress)
 
 
-@flax.struct.dataclass
-class DQNState:
-  """Everything one seed's run carries from update to update.
+@flax.struct.dataclass(kw_only=True)
+class DQNState(RunStatus):
+  """Everything one seed's run carries from update to update (with the fields of ``RunStatus``).
 
   Attributes:
     q_params, target_params: the online and target parameters of the method's network (the
@@ -94,14 +93,12 @@ class DQNState:
     episode_greedy: per env, the steps of the current episode whose action was the
       greedy one [num_envs].
     key: PRNG key.
-    update, episodes, env_steps, nonfinite_update: as ``nnrl.agents.base.RunStatus``.
-    hparams: this run's traced hyperparameters (``actor_lr`` is the Q-network's rate).
-    episode_log: the first ``config.episodes`` training episodes, in the order they
-      ended: [episodes, 4] rows of (return, length, greedy share, update index). The greedy
-      share is the fraction of the episode's steps whose action equals the argmax of the
-      online Q-values at that step (whether exploitation chose it or a random draw
-      coincided with it); in expectation ``1 - epsilon * (1 - 1 / num_actions)``. It is the
-      DQN column of the log's ``chosen_prob`` field. Rows not yet reached are 0.
+
+  Its ``hparams.actor_lr`` is the Q-network's rate, and the rows of its ``episode_log`` are
+  (return, length, greedy share, update index). The greedy share is the fraction of the
+  episode's steps whose action equals the argmax of the online Q-values at that step (whether
+  exploitation chose it or a random draw coincided with it); in expectation
+  ``1 - epsilon * (1 - 1 / num_actions)``. It is the DQN column of the log's ``chosen_prob`` field.
   """
 
   q_params: Any
@@ -114,16 +111,6 @@ class DQNState:
   replay: Replay
   episode_greedy: jax.Array
   key: jax.Array
-  update: jax.Array
-  episodes: jax.Array
-  env_steps: jax.Array
-  nonfinite_update: jax.Array
-  hparams: HParams
-  episode_log: jax.Array
-
-  @property
-  def active(self) -> jax.Array:
-    return self.nonfinite_update < 0
 
 
 class DQNMetrics(NamedTuple):
@@ -136,11 +123,11 @@ class DQNMetrics(NamedTuple):
 
 
 @dataclasses.dataclass(frozen=True)
-class DQN:
+class DQN(AgentCore):
   """The pure functions of one method's DQN (see the module docstring).
 
-  Attributes:
-    config: the static settings.
+  Attributes (with ``AgentCore``'s):
+    config: the static settings (``DQNConfig``).
     method: how the Q-network starts and which projection keeps it non-negative.
     env: the batched, time-limited, auto-resetting training env.
     network: the method's network (an :class:`~nnrl.networks.Actor`): Q-values out, or the
@@ -148,10 +135,6 @@ class DQN:
     critic: the value stream of a dueling Q-network, or None.
   """
 
-  config: DQNConfig
-  method: Method
-  env: Any
-  network: Actor
   critic: Critic | None = None
 
   # -- set-up ---------------------------------------------------------------
@@ -271,27 +254,16 @@ class DQN:
     loss, q_mean = (x / cfg.gradient_steps for x in sums)
 
     learning = running & (state.replay.filled >= cfg.learning_starts)
-    finite = jnp.isfinite(loss) & all_finite(new_online)
-    applied = learning & finite
-    online, opts = keep_where(applied, (new_online, new_opts), (online, (state.opt_state, state.value_opt_state)))
+    old = (online, (state.opt_state, state.value_opt_state))
+    (online, opts), applied, nonfinite_update = apply_if_finite(state, learning, loss, (new_online, new_opts), old,
+                                                                new_online)
     refresh = applied & ((state.update + 1) % cfg.target_update_period == 0)
     target = keep_where(refresh, online, target)
-    went_bad = learning & ~finite
     state = state.replace(
         q_params=online[0], value_params=online[1], target_params=target[0], target_value_params=target[1],
         opt_state=opts[0], value_opt_state=opts[1],
-        key=jnp.where(running, key, state.key), update=state.update + 1,
-        nonfinite_update=jnp.where(went_bad, state.update, state.nonfinite_update))
+        key=jnp.where(running, key, state.key), update=state.update + 1, nonfinite_update=nonfinite_update)
     return state, DQNMetrics(loss, q_mean, epsilon, applied)
-
-  # -- chunks and the whole run ----------------------------------------------------
-  def run_chunk(self, state: DQNState) -> tuple[DQNState, DQNMetrics]:
-    """``config.updates_per_chunk`` updates in one ``lax.scan``."""
-    return jax.lax.scan(self.update, state, length=self.config.updates_per_chunk)
-
-  def train(self, key: jax.Array, hparams: HParams) -> tuple[DQNState, DQNMetrics]:
-    """The whole run as one program: ``config.max_chunks`` chunks (metrics leaves [C, U])."""
-    return whole_run(self, key, hparams)
 
 
 def make_dqn(config: DQNConfig, env, method: Method) -> DQN:
@@ -307,7 +279,4 @@ def make_dqn(config: DQNConfig, env, method: Method) -> DQN:
     A :class:`DQN`; ``jax.jit(jax.vmap(agent.train))(keys, hparams)`` runs every seed in one
     compile.
   """
-  from nnrl.envs import wrap_for_training  # the env package loads MuJoCo: only when building
-  config.validate()
-  return DQN(config, method, wrap_for_training(env, config.episode_length), Actor(num_actions=env.action_size),
-             Critic() if config.dueling else None)
+  return DQN.make(config, env, method, critic=Critic() if config.dueling else None)

@@ -30,59 +30,29 @@ References:
 """
 
 import dataclasses
-import functools
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import HParams, all_finite, initial_status, keep_where, whole_run
+from nnrl.agents.actor_critic import PPOAgent, PPOMetrics, PPOState
+from nnrl.agents.base import HParams
 from nnrl.agents.configs import Distillation, EpisodicPPOConfig
-from nnrl.agents.distillation import Teacher, behaviour_params, distillation_scale, student_actor_loss
-from nnrl.agents.optimizers import make_optimizer
-from nnrl.agents.ppo import actor_loss, critic_loss, discounted_returns, gae, init_actor_critic
+from nnrl.agents.distillation import Teacher, behaviour_params
+from nnrl.agents.ppo import critic_loss, discounted_returns, gae
 from nnrl.agents.shuffle import shuffle_indices
 from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
-from nnrl.networks import Actor, Critic
+from nnrl.networks import Critic
 
 
-@flax.struct.dataclass
-class EpisodicState:
-  """Everything one run carries from episode to episode (the fields of ``RunStatus`` too).
-
-  Attributes:
-    actor_params, critic_params: network parameters.
-    actor_opt_state, critic_opt_state: optax states.
-    key: PRNG key.
-    update: updates (= episodes, one update each) done so far, applied or masked.
-    episodes: training episodes completed so far.
-    env_steps: control steps taken so far.
-    nonfinite_update: the update whose loss or parameters went non-finite, or -1.
-    hparams: this run's traced hyperparameters.
-    episode_log: [episodes, 4] rows of (return, length, mean probability of the chosen
-      action, update index).
-    teacher: the run's teacher (``nnrl.agents.distillation.Teacher``), or None without one.
-  """
-
-  actor_params: Any
-  critic_params: Any
-  actor_opt_state: Any
-  critic_opt_state: Any
-  key: jax.Array
-  update: jax.Array
-  episodes: jax.Array
-  env_steps: jax.Array
-  nonfinite_update: jax.Array
-  hparams: HParams
-  episode_log: jax.Array
-  teacher: Teacher | None = None
-
-  @property
-  def active(self) -> jax.Array:
-    return self.nonfinite_update < 0
+@flax.struct.dataclass(kw_only=True)
+class EpisodicState(PPOState):
+  """Everything one run carries from episode to episode: a ``PPOState`` whose ``update`` counts
+  the episodes' updates (one each, applied or masked) and whose ``episode_log`` rows are
+  (return, length, mean probability of the chosen action, update index)."""
 
 
 class Episode(NamedTuple):
@@ -97,60 +67,27 @@ class Episode(NamedTuple):
   length: jax.Array  # int32 [] the number of steps n
 
 
-class UpdateMetrics(NamedTuple):
-  """What one chunk reports: leaves [U] for its U episodes (means over minibatch steps)."""
-
-  actor_loss: jax.Array
-  critic_loss: jax.Array
-  entropy: jax.Array
-  approx_kl: jax.Array
-  applied: jax.Array  # whether the episode's update changed the parameters
-  # With a teacher (nnrl.agents.distillation), the unweighted distillation terms; None without.
-  output_kl: jax.Array | None = None
-  pkt: jax.Array | None = None
-
-
 @dataclasses.dataclass(frozen=True)
-class EpisodicPPO:
+class EpisodicPPO(PPOAgent):
   """The pure functions of one method's Algorithm 1 (see the module docstring).
 
-  Attributes:
-    config: the static settings.
+  Attributes (``PPOAgent``'s):
+    config: the static settings (``EpisodicPPOConfig``).
     method: how the actor starts and which projection keeps it non-negative.
     env: the unbatched env (``nnrl.envs.WheeledCartPole``); the time limit is the agent's.
     network: the actor (logits out); ``critic`` the value network.
     distillation: the static settings of distillation from a teacher, or None (plain PPO).
   """
 
-  config: EpisodicPPOConfig
-  method: Method
-  env: Any
-  network: Actor
-  critic: Critic
-  distillation: Distillation | None = None
-
-  @property
-  def actor_tx(self) -> optax.GradientTransformation:
-    return make_optimizer(self.config.actor_optimizer, self.config.max_grad_norm, self.method.projection)
-
-  @property
-  def critic_tx(self) -> optax.GradientTransformation:
-    return make_optimizer(self.config.critic_optimizer, self.config.max_grad_norm)
+  @staticmethod
+  def training_env(env, config: EpisodicPPOConfig):
+    """The unbatched env itself: one episode at a time, its time limit the rollout's."""
+    del config
+    return env
 
   def init(self, key: jax.Array, hparams: HParams, teacher: Teacher | None = None) -> EpisodicState:
     actor_key, critic_key, key = jax.random.split(key, 3)
-    return EpisodicState(
-        **init_actor_critic(self, actor_key, critic_key, hparams)._asdict(),
-        key=key,
-        **initial_status(hparams, self.config.episodes),
-        teacher=teacher,
-    )
-
-  def acting_params(self, state: EpisodicState):
-    return state.actor_params
-
-  def saved_params(self, state: EpisodicState) -> dict[str, Any]:
-    return {"actor": state.actor_params, "critic": state.critic_params}
+    return self.fresh_state(EpisodicState, actor_key, critic_key, key, hparams, teacher)
 
   def loop(self, cond, body, carry, max_trips: int):
     """The loops whose trip count is the episode's (its steps, its minibatch steps).
@@ -232,10 +169,7 @@ class EpisodicPPO:
     orders = self.minibatch_orders(key, episode.length)
     per_pass = (episode.length + cfg.minibatch_size - 1) // cfg.minibatch_size
     steps = cfg.update_epochs * per_pass
-    loss = actor_loss
-    if self.distillation is not None:
-      loss = functools.partial(student_actor_loss, setup=self.distillation, teacher=state.teacher,
-                               scale=distillation_scale(self.distillation.schedule, state.episodes, cfg.episodes))
+    loss = self.actor_objective(state, state.episodes)
 
     def minibatch_step(carry):
       j, actor_params, critic_params, actor_opt, critic_opt, sums = carry
@@ -264,47 +198,30 @@ class EpisodicPPO:
       return j + 1, actor_params, critic_params, actor_opt, critic_opt, sums
 
     carry = (jnp.int32(0), state.actor_params, state.critic_params, state.actor_opt_state,
-             state.critic_opt_state, (jnp.float32(0),) * (4 if self.distillation is None else 6))
+             state.critic_opt_state, self.zero_sums())
     _, *new, sums = self.loop(lambda carry: carry[0] < steps, minibatch_step, carry,
                               cfg.update_epochs * cfg.max_minibatches)
     means = tuple(x / jnp.maximum(steps, 1).astype(jnp.float32) for x in sums)
     return new, means
 
-  def train_episode(self, state: EpisodicState, _=None) -> tuple[EpisodicState, UpdateMetrics]:
+  def update(self, state: EpisodicState, _=None) -> tuple[EpisodicState, PPOMetrics]:
     """One iteration of Algorithm 1: an episode, then its update."""
     cfg = self.config
     live = state.active & (state.episodes < cfg.episodes)
     key, rollout_key, learn_key = jax.random.split(state.key, 3)
     episode = self.rollout(behaviour_params(self.distillation, state), rollout_key, live)
     new, (a_loss, c_loss, entropy, kl, *distilled) = self.learn(state, episode, learn_key)
-
-    finite = jnp.isfinite(a_loss) & jnp.isfinite(c_loss) & all_finite(*new[:2])
-    applied = live & finite
-    old = [state.actor_params, state.critic_params, state.actor_opt_state, state.critic_opt_state]
-    actor_params, critic_params, actor_opt, critic_opt = keep_where(applied, new, old)
+    guarded, applied = self.keep_finite(state, live, (a_loss, c_loss), new)
 
     valid = jnp.arange(cfg.episode_length) < episode.length
     length = episode.length.astype(jnp.float32)
     row = log_rows(jnp.sum(episode.reward), length,
-                            jnp.sum(jnp.where(valid, jnp.exp(episode.log_prob), 0.0)) / jnp.maximum(length, 1.0),
-                            state.update.astype(jnp.float32))
+                   jnp.sum(jnp.where(valid, jnp.exp(episode.log_prob), 0.0)) / jnp.maximum(length, 1.0),
+                   state.update.astype(jnp.float32))
     episode_log, episodes = log_episodes(state.episode_log, state.episodes, live[None], row[None])
-    state = state.replace(
-        actor_params=actor_params, critic_params=critic_params, actor_opt_state=actor_opt,
-        critic_opt_state=critic_opt, key=key, update=state.update + 1, episodes=episodes,
-        env_steps=state.env_steps + episode.length, episode_log=episode_log,
-        nonfinite_update=jnp.where(live & ~finite, state.update, state.nonfinite_update))
-    return state, UpdateMetrics(a_loss, c_loss, entropy, kl, applied, *distilled)
-
-  # -- chunks and the whole run ------------------------------------------------------
-  def run_chunk(self, state: EpisodicState) -> tuple[EpisodicState, UpdateMetrics]:
-    """``config.updates_per_chunk`` episodes, each followed by its update."""
-    return jax.lax.scan(self.train_episode, state, length=self.config.updates_per_chunk)
-
-  def train(self, key: jax.Array, hparams: HParams,
-            teacher: Teacher | None = None) -> tuple[EpisodicState, UpdateMetrics]:
-    """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
-    return whole_run(self, key, hparams, teacher)
+    state = guarded.replace(key=key, update=state.update + 1, episodes=episodes,
+                            env_steps=state.env_steps + episode.length, episode_log=episode_log)
+    return state, PPOMetrics(a_loss, c_loss, entropy, kl, applied, *distilled)
 
 
 def make_episodic_ppo(config: EpisodicPPOConfig, env, method: Method,
@@ -314,5 +231,4 @@ def make_episodic_ppo(config: EpisodicPPOConfig, env, method: Method,
   With ``distillation`` the actor also learns from a teacher (``nnrl.agents.distillation``),
   whose parameters ``init`` then takes.
   """
-  config.validate()
-  return EpisodicPPO(config, method, env, Actor(num_actions=env.action_size), Critic(), distillation)
+  return EpisodicPPO.make(config, env, method, critic=Critic(), distillation=distillation)

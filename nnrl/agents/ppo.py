@@ -1,5 +1,6 @@
-"""What both PPO agents share, as free functions (as Brax keeps ``ppo/losses.py``): GAE, the
-losses, and the actor-critic's initial state.
+"""PPO's maths, which both PPO agents share, as free functions (as Brax keeps ``ppo/losses.py``):
+GAE, the Monte-Carlo returns and the losses. What the agents share beyond it is
+``nnrl.agents.actor_critic``.
 
 The losses take the network module and its parameters, so the vectorised and the episodic
 agent bind the same functions to their own data; an optional ``mask`` [N] (1 = a real sample,
@@ -12,43 +13,8 @@ References:
   Estimation", 2016.
 """
 
-from typing import Any, NamedTuple
-
 import jax
 import jax.numpy as jnp
-
-from nnrl.agents.base import HParams
-from nnrl.agents.optimizers import init_with_rate
-from nnrl.methods import init_actor
-
-
-class ActorCritic(NamedTuple):
-  """The learned part of a PPO run: both networks' parameters and optimiser states."""
-
-  actor_params: Any
-  critic_params: Any
-  actor_opt_state: Any
-  critic_opt_state: Any
-
-
-def init_actor_critic(agent, actor_key: jax.Array, critic_key: jax.Array, hparams: HParams) -> ActorCritic:
-  """The initial actor (by the agent's method) and critic, and their optimisers' states.
-
-  Args:
-    agent: a PPO agent: its ``method``, ``env`` (sizes), ``critic``, ``actor_tx``, ``critic_tx``.
-    actor_key, critic_key: PRNG keys.
-    hparams: the run's traced hyperparameters (learning rates, exponential rate).
-  """
-  observation_size = agent.env.observation_size
-  actor_params = init_actor(agent.method, actor_key, observation_size, agent.env.action_size,
-                            hparams.exponential_rate, agent.config.actor_bias_init)
-  critic_params = agent.critic.init(critic_key, jnp.zeros((observation_size,)))["params"]
-  # asarray(float32) drops a weak type, so a chunk's output state has exactly the input's
-  # types and a jitted chunk never retraces.
-  return ActorCritic(
-      actor_params, critic_params,
-      init_with_rate(agent.actor_tx, actor_params, hparams.actor_lr),
-      init_with_rate(agent.critic_tx, critic_params, hparams.critic_lr))
 
 
 def gae(values: jax.Array, next_values: jax.Array, rewards: jax.Array, terminated: jax.Array,

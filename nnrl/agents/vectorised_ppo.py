@@ -10,9 +10,8 @@ It is a fast stand-in for the paper's protocol, not the protocol itself (that is
 :class:`TrainState`:
 
 - ``init(key, hparams) -> TrainState``;
-- ``run_chunk(state) -> (state, PPOMetrics)``: ``config.updates_per_chunk`` PPO updates
-  (rollout, GAE, epochs of shuffled minibatches) in one ``lax.scan``;
-- ``train(key, hparams) -> (state, PPOMetrics)``: the whole run (every chunk).
+- ``update(state) -> (state, PPOMetrics)``: one PPO update (rollout, GAE, epochs of shuffled
+  minibatches); ``run_chunk`` and ``train`` scan it (``nnrl.agents.base.AgentCore``).
 
 Run length follows the paper: ``config.episodes`` training episodes per seed.
 A seed that has completed them (or whose update went non-finite) stops
@@ -26,7 +25,6 @@ References:
 """
 
 import dataclasses
-import functools
 from typing import Any, NamedTuple
 
 import flax.struct
@@ -34,59 +32,33 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from nnrl.agents.base import HParams, all_finite, initial_status, keep_where, whole_run
+from nnrl.agents.actor_critic import PPOAgent, PPOMetrics, PPOState
+from nnrl.agents.base import HParams
 from nnrl.agents.configs import Distillation, VectorisedPPOConfig
-from nnrl.agents.distillation import Teacher, behaviour_params, distillation_scale, student_actor_loss
-from nnrl.agents.optimizers import anneal_learning_rates, make_optimizer
-from nnrl.agents.ppo import actor_loss, critic_loss, gae, init_actor_critic
+from nnrl.agents.distillation import Teacher, behaviour_params
+from nnrl.agents.optimizers import anneal_learning_rates
+from nnrl.agents.ppo import critic_loss, gae
 from nnrl.agents.shuffle import shuffle_indices
 from nnrl.episode_log import log_episodes, log_rows
 from nnrl.methods import Method
-from nnrl.networks import Actor, Critic
+from nnrl.networks import Critic
 
 
-@flax.struct.dataclass
-class TrainState:
-  """Everything one seed's run carries from update to update.
+@flax.struct.dataclass(kw_only=True)
+class TrainState(PPOState):
+  """Everything one seed's run carries from update to update: a ``PPOState`` and its envs.
 
   Attributes:
-    actor_params, critic_params: network parameters.
-    actor_opt_state, critic_opt_state: optax states.
     env_state: the batched, auto-resetting env state [num_envs].
     episode_prob_sum: running sum, per env, of the probability of the chosen
       action in the current episode [num_envs].
-    key: PRNG key.
-    update: updates done so far.
-    episodes: training episodes completed so far.
-    env_steps: control steps taken so far.
-    nonfinite_update: index of the update whose loss or parameters went
-      non-finite (the run then stops changing), or -1.
-    hparams: this run's traced hyperparameters (the base learning rates).
-    episode_log: the first ``config.episodes`` training episodes, in the order
-      they ended: [episodes, 4] rows of (return, length, mean probability of the
-      chosen action, update index); rows not yet reached are 0. Kept on device
-      so that the whole run, metrics included, is one checkpointable pytree.
-    teacher: the run's teacher (``nnrl.agents.distillation.Teacher``), or None without one.
+
+  The ``episode_log`` rows are (return, length, mean probability of the chosen action, update
+  index); kept on device so that the whole run, metrics included, is one checkpointable pytree.
   """
 
-  actor_params: Any
-  critic_params: Any
-  actor_opt_state: Any
-  critic_opt_state: Any
   env_state: Any
   episode_prob_sum: jax.Array
-  key: jax.Array
-  update: jax.Array
-  episodes: jax.Array
-  env_steps: jax.Array
-  nonfinite_update: jax.Array
-  hparams: HParams
-  episode_log: jax.Array
-  teacher: Teacher | None = None
-
-  @property
-  def active(self) -> jax.Array:
-    return self.nonfinite_update < 0
 
 
 class RolloutStep(NamedTuple):
@@ -110,64 +82,23 @@ class EpisodeLog(NamedTuple):
   chosen_prob: jax.Array  # mean probability of the chosen action over the episode
 
 
-class PPOMetrics(NamedTuple):
-  """What one chunk reports: leaves [U] for its U updates."""
-
-  actor_loss: jax.Array  # [U]
-  critic_loss: jax.Array  # [U]
-  entropy: jax.Array  # [U]
-  approx_kl: jax.Array  # [U]
-  applied: jax.Array  # [U] whether the update changed the parameters
-  # With a teacher (nnrl.agents.distillation), the unweighted distillation terms [U]; None without.
-  output_kl: jax.Array | None = None
-  pkt: jax.Array | None = None
-
-
 @dataclasses.dataclass(frozen=True)
-class VectorisedPPO:
+class VectorisedPPO(PPOAgent):
   """The pure functions of one method's vectorised PPO (see the module docstring).
 
-  Attributes:
-    config: the static settings.
+  Attributes (``PPOAgent``'s):
+    config: the static settings (``VectorisedPPOConfig``).
     method: how the actor starts and which projection keeps it non-negative.
     env: the batched, time-limited, auto-resetting training env.
     network: the actor (logits out); ``critic`` the value network.
     distillation: the static settings of distillation from a teacher, or None (plain PPO).
   """
 
-  config: VectorisedPPOConfig
-  method: Method
-  env: Any
-  network: Actor
-  critic: Critic
-  distillation: Distillation | None = None
-
-  # -- set-up ---------------------------------------------------------------
-  @property
-  def actor_tx(self) -> optax.GradientTransformation:
-    return make_optimizer(self.config.actor_optimizer, self.config.max_grad_norm, self.method.projection)
-
-  @property
-  def critic_tx(self) -> optax.GradientTransformation:
-    return make_optimizer(self.config.critic_optimizer, self.config.max_grad_norm)
-
   def init(self, key: jax.Array, hparams: HParams, teacher: Teacher | None = None) -> TrainState:
     actor_key, critic_key, env_key, key = jax.random.split(key, 4)
     env_state = self.env.reset(jax.random.split(env_key, self.config.num_envs))
-    return TrainState(
-        **init_actor_critic(self, actor_key, critic_key, hparams)._asdict(),
-        env_state=env_state,
-        episode_prob_sum=jnp.zeros((self.config.num_envs,)),
-        key=key,
-        **initial_status(hparams, self.config.episodes),
-        teacher=teacher,
-    )
-
-  def acting_params(self, state: TrainState):
-    return state.actor_params
-
-  def saved_params(self, state: TrainState) -> dict[str, Any]:
-    return {"actor": state.actor_params, "critic": state.critic_params}
+    return self.fresh_state(TrainState, actor_key, critic_key, key, hparams, teacher, env_state=env_state,
+                            episode_prob_sum=jnp.zeros((self.config.num_envs,)))
 
   # -- rollout ----------------------------------------------------------------
   def _rollout(self, state: TrainState) -> tuple[TrainState, RolloutStep]:
@@ -218,10 +149,7 @@ class VectorisedPPO:
 
     flat = lambda x: x.reshape((cfg.batch_size,) + x.shape[2:])
     data = (flat(tr.obs), flat(tr.action), flat(tr.log_prob), flat(advantages), flat(returns))
-    loss = actor_loss
-    if self.distillation is not None:
-      loss = functools.partial(student_actor_loss, setup=self.distillation, teacher=state.teacher,
-                               scale=distillation_scale(self.distillation.schedule, episodes_before, cfg.episodes))
+    loss = self.actor_objective(state, episodes_before)
 
     def minibatch_step(carry, batch):
       actor_params, critic_params, actor_opt, critic_opt, sums = carry
@@ -251,30 +179,13 @@ class VectorisedPPO:
     if cfg.anneal_lr:
       actor_opt, critic_opt = anneal_learning_rates((actor_opt, critic_opt), (state.hparams.actor_lr, state.hparams.critic_lr),
                                                     episodes_before, cfg.episodes)
-    carry = (state.actor_params, state.critic_params, actor_opt, critic_opt,
-             (jnp.float32(0),) * (4 if self.distillation is None else 6))
+    carry = (state.actor_params, state.critic_params, actor_opt, critic_opt, self.zero_sums())
     *new, sums = jax.lax.scan(epoch, carry, jax.random.split(epoch_key, cfg.update_epochs))[0]
     a_loss, c_loss, entropy, kl, *distilled = (x / (cfg.update_epochs * cfg.num_minibatches) for x in sums)
 
-    finite = jnp.isfinite(a_loss) & jnp.isfinite(c_loss) & all_finite(*new[:2])
-    applied = state.active & (episodes_before < cfg.episodes) & finite
-    old = [state.actor_params, state.critic_params, state.actor_opt_state, state.critic_opt_state]
-    actor_params, critic_params, actor_opt, critic_opt = keep_where(applied, new, old)
-    went_bad = state.active & ~finite
-    state = state.replace(
-        actor_params=actor_params, critic_params=critic_params, actor_opt_state=actor_opt,
-        critic_opt_state=critic_opt, key=key, update=state.update + 1,
-        nonfinite_update=jnp.where(went_bad, state.update, state.nonfinite_update))
+    state, applied = self.keep_finite(state, state.active & (episodes_before < cfg.episodes), (a_loss, c_loss), new)
+    state = state.replace(key=key, update=state.update + 1)
     return state, PPOMetrics(a_loss, c_loss, entropy, kl, applied, *distilled)
-
-  # -- chunks and the whole run ----------------------------------------------------
-  def run_chunk(self, state: TrainState) -> tuple[TrainState, PPOMetrics]:
-    """``config.updates_per_chunk`` updates (learning rates live in the optimiser states)."""
-    return jax.lax.scan(self.update, state, length=self.config.updates_per_chunk)
-
-  def train(self, key: jax.Array, hparams: HParams, teacher: Teacher | None = None) -> tuple[TrainState, PPOMetrics]:
-    """The whole run as one program: ``config.max_chunks`` chunks (leaves [C, U, ...])."""
-    return whole_run(self, key, hparams, teacher)
 
 
 def make_vectorised_ppo(config: VectorisedPPOConfig, env, method: Method,
@@ -293,7 +204,4 @@ def make_vectorised_ppo(config: VectorisedPPOConfig, env, method: Method,
     A :class:`VectorisedPPO`; ``jax.jit(jax.vmap(agent.train))(keys, hparams)`` runs
     every seed in one compile.
   """
-  from nnrl.envs import wrap_for_training  # the env package loads MuJoCo: only when building
-  config.validate()
-  return VectorisedPPO(config, method, wrap_for_training(env, config.episode_length),
-                       Actor(num_actions=env.action_size), Critic(), distillation)
+  return VectorisedPPO.make(config, env, method, critic=Critic(), distillation=distillation)
