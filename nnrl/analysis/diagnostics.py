@@ -74,7 +74,7 @@ def first_update_gradients(run: TrainedRun, method: str) -> dict[str, np.ndarray
 
   def one(key, hp):
     state = agent.init(key, hp)
-    _, rollout_key, _ = jax.random.split(state.key, 3)  # as EpisodicPPO.train_episode splits it
+    _, rollout_key, _ = jax.random.split(state.key, 3)  # as EpisodicPPO.update splits it
     episode = agent.rollout(state.actor_params, rollout_key, jnp.bool_(True))
     advantages, _ = agent.advantages(state.critic_params, episode)
     mask = (jnp.arange(cfg.episode_length) < episode.length).astype(jnp.float32)
