@@ -63,7 +63,7 @@ def child(cell: str, seeds: int, episodes: int, repeats: int = 1, method: str = 
   from nnrl.agents import make_episodic_ppo  # pylint: disable=g-import-not-at-top
   from nnrl.envs import WheeledCartPole  # pylint: disable=g-import-not-at-top
   from nnrl.methods import METHODS  # pylint: disable=g-import-not-at-top
-  from nnrl.training.presets import PRESETS  # pylint: disable=g-import-not-at-top
+  from nnrl.settings.presets import PRESETS  # pylint: disable=g-import-not-at-top
   settings = dict(CELLS[cell])
   reset_noise = settings.pop("reset_noise", None)
   preset = PRESETS["paper"]

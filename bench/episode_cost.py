@@ -34,7 +34,7 @@ from _common import load_average, machine, publish, time_one_chunk  # noqa: E402
 from nnrl.agents import episodic_ppo  # noqa: E402
 from nnrl.envs import WheeledCartPole  # noqa: E402
 from nnrl.methods import METHODS  # noqa: E402
-from nnrl.training.presets import PRESETS  # noqa: E402
+from nnrl.settings.presets import PRESETS  # noqa: E402
 
 
 @dataclasses.dataclass(frozen=True)

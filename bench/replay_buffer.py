@@ -33,7 +33,7 @@ import jax.numpy as jnp
 from _common import load_average, machine, publish  # (bench/ is on sys.path)
 
 from nnrl.agents.replay import Replay, ReplayBatch
-from nnrl.training.presets import PRESETS
+from nnrl.settings.presets import PRESETS
 
 
 def time_per_update(step, init, updates: int, runs: int) -> float:

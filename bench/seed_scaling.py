@@ -58,7 +58,7 @@ def worker(args) -> None:
   from nnrl.agents import make_agent  # pylint: disable=g-import-not-at-top
   from nnrl.envs import WheeledCartPole  # pylint: disable=g-import-not-at-top
   from nnrl.methods import METHODS  # pylint: disable=g-import-not-at-top
-  from nnrl.training.presets import PRESETS  # pylint: disable=g-import-not-at-top
+  from nnrl.settings.presets import PRESETS  # pylint: disable=g-import-not-at-top
 
   preset = PRESETS[args.preset]
   config = dataclasses.replace(preset.config, updates_per_chunk=args.updates_per_chunk)
@@ -191,7 +191,7 @@ def main():
       if seeds not in best or sum(result["chunk_s"]) < sum(best[seeds]["chunk_s"]):
         best[seeds] = result
 
-  from nnrl.training.presets import PRESETS  # pylint: disable=g-import-not-at-top
+  from nnrl.settings.presets import PRESETS  # pylint: disable=g-import-not-at-top
   config = PRESETS[args.preset].config
   base_seeds = min(best)
   base_wall = sum(best[base_seeds]["chunk_s"])

@@ -52,7 +52,7 @@ from _common import load_average, machine, publish  # noqa: E402  (bench/ is on 
 
 from nnrl.training import devices  # noqa: E402
 from nnrl.envs import WheeledCartPole, wrap_for_training  # noqa: E402
-from nnrl.training.presets import PRESETS  # noqa: E402
+from nnrl.settings.presets import PRESETS  # noqa: E402
 
 ALL_METHODS = ("asga", "csga-kaiming", "csga-xavier", "unconstrained")
 DQN_METHODS = ("dqn-asga", "dqn-csga-kaiming", "dqn-csga-xavier", "dqn")

@@ -44,7 +44,7 @@ from nnrl.agents import HParams, make_episodic_ppo  # noqa: E402
 from nnrl.envs import WheeledCartPole  # noqa: E402
 from nnrl.envs.gymnasium_env import WheeledCartPoleEnv  # noqa: E402
 from nnrl.methods import METHODS  # noqa: E402
-from nnrl.training.presets import PRESETS  # noqa: E402
+from nnrl.settings.presets import PRESETS  # noqa: E402
 
 
 class TorchPPO:

@@ -46,7 +46,7 @@ from nnrl.agents import HParams, make_dqn  # noqa: E402
 from nnrl.envs import WheeledCartPole, wrap_for_training  # noqa: E402
 from nnrl.methods import METHODS, init_actor  # noqa: E402
 from nnrl.networks import Actor, Critic  # noqa: E402
-from nnrl.training.presets import PRESETS  # noqa: E402
+from nnrl.settings.presets import PRESETS  # noqa: E402
 
 PRESET = PRESETS["dqn"]
 

@@ -21,7 +21,7 @@ if TYPE_CHECKING:  # what the lazy names below are, for type checkers and IDEs; 
   from nnrl.methods import METHODS
   from nnrl.optim import asga, csga, non_negative
   from nnrl.policy import evaluate, rollout
-  from nnrl.training.presets import PRESETS
+  from nnrl.settings.presets import PRESETS
 
 _LAZY = {
     "asga": "nnrl.optim",
@@ -36,7 +36,7 @@ _LAZY = {
     "VectorisedPPOConfig": "nnrl.agents",
     "HParams": "nnrl.agents",
     "METHODS": "nnrl.methods",
-    "PRESETS": "nnrl.training.presets",
+    "PRESETS": "nnrl.settings.presets",
     "evaluate": "nnrl.policy",
     "rollout": "nnrl.policy",
 }

@@ -4,7 +4,7 @@
 (and the ``nnrl-*`` console scripts) each declare their arguments as a dataclass and parse it
 with :func:`parse`. tyro reports a malformed command line in a multi-line box; :func:`parse`
 keeps what the box says in one line (a typo's "did you mean" included) and raises
-:class:`~nnrl.training.config.UsageError`, which each command prints as ``nnrl.<command>:
+:class:`~nnrl.settings.config.UsageError`, which each command prints as ``nnrl.<command>:
 error: ...`` with exit code 2, before anything is written.
 
 Choices are ``Literal`` types (tyro lists them in the help and refuses any other value);
@@ -25,7 +25,7 @@ from typing import Any, Literal, TypeVar
 
 import tyro
 
-from nnrl.training.config import UsageError
+from nnrl.settings.config import UsageError
 
 T = TypeVar("T")
 

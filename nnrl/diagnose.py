@@ -18,11 +18,12 @@ import tyro
 
 from nnrl import command_line
 from nnrl.analysis.defaults import CHOSEN_THRESHOLD
-from nnrl.analysis.trained_run import Refused, TrainedRun
-from nnrl.exit_codes import EXIT_IO, EXIT_USAGE
 from nnrl.architecture import ACTOR_LAYERS, HIDDEN_LAYERS
-from nnrl.training import run_folder, vector_isa
-from nnrl.training.config import UsageError
+from nnrl.runs import run_folder
+from nnrl.runs.exit_codes import EXIT_IO, EXIT_USAGE
+from nnrl.runs.trained_run import Refused, TrainedRun
+from nnrl.settings.config import UsageError
+from nnrl.training import vector_isa
 
 
 @dataclasses.dataclass(frozen=True)

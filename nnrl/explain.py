@@ -18,10 +18,11 @@ import tyro
 
 from nnrl import command_line
 from nnrl.analysis.defaults import DEFAULT_BASELINE, INPUT_LR, INPUT_STEPS
-from nnrl.analysis.trained_run import Refused, TrainedRun
-from nnrl.exit_codes import EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE
-from nnrl.training import run_folder, vector_isa
-from nnrl.training.config import UsageError
+from nnrl.runs import run_folder
+from nnrl.runs.exit_codes import EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE
+from nnrl.runs.trained_run import Refused, TrainedRun
+from nnrl.settings.config import UsageError
+from nnrl.training import vector_isa
 
 
 NUM_INPUTS = 4  # the cart-pole's observation

@@ -18,11 +18,11 @@ import tyro
 
 from nnrl import command_line
 from nnrl.analysis.defaults import DEFAULT_BASELINE
-from nnrl.analysis.trained_run import Refused, check_free
-from nnrl.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE
+from nnrl.runs.exit_codes import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_IO, EXIT_USAGE
+from nnrl.runs.trained_run import Refused, check_free
+from nnrl.training import vector_isa
 from nnrl.video.render import DEFAULT_HEIGHT, DEFAULT_WIDTH, FORMATS, plan_videos, write_videos
 from nnrl.video.scene import one_line
-from nnrl.training import vector_isa
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,7 +4,7 @@ SPEC is a TOML file naming a base preset, methods, seeds, episodes, a design
 (``one-at-a-time`` or ``full-factorial``) and factors with named levels (tables of
 ``python -m nnrl.train`` settings); see ``nnrl/studies/spec.py`` and ``studies/readings.toml``.
 Every cell is checked before anything runs or is written (its settings by
-``nnrl.training.config.make_plan``, its physics and memory by building ``nnrl.training.runner.Runner``), then
+``nnrl.settings.config.make_plan``, its physics and memory by building ``nnrl.training.runner.Runner``), then
 trained in ``<out>/cells/<cell>/`` by ``python -m nnrl.train``; the study writes ``study.md``, ``study.csv`` and figures to
 ``<out>`` (default ``runs/studies/<name>``). Started again with the same command, it keeps the
 finished cells and resumes the one in progress from its last checkpoint.
@@ -45,11 +45,11 @@ from typing import Annotated, Literal
 import tyro
 
 from nnrl import command_line
-from nnrl.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE
+from nnrl.runs.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE
+from nnrl.runs.run_folder import FolderInUse
+from nnrl.settings.config import UsageError
 from nnrl.studies.executors import CLUSTERS, KINDS
-from nnrl.training.config import UsageError
 from nnrl.training import vector_isa
-from nnrl.training.run_folder import FolderInUse
 
 PROG = command_line.prog("study")
 DESCRIPTION = ("A reproduction study, every cell an ordinary nnrl run. SPEC, a TOML file, names a base preset, methods, "

@@ -7,7 +7,7 @@ with confidence intervals (``table.md``/``table.csv``) and Figure 1 (``training.
 trained parameters, checkpoints, and the explainability analysis (``explain/``).
 See ``--help``.
 
-This module is only the command line: parsing (tyro, from ``nnrl.training.config.TrainConfig``,
+This module is only the command line: parsing (tyro, from ``nnrl.settings.config.TrainConfig``,
 its flags in the help groups of ``HELP_GROUPS``), signals, and exit codes. Nothing imports it.
 
 Exit codes: 0 done; 1 the explanation or the videos failed after training (the training
@@ -32,8 +32,8 @@ from typing import Annotated
 import tyro
 
 from nnrl import command_line
-from nnrl.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE  # and 1, 130 / 143 from the runner
-from nnrl.training.config import TrainConfig, UsageError
+from nnrl.runs.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE  # and 1, 130 / 143 from nnrl.experiment
+from nnrl.settings.config import TrainConfig, UsageError
 from nnrl.training import vector_isa
 from nnrl.training.output import resolve
 
@@ -46,7 +46,7 @@ class StopRequest:
   stops at once. Once ``finishing`` is set (the report and explanations, nothing left to
   checkpoint) the first signal stops at once, and a second one ends the process there and
   then: Python drops an exception raised while a finaliser runs (it only prints it), so the
-  first one's may be lost (the runner then stops after the step it interrupted).
+  first one's may be lost (nnrl.experiment.finish then stops after the step it interrupted).
   """
 
   def __init__(self):
@@ -207,17 +207,18 @@ def _say(message: str) -> None:
 
 def main(argv: list[str] | None = None) -> int:
   vector_isa.cap_vector_isa()  # before JAX starts: a run's bits must not depend on its batch
-  from nnrl.training.run_folder import FolderInUse
+  from nnrl.runs.run_folder import FolderInUse
   stop, plan = StopRequest(), None
   try:
     config = parse_args(argv)
     plan, resuming = resolve(config)
     _join_processes(plan.config)
     _use_cpu_devices(plan.config.cpu_devices)
+    from nnrl.experiment import run_experiment
     from nnrl.training.runner import Runner  # the physics (MuJoCo, MJX) loads only for valid input
     runner = Runner(plan, resuming)  # builds the env, checks the machine: may raise UsageError
     stop.install()
-    return runner.run(stop)
+    return run_experiment(runner, stop)  # train, then the report, the explanations, the videos
   except UsageError as error:
     _say(str(error))
     return EXIT_USAGE

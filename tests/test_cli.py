@@ -23,7 +23,7 @@ import time
 import pytest
 
 from cli_helpers import TINY, run_command as _run, snapshot as _snapshot
-from nnrl.training import run_folder
+from nnrl.runs import run_folder
 
 LONGER = [a if a != "60" else "600" for a in TINY]
 TINY_PAPER = ["--methods", "asga", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",

@@ -1,6 +1,6 @@
 """A run's configuration, checked the same way from the command line and from config.json.
 
-* the typed loader of config.json (``nnrl.training.config.config_from_json``): every wrong JSON type,
+* the typed loader of config.json (``nnrl.settings.config.config_from_json``): every wrong JSON type,
   unknown or missing key and null is one line naming the file, the key, the value and what is
   allowed;
 * ``--resume`` of a folder whose config.json was edited, through the real command line: one
@@ -25,8 +25,8 @@ import hypothesis.strategies as st
 import pytest
 
 from cli_helpers import TINY, run_command, snapshot as _snapshot
-from nnrl.training import run_folder
-from nnrl.training.config import (ADDED_SETTINGS, DISTILLATION_SETTINGS, INVOCATION_SETTINGS, TrainConfig, UsageError,
+from nnrl.runs import run_folder
+from nnrl.settings.config import (ADDED_SETTINGS, DISTILLATION_SETTINGS, INVOCATION_SETTINGS, TrainConfig, UsageError,
                                   config_from_json, config_to_json, make_plan)
 from nnrl.training.output import resolve
 
@@ -36,7 +36,7 @@ def _cli(args, cwd):
 
 def _valid_json() -> dict:
   """What a new run writes (the plan aside): every setting, in JSON types."""
-  from nnrl.training.config import config_to_json
+  from nnrl.settings.config import config_to_json
   return dict(config_to_json(TrainConfig()), format=run_folder.FORMAT, plan={})
 
 
@@ -366,7 +366,7 @@ def test_a_bad_reading_is_refused_naming_it(changes, message):
 
 def test_the_observation_ranges_and_models_are_the_envs():
   from nnrl.envs import wheeled_cartpole
-  from nnrl.training import config
+  from nnrl.settings import config
   assert config.OBSERVATION_RANGE_CHOICES == wheeled_cartpole.OBSERVATION_RANGE_CHOICES
   assert set(config.ENV_MODELS) == set(wheeled_cartpole.MODEL_FILES)
 

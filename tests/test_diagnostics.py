@@ -9,9 +9,9 @@ import pytest
 
 from cli_helpers import run_command, snapshot
 from nnrl.analysis import diagnostics
-from nnrl.analysis.trained_run import TrainedRun
-from nnrl.training import run_folder
-from nnrl.training.config import TrainConfig, config_to_json
+from nnrl.runs import run_folder
+from nnrl.runs.trained_run import TrainedRun
+from nnrl.settings.config import TrainConfig, config_to_json
 
 PAPER_RUN = ["--preset", "paper", "--methods", "asga", "csga-kaiming", "--seeds", "3", "--episodes", "8",
              "--eval-episodes", "2", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]

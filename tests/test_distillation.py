@@ -20,7 +20,7 @@ from nnrl.agents.distillation import (Distillation, Teacher, greedy_agreement, l
 from nnrl.agents.optimizers import init_with_rate, make_optimizer
 from nnrl.methods import METHODS, init_actor
 from nnrl.networks import Actor
-from nnrl.training import run_folder
+from nnrl.runs import run_folder
 
 ACTOR = Actor()
 TINY_PAPER = ["--seeds", "2", "--episodes", "6", "--updates-per-chunk", "3", "--eval-episodes", "4",

@@ -20,7 +20,7 @@ from nnrl.agents.dqn_losses import dueling_q, td_targets
 from nnrl.agents.replay import Replay, ReplayBatch
 from nnrl.envs import WheeledCartPole, wheeled_cartpole
 from nnrl.methods import METHODS
-from nnrl.training.presets import PRESETS
+from nnrl.settings.presets import PRESETS
 
 PRESET = PRESETS["dqn"]
 # The preset, shortened: 1000 episodes of 2 seeds train in a few seconds.

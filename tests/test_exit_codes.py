@@ -1,10 +1,10 @@
-"""nnrl.exit_codes: every command line's exit codes are declared there and nowhere else."""
+"""nnrl.runs.exit_codes: every command line's exit codes are declared there and nowhere else."""
 
 import ast
 import pathlib
 import signal
 
-from nnrl import exit_codes
+from nnrl.runs import exit_codes
 
 NNRL = pathlib.Path(__file__).resolve().parent.parent / "nnrl"
 
@@ -21,7 +21,7 @@ def test_a_signal_exits_as_the_shell_reports_it():
 def test_no_other_module_declares_an_exit_code():
   declared = []
   for path in NNRL.rglob("*.py"):
-    if path.name == "exit_codes.py":
+    if path == NNRL / "runs" / "exit_codes.py":
       continue
     for node in ast.walk(ast.parse(path.read_text())):
       if isinstance(node, (ast.Assign, ast.AnnAssign)):

@@ -16,9 +16,9 @@ import pytest
 import nnrl
 from nnrl import explain as explain_cli
 from nnrl.analysis import explain, faithfulness
-from nnrl.training import run_folder
-from nnrl.analysis.trained_run import TrainedRun
 from nnrl.networks import Actor
+from nnrl.runs import run_folder
+from nnrl.runs.trained_run import TrainedRun
 
 OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angular velocity")
 ACTION_NAMES = ("forward", "backward")

@@ -13,10 +13,10 @@ import pytest
 
 import nnrl
 from nnrl import render as render_cli
-from nnrl.training import run_folder
+from nnrl.runs import run_folder
 from nnrl.video import panel, render, scene
 from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES, WheeledCartPole
-from nnrl.analysis.trained_run import TrainedRun
+from nnrl.runs.trained_run import TrainedRun
 from nnrl.networks import Actor
 
 SIZE = dict(height=120, width=280)  # the smallest frame: fast to render and to encode

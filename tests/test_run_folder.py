@@ -1,4 +1,4 @@
-"""Tests for the run folder (nnrl.training.run_folder): whose folder it is, its lock, atomic writes."""
+"""Tests for the run folder (nnrl.runs.run_folder): whose folder it is, its lock, atomic writes."""
 
 import json
 import os
@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from nnrl.training import run_folder
+from nnrl.runs import run_folder
 
 
 def _nnrl_run(path, **extra):
@@ -84,7 +84,7 @@ def test_write_atomic_keeps_the_old_file_when_the_write_fails(tmp_path):
 
 _HOLD = """
 import sys, time
-from nnrl.training import run_folder
+from nnrl.runs import run_folder
 run_folder.RunLock(sys.argv[1]).acquire("holder")
 print("locked", flush=True)
 time.sleep(60)

@@ -14,9 +14,9 @@ import textwrap
 import pytest
 
 from nnrl import study
-from nnrl.training import run_folder
+from nnrl.runs import run_folder
 from nnrl.studies import runner
-from nnrl.training.config import TrainConfig, config_to_json, make_plan
+from nnrl.settings.config import TrainConfig, config_to_json, make_plan
 from nnrl.studies.spec import (cell_dir, check_cells, design_cells, flag_arguments, load_spec, train_command,
                                train_config)
 

@@ -26,8 +26,8 @@ from cli_helpers import snapshot as _snapshot
 from nnrl import study
 from nnrl.studies import hypotheses, report, runner
 from nnrl.studies.spec import design_cells, load_spec, train_config
-from nnrl.training import run_folder
-from nnrl.training.config import config_to_json
+from nnrl.runs import run_folder
+from nnrl.settings.config import config_to_json
 
 HEAD = """
 name = "s"

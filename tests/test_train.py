@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 import tyro
 
-from nnrl.training import run_folder
-from nnrl.training.config import TrainConfig
+from nnrl.runs import run_folder
+from nnrl.settings.config import TrainConfig
 from nnrl.training.output import resolve
 from tensorboard_points import read_points
 from nnrl.train import main
@@ -142,11 +142,12 @@ def test_same_config_twice_is_bitwise_identical(reference_run, tmp_path):
 
 
 def test_interrupt_then_resume_equals_uninterrupted(reference_run, tmp_path, capsys):
+  from nnrl.experiment import run_experiment
   from nnrl.training.runner import Runner
 
   out = str(tmp_path / "interrupted")
   plan, resuming = resolve(_config(TINY + ["--out", out]))
-  assert Runner(plan, resuming).run(_StopAfter(chunks=2)) == 130
+  assert run_experiment(Runner(plan, resuming), _StopAfter(chunks=2)) == 130
   assert "python -m nnrl.train --resume" in capsys.readouterr().err
   assert not os.path.exists(os.path.join(out, "results", "asga.json"))
   assert main(["--resume", out, "--no-progress"]) == 0
@@ -188,11 +189,12 @@ def test_killed_process_resumes_to_the_same_result(longer_reference, tmp_path, s
 def test_nonfinite_run_is_reported_and_others_complete(tmp_path, capsys):
   # The command line refuses a non-finite rate; the runner's guard is tested with a plan
   # that has one anyway (an overflow deep in training looks the same to it).
+  from nnrl.experiment import run_experiment
   from nnrl.training.runner import Runner
   out = str(tmp_path / "nan")
   plan, _ = resolve(_config(TINY + ["--out", out, "--sweep", "--sweep-actor-lrs", "0.1", "0.2", "--seeds", "1"]))
   plan = dataclasses.replace(plan, actor_lrs=(0.1, float("inf")))
-  assert Runner(plan, False).run(_StopAfter(chunks=10**6)) == 0
+  assert run_experiment(Runner(plan, False), _StopAfter(chunks=10**6)) == 0
   err = capsys.readouterr().err
   assert "asga seed 0 (actor lr inf): non-finite loss or parameters at update 0" in err
   results = json.load(open(os.path.join(out, "results", "asga.json")))
@@ -224,11 +226,12 @@ def test_overwrite_replaces_a_run(reference_run, tmp_path):
 
 
 def test_corrupt_checkpoint_is_refused(tmp_path, capsys):
+  from nnrl.experiment import run_experiment
   from nnrl.training.runner import Runner
 
   out = str(tmp_path / "corrupt")
   plan, resuming = resolve(_config(TINY + ["--out", out]))
-  assert Runner(plan, resuming).run(_StopAfter(chunks=1)) == 130
+  assert run_experiment(Runner(plan, resuming), _StopAfter(chunks=1)) == 130
   with open(os.path.join(out, "checkpoints", "asga", f"{_latest_checkpoint(out):08d}.msgpack"), "r+b") as f:
     f.truncate(100)  # cut short, as by a crash in the middle of a copy
   capsys.readouterr()
@@ -317,10 +320,11 @@ def test_paper_preset_trains_every_episode_and_compares_with_the_paper(paper_run
 
 
 def test_paper_preset_interrupted_and_resumed_equals_uninterrupted(paper_run, tmp_path):
+  from nnrl.experiment import run_experiment
   from nnrl.training.runner import Runner
   out = str(tmp_path / "paper_interrupted")
   plan, resuming = resolve(_config(TINY_PAPER + ["--out", out, "--checkpoint-every", "1"]))
-  assert Runner(plan, resuming).run(_StopAfter(chunks=6)) == 130  # asga done, csga-kaiming part-way
+  assert run_experiment(Runner(plan, resuming), _StopAfter(chunks=6)) == 130  # asga done, csga-kaiming part-way
   assert os.path.exists(os.path.join(out, "results", "asga.json"))
   assert not os.path.exists(os.path.join(out, "results", "csga-kaiming.json"))
   assert main(["--resume", out, "--no-progress"]) == 0
@@ -396,10 +400,11 @@ def test_dqn_run_writes_every_output(dqn_run):
 def test_dqn_interrupted_and_resumed_equals_uninterrupted(dqn_run, tmp_path):
   # The replay buffer, the target network and epsilon's schedule travel in the checkpoint:
   # with any of them lost the resumed run would learn from other samples.
+  from nnrl.experiment import run_experiment
   from nnrl.training.runner import Runner
   out = str(tmp_path / "dqn_interrupted")
   plan, resuming = resolve(_config(TINY_DQN + ["--out", out, "--checkpoint-every", "1"]))
-  assert Runner(plan, resuming).run(_StopAfter(chunks=3)) == 130  # dqn-asga part-way
+  assert run_experiment(Runner(plan, resuming), _StopAfter(chunks=3)) == 130  # dqn-asga part-way
   assert not os.path.exists(os.path.join(out, "results", "dqn-asga.json"))
   assert main(["--resume", out, "--no-progress"]) == 0
   for method in ("dqn-asga", "dqn"):

@@ -1,12 +1,12 @@
-"""nnrl.analysis.trained_run: the one reader of a finished run folder."""
+"""nnrl.runs.trained_run: the one reader of a finished run folder."""
 
 import json
 import os
 
 import pytest
 
-from nnrl.analysis.trained_run import OUTPUT_KINDS, Refused, TrainedRun, acting_network, output_kind
-from nnrl.training import run_folder
+from nnrl.runs.trained_run import OUTPUT_KINDS, Refused, TrainedRun, acting_network, output_kind
+from nnrl.runs import run_folder
 from nnrl.video import panel
 
 

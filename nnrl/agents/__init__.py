@@ -66,7 +66,7 @@ def make_agent(config, env, method, distillation=None) -> "Agent":
   """The agent that ``config`` configures, for ``method`` on the unbatched ``env``.
 
   ``distillation`` (``nnrl.agents.configs.Distillation``): the PPO agents' teacher
-  settings; only they take it (``nnrl.training.config`` refuses a teacher for the others).
+  settings; only they take it (``nnrl.settings.config`` refuses a teacher for the others).
   """
   make = _agents()[agent_name(config)][1]
   return make(config, env, method) if distillation is None else make(config, env, method, distillation)

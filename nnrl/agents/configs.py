@@ -3,7 +3,7 @@
 One frozen dataclass per agent (``nnrl.agents.AGENTS``), its defaults and its ``validate()``,
 and the static settings of distillation (``nnrl.agents.distillation``). They shape the
 compiled program but hold no arrays, so they import nothing heavy: the command line builds
-and checks a run's settings from them (``nnrl.training.config.make_plan``) and refuses a bad
+and checks a run's settings from them (``nnrl.settings.config.make_plan``) and refuses a bad
 one before JAX, flax or optax load (issue 29). The agents themselves
 (``nnrl.agents.episodic_ppo``, ``vectorised_ppo``, ``dqn``) import their config from here.
 """
@@ -209,7 +209,7 @@ class VectorisedPPOConfig:
 class DQNConfig:
   """Static settings of DQN (baked into the compiled program).
 
-  The defaults are the ``dqn`` preset's (``nnrl.training.presets``, where each choice has its reason).
+  The defaults are the ``dqn`` preset's (``nnrl.settings.presets``, where each choice has its reason).
 
   Attributes:
     num_envs: parallel environments per seed; each update takes one step in each.

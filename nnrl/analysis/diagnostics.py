@@ -37,12 +37,12 @@ from nnrl.agents import HParams, make_agent
 from nnrl.agents.ppo import actor_loss
 from nnrl.analysis.defaults import CHOSEN_THRESHOLD
 from nnrl.analysis.explain import greedy_rollout_states, layer_responses
-from nnrl.analysis.report import read_episode_column
-from nnrl.analysis.trained_run import TrainedRun
 from nnrl.architecture import HIDDEN_LAYERS
 from nnrl.methods import METHODS
 from nnrl.networks import ACTOR_LAYERS, RELU_CAP
-from nnrl.training.config import config_from_json, make_plan
+from nnrl.runs.metrics import read_episode_column
+from nnrl.runs.trained_run import TrainedRun
+from nnrl.settings.config import config_from_json, make_plan
 
 
 def _norm(tree) -> jax.Array:

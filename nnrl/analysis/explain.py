@@ -61,11 +61,11 @@ import optax
 from nnrl import policy
 from nnrl.analysis import attribution, faithfulness
 from nnrl.analysis.defaults import INPUT_LR, INPUT_STEPS
-from nnrl.analysis.trained_run import TrainedRun
-from nnrl.training import run_folder
+from nnrl.analysis.plots import markdown_report, plot_deletion_curves, plot_input_optimisation, plot_part_based
 from nnrl.networks import ACTOR_LAYERS, Actor, relu2
 from nnrl.optim import asga
-from nnrl.analysis.plots import markdown_report, plot_deletion_curves, plot_input_optimisation, plot_part_based
+from nnrl.runs import run_folder
+from nnrl.runs.trained_run import TrainedRun
 
 # Constructed states of Figure 2, (cart position, cart velocity, pole angle, pole angular
 # velocity) in [0, 1]: cart centred and still, the pole leaning 0.3 of the range (about
@@ -388,7 +388,7 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     The content of ``explain.json`` ({} if no method had parameters; nothing is written).
 
   Raises:
-    nnrl.analysis.trained_run.Refused: ``run_dir`` is not an nnrl run folder.
+    nnrl.runs.trained_run.Refused: ``run_dir`` is not an nnrl run folder.
   """
   run = TrainedRun.open(run_dir)
   # [-1, 1] inputs are read as the same actor on [0, 1] (module docstring), not refused or warned about.

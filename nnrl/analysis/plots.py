@@ -17,7 +17,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from nnrl.networks import ACTOR_LAYERS, RELU_CAP
-from nnrl.training.run_folder import save_figure
+from nnrl.runs.run_folder import save_figure
 
 _SEQUENTIAL, _DIVERGING = "viridis", "RdBu_r"
 _START_COLOUR, _RESULT_COLOURS = "0.7", ("tab:blue", "tab:orange")
@@ -79,10 +79,10 @@ def plot_part_based(actor_params: dict, responses: dict, state_labels: Sequence[
     path: PNG file to write.
     observation_names, action_names: axis labels.
     title: figure title.
-    outputs: what the last layer computes, a kind of ``nnrl.analysis.trained_run.OUTPUT_KINDS``:
+    outputs: what the last layer computes, a kind of ``nnrl.runs.trained_run.OUTPUT_KINDS``:
       "logits" (an actor), "q_values" (a DQN) or "advantages" (a dueling DQN's stream).
   """
-  from nnrl.analysis.trained_run import OUTPUT_KINDS
+  from nnrl.runs.trained_run import OUTPUT_KINDS
   shown = OUTPUT_KINDS[outputs]
   columns = [  # (response key, panel title, tick labels, colour scale or None = shared range)
       ("observation", "observation (normalised)", _wrap(observation_names), (0.0, 1.0)),

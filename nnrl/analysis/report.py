@@ -1,6 +1,6 @@
 """The paper's Table 1 (beside the paper's own numbers, with statistics) and Figure 1.
 
-Training = mean return of the last 100 training episodes of a run; evaluation = mean return
+Training = mean return of the last 100 training episodes of a run (``nnrl.runs.metrics``); evaluation = mean return
 of the greedy evaluation episodes of a run. Per method the table gives the mean (std) over
 seeds, the variance in a column of its own (population variance, ddof=0, as the paper's Table
 1 gives it) beside the paper's, and the paper's means. Below it, for every baseline, the
@@ -18,11 +18,11 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from nnrl.analysis import stats
-from nnrl.episode_log import CHOSEN, FIELDS, RETURN
-from nnrl.training.run_folder import save_figure, write_atomic
+from nnrl.episode_log import CHOSEN, RETURN
+from nnrl.runs.metrics import TRAINING_WINDOW
+from nnrl.runs.run_folder import save_figure, write_atomic
 
 MOVING_AVERAGE = 100  # the paper's smoothing window
-TRAINING_WINDOW = 100  # episodes averaged for the "training" column
 MAX_RETURN = 195
 # The paper's proposal, for PPO and for the DQN of its future work: what the others are compared with.
 PROPOSED = ("asga", "dqn-asga")
@@ -43,16 +43,6 @@ def moving_average(x: np.ndarray, window: int = MOVING_AVERAGE) -> np.ndarray:
   csum = np.concatenate([[0.0], np.cumsum(x)])
   counts = np.minimum(np.arange(1, len(x) + 1), window)
   return (csum[1:] - csum[np.maximum(np.arange(1, len(x) + 1) - window, 0)]) / counts
-
-
-def training_score(episode_returns: np.ndarray) -> float:
-  """Mean return of the last 100 training episodes."""
-  return float(np.mean(episode_returns[-TRAINING_WINDOW:]))
-
-
-def training_all_score(episode_returns: np.ndarray) -> float:
-  """Mean return of every training episode of a run."""
-  return float(np.mean(episode_returns))
 
 
 def scored(values: Sequence) -> np.ndarray:
@@ -254,35 +244,6 @@ def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None
   writer.writerows(csv_rows)
   write_atomic(os.path.join(run_dir, "table.csv"), out.getvalue())
   return markdown
-
-
-def read_episode_column(run_dir: str, method: str, column: str) -> list[np.ndarray]:
-  """Per run, one column (``"return"``, ``"chosen_prob"``, ...) of every training episode of
-  ``metrics/<method>.csv`` (what :func:`write_episode_csv` wrote)."""
-  path = os.path.join(run_dir, "metrics", f"{method}.csv")
-  with open(path) as f:
-    header = f.readline().strip().split(",")
-    table = np.loadtxt(f, delimiter=",", usecols=(header.index("run"), header.index(column)), ndmin=2)
-  runs = table[:, 0].astype(int)
-  return [table[runs == r, 1] for r in range(runs.max() + 1 if len(runs) else 0)]
-
-
-def write_episode_csv(path: str, episode_logs: Sequence[np.ndarray],
-                      labels: Sequence[tuple[float, int]]) -> None:
-  """Writes per-episode metrics of every run.
-
-  Args:
-    path: the CSV to write.
-    episode_logs: per run, [E, 4] rows of (return, length, chosen_prob, update).
-    labels: per run, its (actor learning rate, seed).
-  """
-  out = io.StringIO()
-  writer = csv.writer(out)
-  writer.writerow(["run", "seed", "actor_lr", "episode", *FIELDS])
-  for run, (log, (lr, seed)) in enumerate(zip(episode_logs, labels, strict=True)):
-    for episode, (ret, length, prob, update) in enumerate(log):
-      writer.writerow([run, seed, f"{lr:g}", episode, f"{ret:g}", int(length), f"{prob:.6f}", int(update)])
-  write_atomic(path, out.getvalue())
 
 
 def plot_training(path: str, logs: Mapping[str, np.ndarray],

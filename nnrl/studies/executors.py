@@ -67,11 +67,11 @@ import signal
 import time
 from typing import Any, Protocol
 
-from nnrl.exit_codes import EXIT_FAILED
+from nnrl.runs.exit_codes import EXIT_FAILED
+from nnrl.settings.config import UsageError
 from nnrl.studies import runner
 from nnrl.studies.spec import Cell, Spec, cell_dir, stage_dir, train_config
 from nnrl.studies.toml_checks import check_keys, type_name
-from nnrl.training.config import UsageError
 
 KINDS = ("local", "ray", "slurm")
 CLUSTERS = ("slurm", "local")

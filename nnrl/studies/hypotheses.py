@@ -31,11 +31,11 @@ import numpy as np
 
 from nnrl.analysis import stats
 from nnrl.analysis.report import seed_ranges
+from nnrl.runs import run_folder
+from nnrl.settings.config import UsageError
 from nnrl.studies.report import load_method, study_csv
 from nnrl.studies.spec import Spec, Stage, cell_dir, stage_dir
 from nnrl.studies.stages import reused_from
-from nnrl.training import run_folder
-from nnrl.training.config import UsageError
 
 FILE = "hypotheses.json"
 CSV_FILE = "confirmatory.csv"

@@ -13,8 +13,8 @@ import socket
 
 import ray
 
+from nnrl.settings.config import UsageError
 from nnrl.studies import runner
-from nnrl.training.config import UsageError
 
 
 def cell(task: runner.CellTask) -> int:

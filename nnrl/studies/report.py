@@ -30,8 +30,9 @@ import numpy as np
 
 from nnrl.analysis import estimators as est
 from nnrl.analysis import stats
-from nnrl.analysis.report import PAPER_TABLE, read_episode_column, run_seeds, seed_ranges
-from nnrl.training import run_folder
+from nnrl.analysis.report import PAPER_TABLE, run_seeds, seed_ranges
+from nnrl.runs import run_folder
+from nnrl.runs.metrics import read_episode_column
 from nnrl.studies.spec import BASE_CELL, SCORES, Cell, Spec, Stage, cell_dir
 
 MOVING_AVERAGE = 100

@@ -6,7 +6,7 @@ A study folder holds only what ``nnrl.study`` writes::
   .lock               the lock of the one study process working in the folder
   study.md, study.csv the statistics (nnrl.studies.report); variances.csv: claim (b) like for like
   *.png               the figures
-  cells/<cell>/       one nnrl run folder per cell (nnrl.training.run_folder's layout)
+  cells/<cell>/       one nnrl run folder per cell (nnrl.runs.run_folder's layout)
   hypotheses.json     the declared hypotheses, recorded when the confirmatory stage started
   confirmatory.csv    their tests (nnrl.studies.hypotheses)
   slurm/              with --executor slurm: the cells' job ids (jobs.json), submitit's scripts and logs
@@ -45,9 +45,9 @@ import subprocess
 import sys
 import time
 
-from nnrl.exit_codes import EXIT_BUSY, EXIT_FAILED, EXIT_IO, EXIT_USAGE
-from nnrl.training import run_folder
-from nnrl.training.config import INVOCATION_SETTINGS, TrainConfig, UsageError, config_to_json, json_settings
+from nnrl.runs import run_folder
+from nnrl.runs.exit_codes import EXIT_BUSY, EXIT_FAILED, EXIT_IO, EXIT_USAGE
+from nnrl.settings.config import INVOCATION_SETTINGS, TrainConfig, UsageError, config_to_json, json_settings
 from nnrl.studies.spec import Cell, Spec, Stage, cell_dir, train_command, train_config
 
 FORMAT = "nnrl-study/1"  # study.json's "format": the marker of a folder nnrl.study wrote
@@ -177,7 +177,7 @@ def check_physics(spec: Spec, cells: list[Cell], study_dir: str) -> None:
   machine's memory when it is built, and writes nothing; building one per cell here (a
   fraction of a second each) lets a bad cell be refused before the study writes anything.
   """
-  from nnrl.training.config import make_plan
+  from nnrl.settings.config import make_plan
   from nnrl.training.runner import Runner  # loads JAX and the physics: only for a spec that passed every other check
   from nnrl.studies.spec import train_config
   for cell in cells:

@@ -21,9 +21,9 @@ import time
 
 import submitit
 
+from nnrl.runs import run_folder
+from nnrl.settings.config import UsageError
 from nnrl.studies import runner
-from nnrl.training import run_folder
-from nnrl.training.config import UsageError
 
 RECORD = "jobs.json"
 RECORD_FORMAT = "nnrl-study-jobs/1"

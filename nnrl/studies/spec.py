@@ -2,7 +2,7 @@
 
 A spec names a base preset, the methods, seeds and episodes, a design, and factors with
 named levels; a level is a table of ``python -m nnrl.train`` settings (the keys are
-``nnrl.training.config.TrainConfig`` field names, ``_`` for ``-``), and every factor has one base level,
+``nnrl.settings.config.TrainConfig`` field names, ``_`` for ``-``), and every factor has one base level,
 the empty table ``{}`` (the preset's own value)::
 
   name = "readings"
@@ -73,7 +73,7 @@ Without ``[[stages]]`` the study is one stage in the study folder itself.
 other level, that factor changed alone; ``full-factorial`` gives every combination. A cell
 is named by its non-base levels, ``factor=level`` joined by ``+`` (``base`` for none).
 
-Every table and every cell is checked here, with ``nnrl.training.config.make_plan`` (the checks of
+Every table and every cell is checked here, with ``nnrl.settings.config.make_plan`` (the checks of
 the command line itself), before anything runs or is written: a bad spec raises
 :class:`UsageError` naming the file, the table and the value.
 """
@@ -86,8 +86,8 @@ import tomllib
 from typing import Any
 
 from nnrl.studies.stages import SCORES, Hypothesis, Stage, parse_hypotheses, parse_stages  # noqa: F401 (SCORES)
+from nnrl.settings.config import TrainConfig, UsageError, config_from_json, config_to_json, make_plan
 from nnrl.studies.toml_checks import check_name, need, type_name
-from nnrl.training.config import TrainConfig, UsageError, config_from_json, config_to_json, make_plan
 
 DESIGNS = ("one-at-a-time", "full-factorial")
 BASE_CELL = "base"

@@ -15,8 +15,8 @@ import dataclasses
 import json
 from collections.abc import Sequence
 
+from nnrl.settings.config import UsageError
 from nnrl.studies.toml_checks import check_keys, check_name, need, table_list
-from nnrl.training.config import UsageError
 
 STAGE_KEYS = ("name", "cells", "seeds", "first_seed", "episodes", "confirmatory", "reuse")
 HYPOTHESIS_KEYS = ("name", "stage", "cell", "methods", "method", "cells", "score", "statistic", "direction")

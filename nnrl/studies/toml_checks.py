@@ -6,7 +6,7 @@ Each raises ``UsageError``: one line naming the file, the table, the key and the
 import json
 import re
 
-from nnrl.training.config import UsageError
+from nnrl.settings.config import UsageError
 
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 

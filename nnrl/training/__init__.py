@@ -1,8 +1,9 @@
-"""Training machinery: the settings and presets, the chunk loop, the run folder and its files.
+"""Training machinery: the chunk loop and the files it writes while it trains.
 
-``config`` (``TrainConfig``, the checked ``Plan``), ``presets`` (every preset value and its
-reason), ``output`` (which folder a run may take: new, resumed, overwritten), ``runner`` (the
-host loop over jitted chunks), ``outcome`` (a trained method's results), ``finish`` (table,
-Figure 1, explanations, videos), ``run_folder``, ``checkpoint``, ``scalar_log`` (TensorBoard),
-``memory``, ``devices`` and ``teacher`` (a distilled run's teacher). Nothing here imports a command line (``nnrl.train``).
+``output`` (which folder a run may take: new, resumed, overwritten), ``runner`` (the host loop
+over jitted chunks), ``outcome`` (a trained method's results), ``checkpoint``, ``scalar_log``
+(TensorBoard), ``memory``, ``devices``, ``vector_isa`` and ``teacher`` (a distilled run's
+teacher). It reads its settings from ``nnrl.settings`` and writes the run folder through
+``nnrl.runs``; it imports neither the readers of a run (``nnrl.analysis``, ``nnrl.video``),
+which ``nnrl.experiment`` runs after it, nor a command line (tests/test_layers.py).
 """

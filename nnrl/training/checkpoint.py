@@ -23,7 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from nnrl.training.run_folder import write_atomic
+from nnrl.runs.run_folder import write_atomic
 
 SUFFIX = ".msgpack"
 

@@ -8,7 +8,7 @@ buffers and the evaluation's parallel episodes.
 
 import jax
 
-from nnrl.training.config import UsageError
+from nnrl.settings.config import UsageError
 
 MEMORY_HEADROOM = 0.8  # share of the available memory a run may plan to use
 STATE_COPIES = 4  # the state on the device, its donated copy, the host copy, the checkpoint buffer
@@ -30,7 +30,7 @@ def check_memory(agent, env, key: jax.Array, hparams, runs: int, plan) -> None:
     env: the unbatched env.
     key, hparams: one run's PRNG key and hyperparameters (only their shapes matter).
     runs: the runs along the vmapped axis, padding included.
-    plan: the run's ``nnrl.training.config.Plan``.
+    plan: the run's ``nnrl.settings.config.Plan``.
   """
   cfg = plan.agent_config
   state_bytes = runs * tree_bytes(jax.eval_shape(agent.init, key, hparams))

@@ -1,7 +1,7 @@
 """A trained method's outcome: its episode logs in memory and its ``results/<method>.json``.
 
 :func:`method_results` is the one place the results file's schema is written down; the
-table (``nnrl.analysis.report``) and the readers of a run (``nnrl.analysis.trained_run``)
+table (``nnrl.analysis.report``) and the readers of a run (``nnrl.runs.trained_run``)
 read what it writes.
 """
 
@@ -12,8 +12,8 @@ import dataclasses
 import jax
 import numpy as np
 
-from nnrl.analysis import report
 from nnrl.episode_log import RETURN
+from nnrl.runs.metrics import training_all_score, training_score
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +50,7 @@ def method_results(plan, method: str, state, acting, outcome: MethodOutcome, eva
   """The content of ``results/<method>.json``.
 
   Args:
-    plan: the run's ``nnrl.training.config.Plan``.
+    plan: the run's ``nnrl.settings.config.Plan``.
     method: the method's name.
     state: the final training state on the host (leaves [R, ...]).
     acting: the acting network's parameters of ``state`` (an actor; a DQN's Q-network).
@@ -74,10 +74,10 @@ def method_results(plan, method: str, state, acting, outcome: MethodOutcome, eva
       "first_seed": plan.config.first_seed,
       "runs": [{"actor_lr": lr, "seed": seed} for lr, seed in labels],
       # A run that went non-finite has no score: its last episodes are not training.
-      "training": [score(i, report.training_score(log[:c, RETURN]) if c else None)
+      "training": [score(i, training_score(log[:c, RETURN]) if c else None)
                    for i, (log, c) in enumerate(zip(outcome.logs, outcome.counts))],
       # The mean over every training episode: what the paper's variances fit best (issue 21).
-      "training_all": [score(i, report.training_all_score(log[:c, RETURN]) if c else None)
+      "training_all": [score(i, training_all_score(log[:c, RETURN]) if c else None)
                        for i, (log, c) in enumerate(zip(outcome.logs, outcome.counts))],
       "evaluation": [score(i, float(r.mean())) for i, r in enumerate(eval_returns)],
       "evaluation_returns": eval_returns.tolist(),

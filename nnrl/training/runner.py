@@ -6,24 +6,26 @@ The host loop here runs each method's jitted, vmapped chunk program (``agent.run
 It calls an agent only through ``nnrl.agents.base.Agent`` and reads its state only through
 ``RunStatus``; it builds one with ``nnrl.agents.make_agent`` from the plan's agent config. A
 finished method leaves its results (``results/<method>.json``, ``nnrl.training.outcome``),
-per-episode metrics and parameters, so a resumed run skips it; then the finishing sequence
-(``nnrl.training.finish``) writes the table, the figure, the explanations and the videos.
+per-episode metrics and parameters, so a resumed run skips it. :meth:`Runner.train` returns the
+methods' outcomes to its caller, which writes the table, the figure, the explanations and the
+videos while the folder is still held (``nnrl.experiment``): training knows nothing of them.
 
 Failure modes and what they leave:
 
 * bad input found here (the MJCF, a run too large for the machine, a corrupt checkpoint, a
   folder that is not nnrl's): ``UsageError`` before anything is written;
-* another process in the folder: ``FolderInUse`` (nnrl.training.run_folder.RunLock);
+* another process in the folder: ``FolderInUse`` (nnrl.runs.run_folder.RunLock);
 * a write that fails (disk full, file too large, read-only, permission): the ``OSError``
   propagates at once; every checkpoint already committed is intact, and ``--resume``
   continues from the last one;
 * a signal: a checkpoint at the next chunk boundary, then an exit code
-  (``nnrl.exit_codes.interrupted_by``);
-  in the finishing phase (report, explanations) it stops at once, keeping what is written.
+  (``nnrl.runs.exit_codes.interrupted_by``); in the finishing phase after training (report,
+  explanations, videos: ``nnrl.experiment``) it stops at once, keeping what is written.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -37,15 +39,15 @@ import numpy as np
 
 from nnrl import policy
 from nnrl.agents import HParams, make_agent
-from nnrl.analysis import report
 from nnrl.envs import WheeledCartPole
 from nnrl.episode_log import RETURN
 from nnrl.methods import METHODS
-from nnrl.training import devices, output, run_folder
+from nnrl.runs import record, run_folder
+from nnrl.runs.exit_codes import interrupted_by
+from nnrl.runs.metrics import metrics_path, write_episode_csv
+from nnrl.settings.config import Plan, UsageError
+from nnrl.training import devices, output
 from nnrl.training.checkpoint import CheckpointError, Checkpointer
-from nnrl.training.config import Plan, UsageError
-from nnrl.exit_codes import interrupted_by
-from nnrl.training.finish import finish
 from nnrl.training.memory import check_memory
 from nnrl.training.outcome import MethodOutcome, method_results
 from nnrl.training.scalar_log import PointBuffer
@@ -55,10 +57,11 @@ RECENT = 100  # episodes in the progress bar's recent mean
 
 
 class Runner:
-  """Executes a :class:`nnrl.training.config.Plan`.
+  """Executes a :class:`nnrl.settings.config.Plan`.
 
   Construction checks the input that needs the physics (the MJCF) and the machine (memory)
-  and raises UsageError; it writes nothing. :meth:`run` takes the folder's lock and trains.
+  and raises UsageError; it writes nothing. :meth:`holding_folder` takes the folder's lock,
+  and :meth:`train`, inside it, trains.
   """
 
   def __init__(self, plan: Plan, resuming: bool):
@@ -119,7 +122,7 @@ class Runner:
 
   def _plan_summary(self) -> dict:
     plan = self.plan
-    return {**output.plan_record(plan),
+    return {**record.plan_record(plan),
             "env": {"model": plan.config.env_model, "xml_path": self.env.xml_path,
                     "reset_noise": plan.reset_noise, "observation_range": plan.observation_range,
                     "control_dt": self.env.dt,
@@ -127,23 +130,29 @@ class Runner:
             "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
             **({} if self.teacher is None else {"teacher": self.teacher.record})}
 
-  # -- the run --------------------------------------------------------------------------
-  def run(self, stop) -> int:
-    """Trains every method and writes the report; returns the exit code.
+  @contextlib.contextmanager
+  def holding_folder(self):
+    """Holds the run folder, locked, for the block (nnrl.training.output.open_folder); releases it after.
 
-    Args:
-      stop: an object whose ``signal`` attribute becomes a signal number when the user asks
-        to stop, and whose ``finishing`` attribute the runner sets before the report (the
-        command line's signal handler, or a stand-in in tests).
+    Everything written into the folder, training and whatever follows it, belongs inside the block.
     """
     lock = self._open_folder()
     try:
-      return self._run(stop)
+      yield
     finally:
       if lock is not None:
         lock.release()
 
-  def _run(self, stop) -> int:
+  # -- the run --------------------------------------------------------------------------
+  def train(self, stop) -> dict[str, MethodOutcome] | int:
+    """Trains every method not yet finished; returns ``{method: outcome}``, or an exit code if stopped.
+
+    Call it inside :meth:`holding_folder`. Methods an earlier process finished are read back.
+
+    Args:
+      stop: an object whose ``signal`` attribute becomes a signal number when the user asks
+        to stop (the command line's signal handler, or a stand-in in tests).
+    """
     plan = self.plan
     restored = {}
     if self.resuming:  # every checkpoint is read first: a corrupt one fails before any work
@@ -168,7 +177,7 @@ class Runner:
       if isinstance(outcome, int):
         return outcome
       outcomes[method] = outcome
-    return self.finish(outcomes, stop)
+    return outcomes
 
   def train_method(self, method: str, stop, restored=None) -> MethodOutcome | int:
     """Trains one method on every run; returns its outcome, or an exit code."""
@@ -249,8 +258,7 @@ class Runner:
     if self.primary:
       run_folder.save_params(plan.out, method, agent.saved_params(state))
       os.makedirs(os.path.join(plan.out, "metrics"), exist_ok=True)
-      report.write_episode_csv(os.path.join(plan.out, "metrics", f"{method}.csv"), outcome.run_logs(),
-                               plan.run_labels())
+      write_episode_csv(metrics_path(plan.out, method), outcome.run_logs(), plan.run_labels())
       run_folder.write_json_atomic(run_folder.results_path(plan.out, method), results)
     rate = f"{results['steps_per_s']:,.0f} env steps/s" if run_s else "no training left"
     agreement = "" if distillation is None else (
@@ -277,11 +285,6 @@ class Runner:
     if state is None:
       raise UsageError(f"{self.plan.out!r}: {method} is finished but its checkpoint is missing")
     return dataclasses.replace(MethodOutcome.of(state, self.plan.agent_config.episodes), results=results)
-
-  def finish(self, outcomes: dict[str, MethodOutcome], stop) -> int:
-    """The finishing sequence (nnrl.training.finish), in the process that writes."""
-    return finish(self.plan, outcomes, stop, self.env) if self.primary else 0
-
 
 class _HostView(NamedTuple):
   """What the host loop reads after each chunk (leaves [R, ...])."""

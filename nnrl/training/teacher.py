@@ -2,7 +2,7 @@
 
 ``--teacher RUN_DIR`` names a folder that ``nnrl.train`` wrote and finished, with a trained
 ``unconstrained`` method (a PPO actor without constraints). :func:`load_teacher` reads it through
-``nnrl.analysis.trained_run`` (the one reader of run folders) and checks that it can teach this
+``nnrl.runs.trained_run`` (the one reader of run folders) and checks that it can teach this
 student: the same observations (an actor trained on [-1, 1] inputs says nothing sensible on
 [0, 1] ones) and the student's architecture. Each of the student's runs gets one of the
 teacher's runs (``--teacher-seed``: its best, or the same seed), stacked along the run axis as
@@ -25,9 +25,9 @@ import numpy as np
 
 from nnrl import policy
 from nnrl.agents.distillation import Teacher, greedy_agreement
-from nnrl.analysis.trained_run import Refused, TrainedRun
-from nnrl.training import run_folder
-from nnrl.training.config import Plan, UsageError
+from nnrl.runs import run_folder
+from nnrl.runs.trained_run import Refused, TrainedRun
+from nnrl.settings.config import Plan, UsageError
 
 TEACHER_METHOD = "unconstrained"
 

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-# One output of the acting network, by its kind (nnrl.analysis.trained_run.OUTPUT_KINDS).
+# One output of the acting network, by its kind (nnrl.runs.trained_run.OUTPUT_KINDS).
 OUTPUT_NAMES = {"logits": "logit", "q_values": "Q-value", "advantages": "advantage"}
 # tab:blue and tab:orange, as nnrl.analysis.plots; then the rest of tab10 for more actions.
 ACTION_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189))
@@ -92,7 +92,7 @@ class ExplanationPanel:
     height, width: the panel's size in pixels; the layout is designed at 360 x 480 and scaled.
     observation_names, action_names: the labels.
     hidden_sizes: the width of each hidden layer.
-    outputs: the kind of the outputs (``nnrl.analysis.trained_run.OUTPUT_KINDS``): "logits"
+    outputs: the kind of the outputs (``nnrl.runs.trained_run.OUTPUT_KINDS``): "logits"
       (an actor: bars show the softmax of its logits, the probabilities, 0..1), or
       "q_values" (a DQN: the outputs are Q-values, bars over the video's range of them), or
       "advantages" (a dueling DQN's non-negative stream A(s, a): Q = V + A - mean A, so its

@@ -34,8 +34,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from nnrl.analysis.trained_run import TrainedRun
-from nnrl.training import run_folder
+from nnrl.runs import run_folder
+from nnrl.runs.trained_run import TrainedRun
 from nnrl.video.panel import ExplanationPanel, decision_values
 from nnrl.video.scene import exec_child, gl_backend, one_line, scene_frames
 
@@ -125,7 +125,7 @@ class Video(NamedTuple):
   method: str
   seed: int
   params: dict  # the acting network's params of that seed (numpy, no run axis)
-  outputs: str  # its kind, nnrl.analysis.trained_run.OUTPUT_KINDS
+  outputs: str  # its kind, nnrl.runs.trained_run.OUTPUT_KINDS
   path: str
 
 

@@ -90,7 +90,7 @@ def values_of_run(run_dir: str) -> dict[str, dict[str, list[float]]]:
   """{method: {"params", "episodes", "evaluation": flat lists of floats}} of a finished run."""
   sys.path.insert(0, os.path.dirname(os.path.dirname(HERE)))
   import jax  # pylint: disable=g-import-not-at-top
-  from nnrl.training import run_folder  # pylint: disable=g-import-not-at-top
+  from nnrl.runs import run_folder  # pylint: disable=g-import-not-at-top
   values = {}
   for name in sorted(os.listdir(os.path.join(run_dir, "results"))):
     method = name.removesuffix(".json")

@@ -24,10 +24,10 @@ import os
 from collections.abc import Iterator, Sequence
 from typing import Any
 
-from nnrl.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE
 from nnrl.methods import METHODS
-from nnrl.training import run_folder
-from nnrl.training.config import json_settings
+from nnrl.runs import run_folder
+from nnrl.runs.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE
+from nnrl.settings.config import json_settings
 
 
 # What the acting network's outputs are: a PPO actor's logits (softmax: the action
@@ -79,7 +79,7 @@ class TrainedRun:
     """Reads ``run_dir``'s config.json; raises Refused unless it is an nnrl run with methods."""
     try:
       config = run_folder.load_config(run_dir)
-      # Every key it has, of the type the command line gives it (nnrl.training.config); a
+      # Every key it has, of the type the command line gives it (nnrl.settings.config); a
       # reader defaults what is missing (a hand-made or an older folder).
       json_settings(config, os.path.join(run_dir, run_folder.CONFIG_FILE), require_all=False)
     except (OSError, ValueError) as error:  # UsageError is a ValueError

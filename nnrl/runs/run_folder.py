@@ -2,7 +2,7 @@
 
 A run folder ``runs/<name>/`` holds only what nnrl writes::
 
-  config.json              the settings (nnrl.training.config.TrainConfig), the plan, and the
+  config.json              the settings (nnrl.settings.config.TrainConfig), the plan, and the
                            format marker FORMAT that makes the folder provably nnrl's
   .lock                    the lock of the one process working in the folder (its PID)
   metrics/<method>.csv     one row per training episode and seed

@@ -1,4 +1,9 @@
-"""The finishing sequence of a training run: table, Figure 1, explanations, videos.
+"""A training run end to end: train every method, then Table 1, Figure 1, explanations, videos.
+
+:func:`run_experiment` is the one place that sequences train -> report -> explain -> render,
+above both training (``nnrl.training``) and the readers of a run (``nnrl.analysis``,
+``nnrl.video``), which import neither each other nor this. Everything happens while the runner
+holds the run folder's lock, and under the command line's signal handling (``nnrl.train``).
 
 After every method is trained, :func:`finish` writes the paper's Table 1 (``table.md``,
 ``table.csv``) and Figure 1 (``training.png``), then runs the explanations
@@ -14,20 +19,39 @@ import signal
 import sys
 
 from nnrl.analysis import report
-from nnrl.exit_codes import interrupted_by
 from nnrl.methods import METHODS
+from nnrl.runs.exit_codes import interrupted_by
 
 # What a method's episode log holds in its CHOSEN column (nnrl.episode_log), by family.
 CHOSEN_LABELS = {"ppo": "probability of the chosen action", "dqn": "share of greedy actions"}
+
+
+def run_experiment(runner, stop) -> int:
+  """Trains every method of ``runner``'s plan, then writes the report; returns the exit code.
+
+  Args:
+    runner: a ``nnrl.training.runner.Runner``, built (its input checked) but not yet run.
+    stop: the signal flag: its ``signal`` becomes a signal number when the user asks to stop;
+      :func:`finish` sets its ``finishing`` (the command line's ``StopRequest``, or a stand-in in tests).
+
+  Returns:
+    0, or the code of an interrupted training (130 / 143; 1 for a stop without a signal), or
+    :func:`finish`'s.
+  """
+  with runner.holding_folder():
+    outcomes = runner.train(stop)
+    if isinstance(outcomes, int):  # stopped: a checkpoint is saved, nothing to report yet
+      return outcomes
+    return finish(runner.plan, outcomes, stop, runner.env) if runner.primary else 0
 
 
 def finish(plan, outcomes: dict, stop, env) -> int:
   """Writes the table and figure for every method, then the explanations and videos.
 
   Args:
-    plan: the run's ``nnrl.training.config.Plan``.
+    plan: the run's ``nnrl.settings.config.Plan``.
     outcomes: ``{method: nnrl.training.outcome.MethodOutcome}``, results included.
-    stop: the signal flag (``nnrl.training.runner.Runner.run``); ``finishing`` is set here.
+    stop: the signal flag (:func:`run_experiment`); ``finishing`` is set here.
     env: the unbatched env the run trained in (the videos reuse it).
 
   Returns:

@@ -9,7 +9,7 @@ physics or the machine's memory are made when the runner is built (``nnrl.traini
 ``nnrl.training.memory``).
 
 It imports nothing heavy: the methods, the presets and the agents' settings it checks against
-are plain data (``nnrl.methods``, ``nnrl.training.presets``, ``nnrl.agents.configs``), so a bad
+are plain data (``nnrl.methods``, ``nnrl.settings.presets``, ``nnrl.agents.configs``), so a bad
 command line is refused before JAX, optax, flax or MuJoCo load (issue 29;
 tests/test_light_imports.py).
 
@@ -28,7 +28,7 @@ from typing import Any, Literal
 from nnrl.agents.configs import ADVANTAGES, OPTIMIZERS, SCHEDULES, STATES, Distillation
 from nnrl.architecture import HIDDEN_LAYERS
 from nnrl.methods import METHODS
-from nnrl.training.presets import PRESETS
+from nnrl.settings.presets import PRESETS
 
 DEFAULT_METHODS = ("asga", "csga-kaiming", "csga-xavier")
 # nnrl.envs.wheeled_cartpole.OBSERVATION_RANGE_CHOICES, repeated so that a bad command line is
