@@ -17,8 +17,8 @@ from hand_actors import drawn_actor, hand_actor, uniform_states
 import nnrl
 from nnrl import explain as explain_cli
 from nnrl.analysis import explain, faithfulness
-from nnrl.training import run_folder
-from nnrl.analysis.trained_run import TrainedRun
+from nnrl.runs import run_folder
+from nnrl.runs.trained_run import TrainedRun
 
 OBSERVATION_NAMES = ("cart position", "cart velocity", "pole angle", "pole angular velocity")
 ACTION_NAMES = ("forward", "backward")
