@@ -124,13 +124,16 @@ def _os_error(error: BaseException) -> OSError | None:
   return None
 
 
-def _dry_run(spec, stages, study_dir: str) -> int:
+def _dry_run(spec, stages, study_dir: str, selected: tuple[str, ...] | None = None) -> int:
   from nnrl.studies.runner import cell_state
   from nnrl.studies.spec import cell_dir, stage_dir, train_command
   for stage, cells in stages:
     stage_spec, folder = spec.stage_spec(stage), stage_dir(study_dir, stage)
     head = f"stage {stage.name!r}" if stage.name else f"study {spec.name!r}"
     kind = (", confirmatory" if stage.confirmatory else "") + (", reuses seeds (reuse = true)" if stage.reuse else "")
+    if selected is not None and stage.name not in selected:
+      print(f"{head}: not run (not in --stages)")
+      continue
     print(f"{head}: {len(cells)} cells x {len(spec.methods)} methods x {stage.seeds} seeds, {spec.design}, seeds "
           f"{stage.first_seed}-{stage.first_seed + stage.seeds - 1}{kind}, in {folder}")
     for cell in cells:
@@ -283,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     spec, stages, study_dir, executor = _check(args)
     if args.dry_run:
       _check_physics(spec, stages, study_dir)
-      return _dry_run(spec, stages, study_dir)
+      return _dry_run(spec, stages, study_dir, args.stages)
     session = executors.Session(executor)
     try:
       # Before JAX starts in this process (a local Ray cluster forks its daemons); a scheduler that

@@ -435,6 +435,16 @@ def test_stages_runs_the_named_stages_alone_and_the_rest_later(tmp_path, capsys)
   assert capsys.readouterr().err.count("finished earlier, kept") == 3
 
 
+def test_a_dry_run_with_stages_lists_only_the_named_ones(tmp_path, capsys):
+  out = str(tmp_path / "study")
+  assert study.main([_spec(tmp_path, HEAD + SCREEN + CONFIRM + CHAIN), "--out", out, "--stages", "confirm",
+                     "--dry-run"]) == 0
+  printed = capsys.readouterr().out
+  assert "stage 'screen': not run (not in --stages)" in printed
+  assert "stage 'confirm': 1 cells x 3 methods x 8 seeds" in printed and "base [new]" in printed
+  assert "other [new]" not in printed and not os.path.exists(out)
+
+
 def test_stages_before_its_confirmatory_stage_ran_says_the_tests_wait(tmp_path, capsys):
   out = str(tmp_path / "study")
   assert study.main([_spec(tmp_path, HEAD + SCREEN + CONFIRM + CHAIN), "--out", out, "--stages", "screen"]) == 0
