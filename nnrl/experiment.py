@@ -21,6 +21,7 @@ import sys
 from nnrl.analysis import report
 from nnrl.methods import METHODS
 from nnrl.runs.exit_codes import interrupted_by
+from nnrl.settings.envs import env_spec
 
 # What a method's episode log holds in its CHOSEN column (nnrl.episode_log), by family.
 CHOSEN_LABELS = {"ppo": "probability of the chosen action", "dqn": "share of greedy actions"}
@@ -72,8 +73,11 @@ def finish(plan, outcomes: dict, stop, env) -> int:
     else:
       table_results = {m: o.results for m, o in outcomes.items()}
       curves = {m: o.curves() for m, o in outcomes.items()}
-    markdown = report.write_table(plan.out, table_results, preset=plan.config.preset, network=method.network_name)
-    report.plot_training(os.path.join(plan.out, "training.png"), curves, chosen_label=CHOSEN_LABELS[method.family])
+    max_return = env_spec(plan.env.name).max_return(plan.env.episode_length)
+    markdown = report.write_table(plan.out, table_results, preset=plan.config.preset, network=method.network_name,
+                                  max_return=max_return)
+    report.plot_training(os.path.join(plan.out, "training.png"), curves, chosen_label=CHOSEN_LABELS[method.family],
+                         max_return=max_return)
 
     # The explanations, then the videos (their modules load inside the steps).
     def explain():

@@ -77,6 +77,10 @@ def rollout(env, network, params: Any, key: jax.Array, num_episodes: int, max_st
 
 
 def evaluate(env, network, params: Any, key: jax.Array, num_episodes: int = 100,
-             max_steps: int = 195) -> jax.Array:
-  """Returns of ``num_episodes`` greedy episodes from random starts, float32 [num_episodes]."""
+             max_steps: int | None = None) -> jax.Array:
+  """Returns of ``num_episodes`` greedy episodes from random starts, float32 [num_episodes].
+
+  ``max_steps``: the time limit; None: the env's (``env.episode_length``).
+  """
+  max_steps = env.episode_length if max_steps is None else max_steps
   return rollout(env, network, params, key, num_episodes, max_steps).returns

@@ -71,6 +71,7 @@ TRAIN_CASES = [
      "GiB of memory"),
     ("negative-cpu-devices", ["--cpu-devices=-1"], "--cpu-devices must be in 0..4096"),
     ("unknown-env-model", ["--env-model", "foo"], "--env-model 'foo' is not one of rolling, contact"),
+    ("unknown-env", ["--env", "foo"], "unknown env 'foo': choose from wheeled-cartpole"),
     ("missing-mjcf", ["--mjcf", "/nonexistent/model.xml"], "/nonexistent/model.xml: MJCF file not found"),
     ("non-xml-mjcf", ["--mjcf", "{tmp}/garbage.xml"], "malformed MJCF"),
     ("jointless-mjcf", ["--mjcf", "{tmp}/jointless.xml"], "model has no joint named 'cart_x', 'pole_hinge'"),

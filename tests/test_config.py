@@ -364,24 +364,17 @@ def test_a_bad_reading_is_refused_naming_it(changes, message):
     make_plan(TrainConfig(**changes))
 
 
-def test_the_observation_ranges_and_models_are_the_envs():
-  from nnrl.envs import wheeled_cartpole
-  from nnrl.settings import config
-  assert config.OBSERVATION_RANGE_CHOICES == wheeled_cartpole.OBSERVATION_RANGE_CHOICES
-  assert set(config.ENV_MODELS) == set(wheeled_cartpole.MODEL_FILES)
-
-
 def test_the_deepbots_preset_is_the_deepbots_agent_and_the_flags_still_win():
   plan = make_plan(TrainConfig(preset="deepbots"))
   cfg = plan.agent_config
   assert (cfg.advantage, cfg.minibatch_size, cfg.update_epochs, cfg.actor_optimizer, cfg.critic_optimizer,
           cfg.max_grad_norm, cfg.normalize_advantages) == ("mc", 195, 5, "adam", "adam", 0.5, False)
-  assert (plan.actor_lrs, plan.critic_lr, plan.reset_noise, plan.observation_range) == ((1e-3,), 3e-3, 0.0,
-                                                                                        "symmetric")
+  assert (plan.actor_lrs, plan.critic_lr, plan.env.reset_noise, plan.env.observation_range) == ((1e-3,), 3e-3, 0.0,
+                                                                                                "symmetric")
   plan = make_plan(TrainConfig(preset="deepbots", reset_noise=0.05, observation_range="unit", advantage="gae"))
-  assert (plan.reset_noise, plan.observation_range, plan.agent_config.advantage) == (0.05, "unit", "gae")
+  assert (plan.env.reset_noise, plan.env.observation_range, plan.agent_config.advantage) == (0.05, "unit", "gae")
   paper = make_plan(TrainConfig())
-  assert (paper.reset_noise, paper.observation_range, paper.agent_config.advantage) == (0.05, "unit", "gae")
+  assert (paper.env.reset_noise, paper.env.observation_range, paper.agent_config.advantage) == (0.05, "unit", "gae")
 
 
 def test_a_config_json_from_before_the_reading_settings_loads_with_their_defaults():

@@ -196,21 +196,6 @@ def test_explain_run_rolls_out_the_env(fake_run, tmp_path):
   assert results["faithfulness_comparisons_balanced_seeds"] == {}  # one method: nothing to compare
 
 
-def _env_settings(config):
-  return TrainedRun("run", config).env_settings()
-
-
-def test_env_settings_read_every_config_layout():
-  assert _env_settings({"env": {}}) == ({}, 195)
-  assert _env_settings({"env": {"reset_noise": 0.1, "control_dt": 0.032},
-                                   "episode_length": 50}) == ({"reset_noise": 0.1}, 50)
-  top_level = {"env_model": "contact", "mjcf": None, "reset_noise": 0.02, "episode_length": 100}
-  assert _env_settings(top_level) == ({"model": "contact", "reset_noise": 0.02}, 100)
-  trainer_config = {"env_model": "rolling", "plan": {"env": {"model": "contact", "xml_path": None,
-                                                             "reset_noise": 0.03, "episode_length": 60}}}
-  assert _env_settings(trainer_config) == ({"model": "contact", "reset_noise": 0.03}, 60)
-
-
 def test_cli_rejects_bad_input_and_writes_nothing(tmp_path, capsys):
   empty = tmp_path / "not_a_run"
   empty.mkdir()

@@ -21,7 +21,12 @@ FORBIDDEN = {
     "nnrl.training": ("nnrl.analysis", "nnrl.video", "nnrl.experiment", "nnrl.studies"),
     "nnrl.runs": _ABOVE_THE_RUN_FOLDER,
     "nnrl.settings": ("nnrl.runs", *_ABOVE_THE_RUN_FOLDER),
+    # The envs are the physics: they know nothing of a run (the registry, nnrl.settings.envs, knows them).
+    "nnrl.envs": ("nnrl.settings", "nnrl.runs", *_ABOVE_THE_RUN_FOLDER),
 }
+# The cart-pole's time limit is written where a preset or an env's configuration says it, nowhere else.
+TIME_LIMIT = 195
+TIME_LIMIT_HOMES = ("settings/presets.py", "settings/envs.py", "envs/wheeled_cartpole.py")
 
 
 def _within(name: str, package: str) -> bool:
@@ -86,6 +91,23 @@ def mutual_imports(root: pathlib.Path = NNRL) -> list[str]:
   """Every pair of modules under ``root`` that import each other (a package's ``__init__`` included)."""
   graph = import_graph(root)
   return sorted(f"{a} <-> {b}" for a, imports in graph.items() for b in imports if a < b and a in graph.get(b, ()))
+
+
+def literal_sites(root: pathlib.Path, value: int) -> list[str]:
+  """Every ``path:line`` under ``root`` where the integer ``value`` is written as a literal."""
+  return [f"{path.relative_to(root)}:{node.lineno}" for path in sorted(root.rglob("*.py"))
+          for node in ast.walk(ast.parse(path.read_text(), str(path)))
+          if isinstance(node, ast.Constant) and type(node.value) is int and node.value == value]
+
+
+def test_the_time_limit_is_written_only_in_the_presets_and_the_env_configs():
+  stray = [site for site in literal_sites(NNRL, TIME_LIMIT) if not site.startswith(TIME_LIMIT_HOMES)]
+  assert stray == []
+
+
+def test_the_literal_search_finds_a_time_limit(tmp_path):
+  (tmp_path / "agent.py").write_text('"""Up to 195 steps."""\nLIMIT = 195\nLONGER = 1950\nSCALE = 195.0\n')
+  assert literal_sites(tmp_path, TIME_LIMIT) == ["agent.py:2"]  # not the docstring, 1950 or the float
 
 
 def test_every_import_runs_downward():

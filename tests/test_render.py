@@ -101,7 +101,7 @@ def test_mujoco_frames_have_the_size_and_show_the_pole_angle(env):
 
 
 def test_sketch_has_the_size_and_shows_the_pole_angle(env):
-  sketch = scene.CartPoleSketch(env, 100, 90)
+  sketch = env.sketch(100, 90)
   upright, leaning = (sketch.frame(q) for q in _qpos(env, [0.0, 0.2]))
   assert upright.shape == (100, 90, 3) and upright.dtype == np.uint8
   _assert_pole_leans_right(upright, leaning)
@@ -115,7 +115,7 @@ def test_no_gl_backend_falls_back_to_the_sketch_and_says_so_once(env, fresh_back
   err = capsys.readouterr().err
   assert err.count("\n") == 1 and "matplotlib" in err
   assert "egl: egl forced to fail; osmesa: osmesa forced to fail" in err
-  np.testing.assert_array_equal(frames[1], scene.CartPoleSketch(env, 60, 80).frame(_qpos(env, [0.1])[0]))
+  np.testing.assert_array_equal(frames[1], env.sketch(60, 80).frame(_qpos(env, [0.1])[0]))
 
 
 def test_an_invalid_mujoco_gl_is_no_backend(fresh_backend, monkeypatch, capsys):

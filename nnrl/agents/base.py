@@ -32,6 +32,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from nnrl.agents.configs import with_time_limit
 from nnrl.episode_log import empty_log
 from nnrl.methods import Method
 from nnrl.networks import Actor
@@ -172,8 +173,11 @@ class AgentCore:
   def make(cls, config, env, method: Method, **parts):
     """The agent for ``method`` on the unbatched ``env``, its ``config`` validated here.
 
+    A ``config`` whose ``episode_length`` is None takes the env's time limit (``with_time_limit``).
+
     ``parts``: the agent's own further fields (a critic, distillation's settings).
     """
+    config = with_time_limit(config, env)
     config.validate()
     return cls(config, method, cls.training_env(env, config), Actor(num_actions=env.action_size), **parts)
 

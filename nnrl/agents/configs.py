@@ -28,6 +28,27 @@ def check_positive(config, names: Iterable[str]) -> None:
       raise ValueError(f"{name.replace('_', '-')} must be a positive integer, got {value}")
 
 
+def check_time_limit(config) -> None:
+  """ValueError unless ``config.episode_length`` is None (the env's, set when the agent is built) or positive."""
+  if config.episode_length is not None:
+    check_positive(config, ("episode_length",))
+
+
+def with_time_limit(config, env):
+  """``config`` with its ``episode_length`` set: its own, else the env's time limit (``env.episode_length``).
+
+  The time limit is the env's to say (``nnrl.settings.envs.EnvConfig``); a config may still
+  name another, as a short test run does.
+  """
+  if config.episode_length is not None:
+    return config
+  limit = getattr(env, "episode_length", None)
+  if limit is None:
+    raise ValueError(f"episode-length is not set, and the env ({type(env).__name__}) has no episode_length "
+                     "to take it from: give the agent's config one")
+  return dataclasses.replace(config, episode_length=int(limit))
+
+
 def check_actor_bias(config) -> None:
   """ValueError unless ``config.actor_bias_init`` is None or a finite number >= 0.
 
@@ -85,7 +106,8 @@ class PPOConfig:
     normalize_advantages: standardise each update's advantages.
     episodes: training episodes per run (the paper's T_episodes); the run ends when every
       seed has them.
-    episode_length: time limit in control steps (at most this many per episode).
+    episode_length: time limit in control steps (at most this many per episode); None: the
+      env's (``with_time_limit``: a run's plan sets its env's, ``nnrl.settings.envs``).
     updates_per_chunk: updates per jitted chunk: progress and checkpoint granularity.
     actor_bias_init: None (the method's own actor biases) or the constant every actor bias
       starts at (``nnrl.methods.init_actor``).
@@ -104,7 +126,7 @@ class PPOConfig:
   entropy_coef: float = 0.0
   normalize_advantages: bool  # each agent's default: its own
   episodes: int = 10_000
-  episode_length: int = 195
+  episode_length: int | None = None
   updates_per_chunk: int  # each agent's default: its own
   actor_bias_init: float | None = None
 
@@ -114,7 +136,8 @@ class PPOConfig:
 
   def validate(self) -> None:
     """Raises ValueError naming the first bad shared setting (an agent's ``validate`` then checks its own)."""
-    check_positive(self, ("minibatch_size", "update_epochs", "episodes", "episode_length", "updates_per_chunk"))
+    check_positive(self, ("minibatch_size", "update_epochs", "episodes", "updates_per_chunk"))
+    check_time_limit(self)
     check_choice(self, ("actor_optimizer", "critic_optimizer"), OPTIMIZERS)
     check_actor_bias(self)
     if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
@@ -158,7 +181,7 @@ class EpisodicPPOConfig(PPOConfig):
   def validate(self) -> None:
     """Raises ValueError naming the first bad setting."""
     super().validate()
-    if self.minibatch_size > self.episode_length:
+    if self.episode_length is not None and self.minibatch_size > self.episode_length:
       raise ValueError(f"minibatch-size {self.minibatch_size} is larger than an episode can be "
                        f"(at most {self.episode_length} steps)")
     check_choice(self, ("advantage",), ADVANTAGES)
@@ -180,7 +203,6 @@ class VectorisedPPOConfig(PPOConfig):
     normalize_advantages: standardise advantages over each rollout.
     anneal_lr: decay both learning rates linearly to 0 over the run's episodes
       (as CleanRL's PPO does over its steps); a fixed rate otherwise.
-    episode_length: time limit (truncation) in control steps.
   """
 
   num_envs: int = 64
@@ -221,7 +243,7 @@ class DQNConfig:
   Attributes:
     num_envs: parallel environments per seed; each update takes one step in each.
     episodes: training episodes per seed; the run ends when every seed has them.
-    episode_length: time limit (truncation) in control steps.
+    episode_length: time limit (truncation) in control steps; None: the env's (``with_time_limit``).
     updates_per_chunk: updates per jitted chunk (progress and checkpoint granularity).
     buffer_size: transitions the replay ring buffer holds; the oldest are overwritten.
     minibatch_size: transitions per gradient step, drawn uniformly (with replacement) from
@@ -254,7 +276,7 @@ class DQNConfig:
 
   num_envs: int = 16
   episodes: int = 3_000
-  episode_length: int = 195
+  episode_length: int | None = None
   updates_per_chunk: int = 1_000
   buffer_size: int = 50_000
   minibatch_size: int = 512
@@ -294,8 +316,9 @@ class DQNConfig:
   def validate(self) -> None:
     """Raises ValueError naming the first bad setting, in command-line spelling."""
     flag = lambda name: name.replace("_", "-")
-    check_positive(self, ("num_envs", "episodes", "episode_length", "updates_per_chunk", "buffer_size",
+    check_positive(self, ("num_envs", "episodes", "updates_per_chunk", "buffer_size",
                           "minibatch_size", "gradient_steps", "target_update_period", "epsilon_decay_steps"))
+    check_time_limit(self)
     if not isinstance(self.learning_starts, int) or self.learning_starts < 0:
       raise ValueError(f"learning-starts must be a non-negative integer, got {self.learning_starts}")
     if self.buffer_size < self.minibatch_size:

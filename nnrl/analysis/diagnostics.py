@@ -132,7 +132,7 @@ def trained_unit_shares(run: TrainedRun, method: str, episodes: int = 16, key: i
   actors, _ = run.acting_params(method)
   actors = jax.tree.map(jnp.asarray, actors)
   env = run.make_env()
-  _, max_steps = run.env_settings()
+  max_steps = run.env_config().episode_length
   # Every run's rollouts in one compiled program (one per run would compile each time).
   obs, alive = jax.jit(jax.vmap(lambda actor: greedy_rollout_states(env, actor, jax.random.PRNGKey(key), episodes,
                                                                     max_steps)))(actors)

@@ -3,10 +3,11 @@
 :func:`explain_run` (which the trainer and ``python -m nnrl.explain runs/<name>`` call) writes
 under ``runs/<name>/explain/``:
 
-* ``part_based_<method>.png`` (Figure 2) and ``part_based.png`` (the first method): for two
-  constructed states, pole falling to the front (`FALLING_FRONT`) and to the rear
-  (`FALLING_REAR`), the observation, each layer's response, the action probabilities, and
-  the three weight matrices (biases omitted from the figure, as in the paper).
+* ``part_based_<method>.png`` (Figure 2) and ``part_based.png`` (the first method): for the
+  env's constructed states (``nnrl.settings.envs.EnvSpec.figure_states``; the cart-pole's: pole
+  falling to the front and to the rear), the observation, each layer's response, the action
+  probabilities, and the three weight matrices (biases omitted from the figure, as in the
+  paper). An env without such states gets no Figure 2.
 * ``input_optimisation_<method>.png`` (Figure 3) and ``input_optimisation.png``: the frozen
   actor's input optimised toward each action, from 0.5 everywhere and two N(0.5, 0.2) starts.
 * ``explain.json`` and ``explain.md``: per method and seed, the minimum actor parameter,
@@ -60,13 +61,6 @@ from nnrl.networks import ACTOR_LAYERS, Actor
 from nnrl.runs import run_folder
 from nnrl.runs.trained_run import TrainedRun
 
-# Constructed states of Figure 2, (cart position, cart velocity, pole angle, pole angular
-# velocity) in [0, 1]: cart centred and still, the pole leaning 0.3 of the range (about
-# 0.14 rad) to one side and turning that way at 0.3 of the range (0.9 rad/s).
-FALLING_FRONT = (0.5, 0.5, 0.8, 0.8)
-FALLING_REAR = (0.5, 0.5, 0.2, 0.2)
-STATE_LABELS = ("pole falling to the front", "pole falling to the rear")
-
 # A mean input change below this (0.1% of the observation range) is not named as "moved".
 MOVED_THRESHOLD = 1e-3
 # A seed whose greedy return reaches this share of the best seed's balances (balanced_return).
@@ -83,24 +77,20 @@ def balanced_return(methods: dict) -> float:
   return BALANCED_SHARE * max(n["greedy_return"] for numbers in methods.values() for n in numbers["per_seed"])
 
 
-def observation_and_action_names() -> tuple[tuple[str, ...], tuple[str, ...]]:
-  """The cart-pole's names; imported here so that this module imports without the env."""
-  from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES
-  return OBSERVATION_NAMES, ACTION_NAMES
-
-
 def parameter_stats(actor_params: dict) -> dict[str, jax.Array]:
   """{"min_param": [], "zero_share": []} over all actor kernels and biases."""
   flat = jnp.concatenate([jnp.ravel(leaf) for leaf in jax.tree.leaves(actor_params)])
   return {"min_param": jnp.min(flat), "zero_share": jnp.mean(flat == 0.0)}
 
 
-def greedy_rollout_states(env, actor_params: dict, key: jax.Array, episodes: int = 16,
-                          max_steps: int = 195) -> tuple[jax.Array, jax.Array]:
+def greedy_rollout_states(env, actor_params: dict, key: jax.Array, episodes: int,
+                          max_steps: int) -> tuple[jax.Array, jax.Array]:
   """States the greedy (argmax) actor visits in the unbatched env ``env`` (nnrl.policy.rollout).
 
+  ``max_steps``: the run's time limit (``TrainedRun.env_config().episode_length``).
+
   Returns:
-    (observations [episodes, max_steps, 4], alive [episodes, max_steps]: 1 where the
+    (observations [episodes, max_steps, obs], alive [episodes, max_steps]: 1 where the
     observation is one the actor acted on before its episode terminated).
   """
   trajectory = policy.rollout(env, Actor(num_actions=env.action_size), actor_params, key, episodes, max_steps)
@@ -257,7 +247,8 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
   """
   run = TrainedRun.open(run_dir)
   # [-1, 1] inputs are read as the same actor on [0, 1] (module docstring), not refused or warned about.
-  symmetric = run.env_settings()[0].get("observation_range") == "symmetric"
+  env_config, env_spec = run.env_config(), run.env_spec()
+  symmetric = env_config.observation_range == "symmetric"
   methods = list(run.methods) if methods is None else list(methods)
   actors, outputs_of = {}, {}
   for method in methods:
@@ -271,11 +262,11 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     print(f"nnrl.explain: warning: no trained actor in {run_dir}; nothing written", file=sys.stderr)
     return {}
 
-  observation_names, action_names = observation_and_action_names()
+  observation_names, action_names = env_spec.observation_names, env_spec.action_names
   rollout_key, start_key = jax.random.split(jax.random.key(key))
   starts = input_starts(start_key, len(observation_names))
   if states is None:
-    env_kwargs, max_steps = run.env_settings()
+    env_kwargs, max_steps = env_config.settings(), env_config.episode_length
     env = run.make_env()
     rollout = jax.jit(jax.vmap(lambda p: greedy_rollout_states(env, p, rollout_key, episodes, max_steps)))
   out_dir = os.path.join(run_dir, "explain") if out_dir is None else out_dir
@@ -291,7 +282,7 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
       "integrated_gradients_steps": attribution.IG_STEPS, "near_zero_change": faithfulness.NEAR_ZERO,
       "observation_range": "symmetric" if symmetric else "unit",
       "inputs_read_as": "(x + 1) / 2 in [0, 1], the first layer rewritten to match" if symmetric else "x in [0, 1]",
-      "figure_states": {STATE_LABELS[0]: FALLING_FRONT, STATE_LABELS[1]: FALLING_REAR}},
+      "figure_states": dict(env_spec.figure_states)},
       "methods": {}}
   for index, (method, actor_params) in enumerate(actors.items()):
     num_seeds = jax.tree.leaves(actor_params)[0].shape[0]
@@ -313,16 +304,17 @@ def explain_run(run_dir: str, out_dir: str | None = None, methods=None, *, state
     shown = min(seed, num_seeds - 1)
     seed_params = jax.tree.map(lambda leaf: leaf[shown], actor_params)
     seed_params = attribution.unit_range_params(seed_params) if symmetric else seed_params  # the figures' [0, 1] states
-    figure_states = jnp.asarray([FALLING_FRONT, FALLING_REAR])
-    responses = jax.tree.map(np.asarray, layer_responses(seed_params, figure_states))
     names = {"observation_names": observation_names, "action_names": action_names}
     title = f"{method}, seed {shown}"
-    paths = [os.path.join(out_dir, f"part_based_{method}.png"),
-             os.path.join(out_dir, f"input_optimisation_{method}.png")]
-    plot_part_based(jax.tree.map(np.asarray, seed_params), responses, STATE_LABELS, paths[0],
-                    outputs=outputs_of[method],
-                    title=title, **names)
-    plot_input_optimisation(jax.tree.map(lambda x: x[shown], optimised), paths[1],
+    paths = []
+    if env_spec.figure_states:  # Figure 2: the env's constructed states (none: no figure)
+      figure_states = jnp.asarray(list(env_spec.figure_states.values()))
+      responses = jax.tree.map(np.asarray, layer_responses(seed_params, figure_states))
+      paths.append(os.path.join(out_dir, f"part_based_{method}.png"))
+      plot_part_based(jax.tree.map(np.asarray, seed_params), responses, tuple(env_spec.figure_states), paths[-1],
+                      outputs=outputs_of[method], title=title, **names)
+    paths.append(os.path.join(out_dir, f"input_optimisation_{method}.png"))
+    plot_input_optimisation(jax.tree.map(lambda x: x[shown], optimised), paths[-1],
                             title=title, paper_epochs=PAPER_EPOCHS, **names)
     if index == 0:
       for path in paths:

@@ -23,7 +23,6 @@ from nnrl.runs.metrics import TRAINING_WINDOW
 from nnrl.runs.run_folder import save_figure, write_atomic
 
 MOVING_AVERAGE = 100  # the paper's smoothing window
-MAX_RETURN = 195
 # The paper's proposal, for PPO and for the DQN of its future work: what the others are compared with.
 PROPOSED = ("asga", "dqn-asga")
 
@@ -170,11 +169,13 @@ def _estimate(row: Mapping, key: str) -> str:
 
 
 def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), preset: str | None = None,
-                   proposed: str = "asga", network: str = "actor") -> str:
+                   proposed: str = "asga", network: str = "actor", max_return: float | None = None) -> str:
   """The rows as the paper's Table 1: mean (std), the variances in their own columns beside the
   paper's, the seeds, and the comparisons of ``proposed``.
 
   ``network`` names the acting network in the minimum-parameter column: "actor", or "Q-network".
+  ``max_return``: the highest return an episode can have (``nnrl.settings.envs.EnvSpec.max_return``),
+  said under the table; None: not said.
   """
   out = io.StringIO()
   out.write("| method | training | training, all episodes | evaluation | training (paper) | evaluation (paper) | "
@@ -194,7 +195,7 @@ def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), prese
   out.write(f"\nThis run{f' (preset `{preset}`)' if preset else ''}: mean (std) over "
             f"{'/'.join(map(str, seeds))} seeds ({'; '.join(f'seeds {s}' for s in seed_lists) or 'seeds'}), std and "
             "variance with ddof=0 (the paper's Table 1 gives the mean and the variance over 5 runs: its variances "
-            f"are in the (paper) columns); maximum return {MAX_RETURN}. Training: last "
+            f"are in the (paper) columns){'' if max_return is None else f'; maximum return {max_return:g}'}. Training: last "
             f"{TRAINING_WINDOW} training episodes; training, all episodes: every training episode (the paper does "
             "not say which it reports); evaluation: greedy episodes from random starts. "
             f"Columns marked (paper): {PAPER_NOTE}.\n")
@@ -224,15 +225,16 @@ def table_markdown(rows: Sequence[dict], comparisons: Sequence[dict] = (), prese
 
 
 def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None = None,
-                network: str = "actor") -> str:
+                network: str = "actor", max_return: float | None = None) -> str:
   """Writes ``table.md`` and ``table.csv`` (one row per method, the comparisons as columns).
 
-  ``network``: the acting network's name in the table, "actor" or "Q-network".
+  ``network``: the acting network's name in the table, "actor" or "Q-network"; ``max_return``:
+  as :func:`table_markdown`.
   """
   rows = table_rows(results)
   comparisons = comparison_rows(results)
   proposed = proposed_method(results) or "asga"
-  markdown = table_markdown(rows, comparisons, preset, proposed, network)
+  markdown = table_markdown(rows, comparisons, preset, proposed, network, max_return)
   write_atomic(os.path.join(run_dir, "table.md"), markdown)
   by_baseline = {c["baseline"]: c for c in comparisons}
   csv_rows = [dict(r, **{f"{proposed}_minus_this_{k}": v for k, v in by_baseline.get(r["method"], {}).items()
@@ -247,7 +249,7 @@ def write_table(run_dir: str, results: Mapping[str, Mapping], preset: str | None
 
 
 def plot_training(path: str, logs: Mapping[str, np.ndarray],
-                  chosen_label: str = "probability of the chosen action") -> None:
+                  chosen_label: str = "probability of the chosen action", max_return: float | None = None) -> None:
   """The paper's Figure 1: return and chosen-action probability over episodes.
 
   Args:
@@ -255,6 +257,7 @@ def plot_training(path: str, logs: Mapping[str, np.ndarray],
     logs: ``{method: episode_logs [S, E, 4]}``; curves are moving averages of
       100 episodes, the line the mean over seeds, the band its min..max.
     chosen_label: what the log's third column is (a DQN logs the share of greedy actions).
+    max_return: the highest return an episode can have, drawn as a dotted line; None: no line.
   """
   from matplotlib.figure import Figure  # no pyplot: no display, no global state
   fig = Figure(figsize=(12, 4.2))
@@ -269,7 +272,8 @@ def plot_training(path: str, logs: Mapping[str, np.ndarray],
       ax.fill_between(episodes, curves.min(0), curves.max(0), color=line.get_color(), alpha=0.2)
       ax.set_xlabel("training episode")
       ax.set_ylabel(label)
-  axes[0].axhline(MAX_RETURN, color="gray", ls=":", lw=1)
+  if max_return is not None:
+    axes[0].axhline(max_return, color="gray", ls=":", lw=1)
   axes[0].set_title(f"training return (moving average {MOVING_AVERAGE}; band: min-max over seeds)")
   axes[1].set_title(chosen_label)
   axes[0].legend(loc="upper left")

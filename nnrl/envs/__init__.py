@@ -3,7 +3,7 @@
 Typical use by a trainer (B envs; details in `nnrl.envs.autoreset`)::
 
   env = WheeledCartPole()                      # model="rolling" (default) or "contact"
-  train_env = wrap_for_training(env, episode_length=195)
+  train_env = wrap_for_training(env)          # time limit: env.episode_length (195)
   state = train_env.reset(jax.random.split(key, B))   # keys uint32 [B, 2]
   state = train_env.step(state, actions)              # actions int32 [B]: 0 fwd, 1 back
   # state.obs float32 [B, 4] in [0, 1]; state.reward, state.done float32 [B];

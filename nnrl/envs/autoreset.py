@@ -90,14 +90,19 @@ def _split_each(keys: jax.Array) -> tuple[jax.Array, jax.Array]:
   return pairs[:, 0], pairs[:, 1]
 
 
-def wrap_for_training(env: Env, episode_length: int = 195) -> Wrapper:
+def wrap_for_training(env: Env, episode_length: int | None = None) -> Wrapper:
   """Batched, time-limited env with a fresh random start per episode (see module docstring).
 
   Args:
     env: an unbatched env, e.g. `nnrl.envs.WheeledCartPole()`.
-    episode_length: truncation limit in control steps (195 for the Deepbots cart-pole).
+    episode_length: truncation limit in control steps; None: the env's own
+      (``env.episode_length``: the Deepbots cart-pole's 195).
 
   Returns:
     The wrapped env: ``reset(keys uint32 [B, 2])``, ``step(state, actions int32 [B])``.
   """
+  if episode_length is None:
+    episode_length = getattr(env, "episode_length", None)
+    if episode_length is None:
+      raise ValueError(f"{type(env).__name__} has no episode_length: give wrap_for_training one")
   return RandomAutoResetWrapper(EpisodeWrapper(VmapWrapper(env), episode_length, 1))

@@ -198,6 +198,9 @@ class WheeledCartPole(Env):
     self._template_data = mjx.put_data(self.mj_model, mj_data, device=device)
     self._observation_scale = 0.5 / np.asarray(OBSERVATION_RANGES, dtype=np.float32)
 
+  # The time limit a trainer applies (nnrl.agents builds its agents with it unless told otherwise).
+  episode_length = EPISODE_LENGTH
+
   @property
   def observation_size(self) -> int:
     return len(OBSERVATION_NAMES)
@@ -318,6 +321,16 @@ class WheeledCartPole(Env):
       return frames
     finally:
       renderer.close()
+
+  def sketch(self, height: int, width: int):
+    """A matplotlib drawing of this cart-pole's states, for a video where no OpenGL works.
+
+    Returns:
+      a ``nnrl.envs.cartpole_sketch.CartPoleSketch``: ``frame(qpos [nq])`` is uint8 [height, width, 3].
+    """
+    from nnrl.envs.cartpole_sketch import CartPoleSketch  # matplotlib: only for a video
+    return CartPoleSketch(self.mj_model, height, width, cart_joint=CART_JOINT, pole_joint=POLE_JOINT,
+                          wheel_radius=WHEEL_RADIUS, track_limit=MAX_CART_POSITION)
 
   def tracking_camera(self, cart_position: float) -> mujoco.MjvCamera:
     """A free camera looking at the cart from the side (+x to the right), at pole-middle height.

@@ -13,6 +13,7 @@ import json
 import os
 
 from nnrl.runs import run_folder
+from nnrl.settings.envs import DEFAULT_ENV, ENV_SETTINGS, EnvConfig
 from nnrl.settings.config import DISTILLATION_SETTINGS, Plan, TrainConfig, UsageError, config_to_json
 
 
@@ -28,6 +29,17 @@ def plan_record(plan: Plan) -> dict:
   if plan.distillation is not None:
     record["distillation"] = {name: getattr(plan.config, name) for name in DISTILLATION_SETTINGS}
   return record
+
+
+def env_record(env: EnvConfig, built) -> dict:
+  """config.json's ``plan.env``: the env's name and settings, with what the built env ``built`` says of itself.
+
+  The MJCF file it loaded (``xml_path``, the shipped one's path where none was given) and its
+  control step, in seconds (``dt``), are recorded as the env has them.
+  """
+  settings = dict(env.settings(), xml_path=getattr(built, "xml_path", env.xml_path))
+  return {"name": env.name, **{k: settings[k] for k in ENV_SETTINGS if settings.get(k) is not None},
+          "control_dt": built.dt, "episode_length": env.episode_length}
 
 
 def write_config(run_dir: str, config: TrainConfig, summary: dict) -> None:
@@ -59,9 +71,13 @@ def check_agrees_with_record(plan: Plan, record, source: str) -> None:
   # A teacher taken out of the settings of a run that trained with one.
   if "distillation" in record and "distillation" not in now:
     pairs.append(("distillation", None, record["distillation"]))
-  pairs += [("env.model", plan.config.env_model, env.get("model")),
-            ("env.reset_noise", plan.reset_noise, env.get("reset_noise")),
-            ("env.observation_range", plan.observation_range, env.get("observation_range", "unit"))]
+  # (An env's name and observation range are absent from runs started before they were recorded:
+  # the cart-pole, with [0, 1] observations.)
+  pairs += [("env.name", plan.env.name, env.get("name", DEFAULT_ENV)),
+            ("env.model", plan.env.model, env.get("model")),
+            ("env.reset_noise", plan.env.reset_noise, env.get("reset_noise")),
+            ("env.observation_range", plan.env.observation_range,
+             env.get("observation_range", "unit" if plan.env.name == DEFAULT_ENV else None))]
   for name, value, was in pairs:
     if value != was:
       raise UsageError(f"{source}: its settings give {name} = {json.dumps(value)}, but the run was started with "

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import inspect
 import json
 import math
 import os
@@ -28,14 +27,13 @@ from nnrl.methods import METHODS
 from nnrl.runs import run_folder
 from nnrl.runs.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE
 from nnrl.settings.config import json_settings
+from nnrl.settings.envs import DEFAULT_ENV, EnvConfig, EnvSpec, env_spec, make_env
 
 
 # What the acting network's outputs are: a PPO actor's logits (softmax: the action
 # probabilities), a plain DQN's Q-values, or a dueling DQN's advantage stream (whose argmax
 # is the Q-values'; nnrl.agents.dqn). Each maps to the name figures print.
 OUTPUT_KINDS = {"logits": "logits", "q_values": "Q-values", "advantages": "advantages"}
-# The cart-pole's time limit, for a config.json that records none.
-DEFAULT_EPISODE_LENGTH = 195
 
 
 class Refused(ValueError):
@@ -81,7 +79,9 @@ class TrainedRun:
       config = run_folder.load_config(run_dir)
       # Every key it has, of the type the command line gives it (nnrl.settings.config); a
       # reader defaults what is missing (a hand-made or an older folder).
-      json_settings(config, os.path.join(run_dir, run_folder.CONFIG_FILE), require_all=False)
+      # (An older layout recorded the env as a top-level "env" object; env_config reads it.)
+      settings = {k: v for k, v in config.items() if not (k == "env" and isinstance(v, dict))}
+      json_settings(settings, os.path.join(run_dir, run_folder.CONFIG_FILE), require_all=False)
     except (OSError, ValueError) as error:  # UsageError is a ValueError
       raise Refused(str(error)) from None
     if not isinstance(config.get("methods"), list):
@@ -113,31 +113,38 @@ class TrainedRun:
     return list(methods) if methods else list(self.methods)
 
   # -- the env -----------------------------------------------------------------------------
-  def env_settings(self) -> tuple[dict, int]:
-    """(WheeledCartPole kwargs, episode length) the run trained with.
+  def env_config(self) -> EnvConfig:
+    """The env the run trained in, and its settings (``nnrl.settings.envs.EnvConfig``).
 
-    The env comes from ``config["plan"]["env"]`` (what nnrl.train records), else
-    ``config["env"]``, else the trainer's top-level ``env_model`` / ``mjcf`` / ``reset_noise``;
-    keys the env does not take (such as a recorded ``control_dt``) are dropped. The episode
-    length is the recorded env's ``episode_length``, else the top-level one, else the
-    cart-pole's 195.
+    Read from ``config["plan"]["env"]`` (what nnrl.train records), else ``config["env"]`` (an
+    older layout), else the trainer's top-level ``env`` / ``env_model`` / ``mjcf`` /
+    ``reset_noise`` / ``observation_range``. A setting it does not record is left to the env's
+    own default, as the run had it; one the env does not take (a recorded ``control_dt``) is
+    dropped. The time limit is the recorded ``episode_length``, else the top-level one, else
+    the env's. Refused if the env is not registered here.
     """
-    from nnrl.envs.wheeled_cartpole import WheeledCartPole
     config = self.config
     plan = config.get("plan") if isinstance(config.get("plan"), dict) else {}
     source = plan.get("env") if isinstance(plan.get("env"), dict) else config.get("env")
     if not isinstance(source, dict):
       source = {"model": config.get("env_model"), "xml_path": config.get("mjcf"),
                 "reset_noise": config.get("reset_noise"), "observation_range": config.get("observation_range")}
-    accepted = inspect.signature(WheeledCartPole.__init__).parameters
-    kwargs = {k: v for k, v in source.items() if k in accepted and k != "self" and v is not None}
-    length = source.get("episode_length") or config.get("episode_length") or DEFAULT_EPISODE_LENGTH
-    return kwargs, int(length)
+    name = source.get("name") or (config["env"] if isinstance(config.get("env"), str) else DEFAULT_ENV)
+    try:
+      spec = env_spec(name)
+    except ValueError as error:
+      raise Refused(f"{self.path!r} trained in an env not registered here: {error}") from None
+    length = source.get("episode_length") or config.get("episode_length") or spec.defaults.episode_length
+    return EnvConfig(name=name, episode_length=int(length),
+                     **{k: source[k] for k in spec.settings if source.get(k) is not None})
+
+  def env_spec(self) -> EnvSpec:
+    """The registry's entry for the run's env: its observations' and actions' names, its figure states."""
+    return env_spec(self.env_config().name)
 
   def make_env(self):
-    """The unbatched ``WheeledCartPole`` the run trained in."""
-    from nnrl.envs.wheeled_cartpole import WheeledCartPole
-    return WheeledCartPole(**self.env_settings()[0])
+    """The unbatched env the run trained in (``nnrl.settings.envs.make_env``)."""
+    return make_env(self.env_config())
 
   # -- parameters and scores ---------------------------------------------------------------
   def params_path(self, method: str) -> str:

@@ -28,13 +28,16 @@ from typing import Any, Literal
 from nnrl.agents.configs import ADVANTAGES, OPTIMIZERS, SCHEDULES, STATES, Distillation
 from nnrl.architecture import HIDDEN_LAYERS
 from nnrl.methods import METHODS
+from nnrl.settings.envs import DEFAULT_ENV, ENV_SETTINGS, ENVS, WHEELED_CARTPOLE, EnvConfig
 from nnrl.settings.presets import PRESETS
 
 DEFAULT_METHODS = ("asga", "csga-kaiming", "csga-xavier")
-# nnrl.envs.wheeled_cartpole.OBSERVATION_RANGE_CHOICES, repeated so that a bad command line is
-# refused without loading the physics (tests/test_config.py checks that the two agree).
-OBSERVATION_RANGE_CHOICES = ("unit", "symmetric")
-ENV_MODELS = ("rolling", "contact")  # nnrl.envs.wheeled_cartpole.MODEL_FILES, likewise
+# The shipped cart-pole's choices, which the command line lists (nnrl.settings.envs).
+OBSERVATION_RANGE_CHOICES = WHEELED_CARTPOLE.choices["observation_range"]
+ENV_MODELS = WHEELED_CARTPOLE.choices["model"]
+# The command line's flag for each env setting (nnrl.settings.envs.ENV_SETTINGS).
+ENV_FLAGS = {"model": "env_model", "xml_path": "mjcf", "reset_noise": "reset_noise",
+             "observation_range": "observation_range"}
 INT32_MAX = 2**31 - 1
 TEACHER_SEEDS = ("best", "same")
 # The settings of distillation (docs/distillation.md); they need --teacher.
@@ -74,6 +77,9 @@ class TrainConfig:
   """Save the full training state every this many chunks (and always at the end)."""
   eval_episodes: int = 100
   """Greedy evaluation episodes per seed, from random starts."""
+  env: str = DEFAULT_ENV
+  """The environment: wheeled-cartpole (the Deepbots cart-pole the paper trained on, in MJX), or
+  one registered with nnrl.settings.envs.register_env."""
   env_model: Literal[ENV_MODELS] = "rolling"
   """Cart-pole physics: rolling (contact-free wheels, fast) or contact (wheel-floor friction)."""
   mjcf: str | None = None
@@ -81,11 +87,11 @@ class TrainConfig:
   reset_noise: float | None = None
   """Half-width of the uniform start-state perturbation (m, m/s, rad, rad/s), for training and
   evaluation; 0: every episode starts at the upright rest state (Deepbots). Default: the
-  preset's (0.05; deepbots 0)."""
+  preset's, else the env's (0.05; deepbots 0)."""
   observation_range: Literal[OBSERVATION_RANGE_CHOICES] | None = None
   """What the observations are mapped to: unit ([0, 1], clipped: the paper) or symmetric
-  ([-1, 1], the cart position not clipped: the Deepbots supervisor). Default: the preset's
-  (unit; deepbots symmetric)."""
+  ([-1, 1], the cart position not clipped: the Deepbots supervisor). Default: the preset's, else
+  the env's (unit; deepbots symmetric)."""
   num_envs: int | None = None
   """Override the preset (vectorised agents): parallel environments per seed."""
   rollout_length: int | None = None
@@ -198,7 +204,7 @@ class Plan:
     agent_config: the agent's static settings: the preset's, with the overrides applied.
     actor_lrs: one actor learning rate per grid point (one point without --sweep).
     critic_lr, exponential_rate: the resolved hyperparameters.
-    reset_noise, observation_range: the env's resolved settings.
+    env: the env and its resolved settings (``nnrl.settings.envs.make_env`` builds it).
     distillation: the static settings of distillation from ``config.teacher``, or None.
   """
 
@@ -209,8 +215,7 @@ class Plan:
   actor_lrs: tuple[float, ...]
   critic_lr: float
   exponential_rate: float
-  reset_noise: float
-  observation_range: str
+  env: EnvConfig
   distillation: Distillation | None = None
 
   @property
@@ -277,9 +282,7 @@ def make_plan(config: TrainConfig) -> Plan:
   if config.first_seed > INT32_MAX - config.seeds + 1:  # a PRNG key's seed is an int32
     raise UsageError(f"--first-seed {config.first_seed:,} with --seeds {config.seeds:,} goes past seed "
                      f"{INT32_MAX:,}: the last seed must be at most {INT32_MAX:,}")
-  if config.observation_range not in (None, *OBSERVATION_RANGE_CHOICES):
-    raise UsageError(f"--observation-range {config.observation_range!r} is not one of "
-                     f"{', '.join(OBSERVATION_RANGE_CHOICES)}")
+  _check_env_settings(config)
   if config.reset_noise is not None and config.reset_noise < 0:
     raise UsageError(f"--reset-noise must be >= 0, got {config.reset_noise}")
   if config.cpu_devices < 0 or config.cpu_devices > 4096:
@@ -321,7 +324,10 @@ def make_plan(config: TrainConfig) -> Plan:
     if name not in known:
       raise UsageError(f"{_flag(name)} does not apply to preset {preset.name!r} (agent {preset.agent}): "
                        f"its settings are {', '.join(_flag(k) for k in AGENT_OVERRIDES if k in known)}")
+  env = _resolve_env(config, preset)
   agent_config = dataclasses.replace(preset.config, **overrides)
+  if agent_config.episode_length is None:  # the env's time limit (a preset leaves it to the env)
+    agent_config = dataclasses.replace(agent_config, episode_length=env.episode_length)
   try:
     agent_config.validate()
   except ValueError as error:
@@ -346,10 +352,59 @@ def make_plan(config: TrainConfig) -> Plan:
       actor_lrs=tuple(config.sweep_actor_lrs) if config.sweep else (actor_lr,),
       critic_lr=config.critic_lr or preset.critic_lr,
       exponential_rate=config.exponential_rate or preset.exponential_rate,
-      reset_noise=preset.reset_noise if config.reset_noise is None else config.reset_noise,
-      observation_range=config.observation_range or preset.observation_range,
+      env=env,
       distillation=distillation,
   )
+
+
+def _given_env_settings(config: TrainConfig) -> dict[str, Any]:
+  """The env settings (``nnrl.settings.envs.ENV_SETTINGS``) that ``config`` gives, by name: None where it gives none.
+
+  ``--env-model`` has a default of its own, the cart-pole's "rolling" (run folders have recorded
+  it since the first; a study compares a cell's recorded settings with its spec's): left at it,
+  it is given only to an env that takes a model.
+  """
+  takes = ENVS[config.env].settings if config.env in ENVS else ENV_SETTINGS
+  defaults = TrainConfig()
+  given = {}
+  for name, flag in ENV_FLAGS.items():
+    value = getattr(config, flag)
+    given[name] = None if name not in takes and value == getattr(defaults, flag) else value
+  return given
+
+
+def _check_env_settings(config: TrainConfig) -> None:
+  """UsageError for an unknown --env, or a setting it does not take or a value it does not allow."""
+  if config.env not in ENVS:
+    raise UsageError(f"unknown env {config.env!r}: choose from {', '.join(ENVS)}")
+  spec = ENVS[config.env]
+  for name, value in _given_env_settings(config).items():
+    if value is None:
+      continue
+    if name not in spec.settings:
+      takes = ", ".join(_flag(ENV_FLAGS[k]) for k in spec.settings) or "none"
+      raise UsageError(f"{_flag(ENV_FLAGS[name])} does not apply to env {spec.name!r} (its settings: {takes})")
+    choices = spec.choices.get(name)
+    if choices is not None and value not in choices:
+      raise UsageError(f"{_flag(ENV_FLAGS[name])} {value!r} is not one of {', '.join(choices)}")
+
+
+def _resolve_env(config: TrainConfig, preset) -> EnvConfig:
+  """The env of the run: each setting the command line's, else the preset's, else the env's default.
+
+  A preset's env settings (deepbots' rest starts and [-1, 1] observations) apply to an env that
+  takes them; the time limit is the env's.
+  """
+  spec = ENVS[config.env]
+  given = _given_env_settings(config)
+  recipe = {"reset_noise": preset.reset_noise, "observation_range": preset.observation_range}
+  values = {}
+  for name in spec.settings:
+    for value in (given[name], recipe.get(name), getattr(spec.defaults, name)):
+      if value is not None:
+        values[name] = value
+        break
+  return dataclasses.replace(spec.defaults, **{name: values.get(name) for name in ENV_SETTINGS})
 
 
 def _check_distillation(config: TrainConfig) -> Distillation | None:
@@ -409,7 +464,7 @@ INVOCATION_SETTINGS = ("out", "resume", "progress", "coordinator", "num_processe
                        "coordinator_timeout")
 # Settings added after runs were first recorded: a config.json without one is a run from
 # before it existed, which trained with its default (the old behaviour).
-ADDED_SETTINGS = ("observation_range", "advantage", "max_grad_norm", "actor_bias_init", "first_seed",
+ADDED_SETTINGS = ("observation_range", "advantage", "max_grad_norm", "actor_bias_init", "first_seed", "env",
                   *DISTILLATION_SETTINGS)
 # What config.json holds besides the settings: nnrl's marker and the derived plan.
 RECORD_KEYS = ("format", "plan")

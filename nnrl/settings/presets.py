@@ -40,8 +40,9 @@ class Preset:
     config: the agent's static settings (its type names the agent, ``nnrl.agents.configs.CONFIGS``).
     actor_lr, critic_lr: learning rates (traced: a sweep varies them).
     exponential_rate: rate of the actor's exponential initialiser (asga).
-    reset_noise, observation_range: the env's start-state noise and observation range
-      (``nnrl.envs.WheeledCartPole``).
+    reset_noise, observation_range: the env's start-state noise and observation range where
+      the recipe has its own (deepbots); None: the env's (``nnrl.settings.envs``). The time limit
+      is the env's too: a preset's agent config leaves ``episode_length`` to it.
   """
 
   name: str
@@ -50,8 +51,8 @@ class Preset:
   actor_lr: float
   critic_lr: float
   exponential_rate: float = 100.0
-  reset_noise: float = 0.05
-  observation_range: str = "unit"
+  reset_noise: float | None = None
+  observation_range: str | None = None
 
   @property
   def agent(self) -> str:
@@ -85,7 +86,6 @@ PAPER_PRESET = Preset(
         max_grad_norm=0.5,  # clip_grad_norm_(..., 0.5) on each network
         entropy_coef=0.0,  # no entropy term
         normalize_advantages=False,  # the Deepbots agent uses G_t - V(s_t) as it is
-        episode_length=195,  # the supervisor ends an episode at 195 steps
         # Not a training choice: episodes per jitted chunk (progress, checkpoints).
         updates_per_chunk=200,
     ),
@@ -116,7 +116,6 @@ DEEPBOTS_PRESET = Preset(
         entropy_coef=0.0,  # agent: no entropy term
         normalize_advantages=False,  # agent: the advantage is used as it is
         episodes=10_000,  # the paper's 10^4 (the tutorial stops at 2000 or when solved)
-        episode_length=195,  # controller: done once the score passes 195
         updates_per_chunk=200,
     ),
     actor_lr=1e-3,  # agent: actor_lr=0.001
@@ -148,7 +147,6 @@ VECTORISED_PRESET = Preset(
         entropy_coef=0.0,  # the paper has no entropy bonus
         normalize_advantages=True,  # over each rollout; the paper is silent
         episodes=10_000,
-        episode_length=195,
         updates_per_chunk=10,
     ),
     actor_lr=0.1,
@@ -183,7 +181,6 @@ TUNED_PRESET = Preset(
         # annealing ended too soon for every seed's last 100 stochastic
         # episodes to average 180 (one of 5 seeds reached 176).
         episodes=10_000,
-        episode_length=195,
         updates_per_chunk=10,
     ),
     actor_lr=0.01,
@@ -201,7 +198,6 @@ DQN_PRESET = Preset(
     config=DQNConfig(
         num_envs=16,  # an update = 16 env steps + 1 gradient step: 4 methods x 5 seeds fit 5 minutes on 2 cores
         episodes=3_000,  # seeds that learn do so by 1500-2500; 4000-5000 gave as many late collapses as late learners
-        episode_length=195,  # the Deepbots supervisor's limit, as in the PPO presets
         updates_per_chunk=1_000,  # 16,000 env steps per seed per chunk: progress every second or two
         buffer_size=50_000,  # ~250 full episodes; 200,000 learned more slowly (more stale early data)
         minibatch_size=512,  # one step of 512 per update: half the work of the 2 x 256 tried first

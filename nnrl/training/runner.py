@@ -39,13 +39,13 @@ import numpy as np
 
 from nnrl import policy
 from nnrl.agents import HParams, make_agent
-from nnrl.envs import WheeledCartPole
 from nnrl.episode_log import RETURN
 from nnrl.methods import METHODS
 from nnrl.runs import record, run_folder
 from nnrl.runs.exit_codes import interrupted_by
 from nnrl.runs.metrics import metrics_path, write_episode_csv
 from nnrl.settings.config import Plan, UsageError
+from nnrl.settings.envs import make_env
 from nnrl.training import devices, output
 from nnrl.training.checkpoint import CheckpointError, Checkpointer
 from nnrl.training.memory import check_memory
@@ -69,8 +69,7 @@ class Runner:
     self.resuming = resuming
     cfg = plan.config
     try:
-      self.env = WheeledCartPole(model=cfg.env_model, xml_path=cfg.mjcf, reset_noise=plan.reset_noise,
-                                 observation_range=plan.observation_range)
+      self.env = make_env(plan.env)
     except (ValueError, FileNotFoundError) as error:
       raise UsageError(str(error).splitlines()[0]) from None
     self.agents = {m: make_agent(plan.agent_config, self.env, METHODS[m], plan.distillation) for m in cfg.methods}
@@ -123,10 +122,7 @@ class Runner:
   def _plan_summary(self) -> dict:
     plan = self.plan
     return {**record.plan_record(plan),
-            "env": {"model": plan.config.env_model, "xml_path": self.env.xml_path,
-                    "reset_noise": plan.reset_noise, "observation_range": plan.observation_range,
-                    "control_dt": self.env.dt,
-                    "episode_length": plan.agent_config.episode_length},
+            "env": record.env_record(plan.env, self.env),
             "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
             **({} if self.teacher is None else {"teacher": self.teacher.record})}
 

@@ -71,10 +71,14 @@ def load_teacher(plan: Plan, network, observation_size: int) -> LoadedTeacher | 
                         "trained unconstrained PPO actor")
   if not os.path.isfile(run_folder.results_path(run.path, TEACHER_METHOD)):
     raise _refuse(plan, f"has not finished training {TEACHER_METHOD!r} (no results/{TEACHER_METHOD}.json)")
-  observation_range = run.env_settings()[0].get("observation_range", "unit")
-  if observation_range != plan.observation_range:
-    raise _refuse(plan, f"was trained on {observation_range} observations, this run uses {plan.observation_range} "
-                        f"ones: give --observation-range {observation_range}")
+  taught_in = run.env_config()
+  if taught_in.name != plan.env.name:
+    raise _refuse(plan, f"was trained in env {taught_in.name!r}, this run trains in {plan.env.name!r}: give --env "
+                        f"{taught_in.name}")
+  observation_range = taught_in.observation_range or "unit"  # the env's default where none is recorded
+  if observation_range != (plan.env.observation_range or "unit"):
+    raise _refuse(plan, f"was trained on {observation_range} observations, this run uses "
+                        f"{plan.env.observation_range} ones: give --observation-range {observation_range}")
   try:
     params, _ = run.acting_params(TEACHER_METHOD)
   except (FileNotFoundError, ValueError) as error:

@@ -7,7 +7,7 @@ holds, side by side:
 
 * the scene, drawn by MuJoCo's own renderer (`WheeledCartPole.render`) from a camera that
   follows the cart, the track and its limits marked. Where no OpenGL backend works
-  (``nnrl.video.scene.gl_backend``), a matplotlib drawing of the same state (``CartPoleSketch``)
+  (``nnrl.video.scene.gl_backend``), a matplotlib drawing of the same state (the env's ``sketch``)
   takes its place, and one line on stderr says so;
 * the decision taken there (``nnrl.video.panel.ExplanationPanel``): the normalised inputs, each hidden
   layer's ReLU2 response, every input's part of each action's output, the action
@@ -195,16 +195,17 @@ def _rollout_fn(env, num_episodes: int, max_steps: int):
 
 
 def render_video(env, video: Video, *, fmt: str, height: int, width: int, episodes: int,
-                 max_steps: int, key: int = 0, reference: float | None = None) -> dict[str, float]:
+                 max_steps: int, observation_names: Sequence[str], action_names: Sequence[str],
+                 key: int = 0, reference: float | None = None) -> dict[str, float]:
   """Rolls out one agent and writes its video; returns seconds per stage and the frame count.
 
   Each episode shows its steps up to its termination (or ``max_steps``). ``reference``: the
   baseline the panel's parts are measured against, None for the paper's parts (against 0).
   An env with observations in [-1, 1] is explained on (x + 1) / 2, as nnrl.explain reads it.
+  ``observation_names``, ``action_names``: the panel's labels, the env's (``nnrl.settings.envs.EnvSpec``).
   """
   import jax  # JAX here, not at the top: nnrl.render checks its command line without it (issue 29)
   from nnrl.analysis.attribution import to_unit_range, unit_range_params
-  from nnrl.envs.wheeled_cartpole import ACTION_NAMES, OBSERVATION_NAMES
   from nnrl.networks import ACTOR_LAYERS
   timings = dict.fromkeys(("rollout", "scene", "panel", "encode"), 0.0)
   start = time.perf_counter()
@@ -212,7 +213,7 @@ def render_video(env, video: Video, *, fmt: str, height: int, width: int, episod
   timings["rollout"] = time.perf_counter() - start
   scene_width = max(1, round(width * SCENE_SHARE))
   hidden_sizes = [np.shape(video.params[name]["bias"])[0] for name in ACTOR_LAYERS[:-1]]
-  panel = ExplanationPanel(height, width - scene_width, OBSERVATION_NAMES, ACTION_NAMES, hidden_sizes,
+  panel = ExplanationPanel(height, width - scene_width, tuple(observation_names), tuple(action_names), hidden_sizes,
                            outputs=video.outputs, title=f"{video.method}, seed {video.seed}", reference=reference)
   explained, observations = video.params, np.asarray(trajectory.obs)
   if getattr(env, "observation_range", "unit") == "symmetric":  # the parts need inputs >= 0 (nnrl.analysis.attribution)
@@ -278,14 +279,16 @@ def write_videos(run: TrainedRun, videos: Sequence[Video], *, fmt: str, height: 
   A failure leaves the videos written before it, and no videos/ folder if there are none.
   """
   gl_backend()  # first: the env imports mujoco, which an invalid MUJOCO_GL stops at import
-  episode_length = run.env_settings()[1]
+  episode_length = run.env_config().episode_length
+  spec = run.env_spec()
   env = run.make_env() if env is None else env
   created = run_folder.make_folders(os.path.dirname(videos[0].path)) if videos else []
   written = []
   try:
     for video in videos:
       t = render_video(env, video, fmt=fmt, height=height, width=width, episodes=episodes,
-                       max_steps=max_steps or episode_length, key=key, reference=reference)
+                       max_steps=max_steps or episode_length, key=key, reference=reference,
+                       observation_names=spec.observation_names, action_names=spec.action_names)
       written.append(video.path)
       per_frame = lambda stage: 1000 * t[stage] / max(t["frames"], 1)
       print(f"nnrl.render: wrote {video.path} ({t['frames']} frames; rollout {t['rollout']:.1f} s, "
