@@ -15,6 +15,11 @@ The confirmatory tests are checked the same way against the study's confirmatory
 after ``<!-- tests: reproduction/<study>/confirmatory.csv -->`` has the columns of study.md's
 tests table (hypothesis, test, seeds, runs, ``estimate [95% CI]``, r, ``p (one-sided)``,
 ``Holm p``, rejected), and every row must be a row of the csv with those values.
+
+The budget stage's table of scores at several points of training (studies/budget_windows.py)
+follows ``<!-- windows: reproduction/<study>/budget/windows.csv -->``: its first column is the
+episode count, a column named after a method holds its ``mean``, and ``asga - M [95% CI]`` holds
+``asga_minus [asga_minus_low, asga_minus_high]`` of M at that count.
 """
 
 import csv
@@ -27,6 +32,7 @@ DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
 REPORT = os.path.join(DOCS, "reproduction.md")
 SOURCE = re.compile(r"<!-- numbers: (\S+) score=(\S+) -->")
 TESTS = re.compile(r"<!-- tests: (\S+) -->")
+WINDOWS = re.compile(r"<!-- windows: (\S+) -->")
 NUMBER = re.compile(r"[-+]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?")
 DIFFERENCE = re.compile(r"^asga - (\S+) \[95% CI\]$")
 IMPROVEMENT = re.compile(r"^P\(asga > (\S+)\) \[95% CI\]$")
@@ -131,6 +137,43 @@ def check_tests_table(source: str, header: list[str], rows: list[list[str]]) -> 
         checked += 1
     checked += 1
   return checked
+
+
+def check_windows_table(source: str, header: list[str], rows: list[list[str]]) -> int:
+  """Asserts every value of a budget-windows table against its windows.csv; returns how many it checked."""
+  with open(os.path.join(DOCS, source), newline="") as f:
+    data = {(int(r["episodes"]), r["method"]): r for r in csv.DictReader(f)}
+  methods = {method for _, method in data}
+  checked = 0
+  for row in rows:
+    episodes = int(row[0].replace(",", ""))
+    for column, text in zip(header[1:], row[1:]):
+      difference = DIFFERENCE.match(column)
+      method = difference.group(1) if difference else column if column in methods else None
+      if method is None:
+        continue
+      assert (episodes, method) in data, f"{source}: no row for {episodes} episodes, method {method!r}"
+      truth = data[(episodes, method)]
+      fields = ("asga_minus", "asga_minus_low", "asga_minus_high") if difference else ("mean",)
+      printed = numbers(text.replace("*", ""))
+      assert len(printed) == len(fields), f"{episodes} / {column}: {text!r} does not print {len(fields)} numbers"
+      for (value, decimals), field in zip(printed, fields):
+        assert abs(value - float(truth[field])) <= 0.5 * 10**-decimals + 1e-9, (
+            f"{source} {episodes} / {column}: the report prints {value}, the csv holds {truth[field]}")
+        checked += 1
+  return checked
+
+
+def test_the_budget_table_is_its_csvs():
+  with open(REPORT) as f:
+    tables = sourced_tables(f.read(), WINDOWS)
+  assert tables, "docs/reproduction.md prints no budget-windows table: its numbers go unchecked"
+  assert all(check_windows_table(*table) == 30 for table in tables)  # 3 points x (4 means + 2 differences x 3)
+  source, header, rows = tables[0]
+  bad = [list(r) for r in rows]
+  bad[-1][header.index("asga")] = "54.30"
+  with pytest.raises(AssertionError, match="the report prints 54.3, the csv holds 54.2"):
+    check_windows_table(source, header, bad)
 
 
 def test_every_confirmatory_test_the_report_prints_is_its_csvs():
