@@ -33,7 +33,7 @@ import tyro
 
 from nnrl import command_line
 from nnrl.runs.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE  # and 1, 130 / 143 from nnrl.experiment
-from nnrl.settings.config import TrainConfig, UsageError
+from nnrl.settings.config import DECLARED, GROUPS, TrainConfig, UsageError
 from nnrl.training import vector_isa
 from nnrl.training.output import resolve
 
@@ -128,21 +128,14 @@ def _use_cpu_devices(count: int) -> None:
 DESCRIPTION = (f"{TrainConfig.__doc__} Writes the run folder: per-episode metrics (CSV, TensorBoard), Table 1 "
                "beside the paper's numbers (table.md), Figure 1 (training.png), the trained parameters, "
                "checkpoints, the explanations (explain/) and a video per method (videos/).")
-# The help's groups after the common settings: (title, what the group is, its settings). A setting
-# listed in none of them is a common one, shown first.
+# The help's groups after the common settings: (title, what the group is). Which settings each
+# lists is theirs to declare (nnrl.settings.config.Declared.group); the rest are the common ones.
 HELP_GROUPS = (
-    ("PPO", "the PPO presets' settings (paper, deepbots: episodic-ppo; vectorised, tuned: vectorised-ppo)",
-     ("rollout_length", "update_epochs", "advantage", "actor_bias_init", "actor_optimizer", "critic_optimizer")),
-    ("DQN", "the dqn preset's settings",
-     ("buffer_size", "learning_starts", "target_update_period", "epsilon_start", "epsilon_end",
-      "epsilon_decay_steps")),
-    ("distillation", "learning from a trained unconstrained teacher (PPO presets; docs/distillation.md)",
-     ("teacher", "teacher_seed", "distill_kl", "distill_pkt", "pkt_layer", "distill_schedule", "distill_only",
-      "distill_states")),
-    ("devices and processes", "where the runs are computed (the results do not depend on it)",
-     ("cpu_devices", "coordinator", "num_processes", "process_id", "coordinator_timeout")),
-    ("outputs", "what is written, and where",
-     ("out", "resume", "overwrite", "checkpoint_every", "explain", "render", "progress")),
+    ("PPO", "the PPO presets' settings (paper, deepbots: episodic-ppo; vectorised, tuned: vectorised-ppo)"),
+    ("DQN", "the dqn preset's settings"),
+    ("distillation", "learning from a trained unconstrained teacher (PPO presets; docs/distillation.md)"),
+    ("devices and processes", "where the runs are computed (the results do not depend on it)"),
+    ("outputs", "what is written, and where"),
 )
 
 
@@ -173,13 +166,12 @@ def _command_line_type() -> type:
     default = dataclasses.field(default=fields[name].default, default_factory=fields[name].default_factory)
     return name, Annotated[hints[name], help_], default
 
-  grouped = [name for _, _, names in HELP_GROUPS for name in names]
-  unknown = sorted(set(grouped) - set(fields))
-  if unknown or len(set(grouped)) != len(grouped):
-    raise AssertionError(f"HELP_GROUPS names settings that TrainConfig lacks, or one twice: {unknown or grouped}")
-  common = [declare(name) for name in fields if name not in grouped]
+  if [title for title, _ in HELP_GROUPS] != list(GROUPS):
+    raise AssertionError(f"HELP_GROUPS describes {[t for t, _ in HELP_GROUPS]}, the settings' groups are {GROUPS}")
+  common = [declare(name) for name in fields if DECLARED[name].group is None]
   groups = []
-  for title, description, names in HELP_GROUPS:
+  for title, description in HELP_GROUPS:
+    names = [name for name in fields if DECLARED[name].group == title]
     group = dataclasses.make_dataclass(title.title().replace(" ", ""), [declare(name) for name in names], frozen=True)
     marked = Annotated[tyro.conf.OmitArgPrefixes[group], tyro.conf.arg(name=title, help=description)]
     groups.append((title.replace(" ", "_"), marked, dataclasses.field(default_factory=group)))

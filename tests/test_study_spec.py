@@ -204,7 +204,7 @@ BAD_SPECS = [
     ("factorial-invalid-combination", HEAD + 'design = "full-factorial"\n[factors.f]\na = {}\nb = { num_envs = 5 }\n'
      "[factors.g]\na = {}\nb = { minibatch_size = 64 }\n", [], "cell 'f=b+g=b': minibatch-size 64 does not divide"),
     ("unknown-env-model", HEAD + "[factors.f]\na = {}\nb = { env_model = \"foo\" }\n", [],
-     "cell 'f=b': unknown model 'foo'"),
+     "[factors.f] level 'b': --env-model 'foo' is not one of rolling, contact"),
     ("missing-mjcf", HEAD + "[cells.c]\nmjcf = \"/nonexistent/model.xml\"\n", [],
      "cell 'c': /nonexistent/model.xml: MJCF file not found"),
     ("out-of-memory", HEAD.replace("seeds = 3", "seeds = 20000").replace("episodes = 50", "episodes = 1000000")
@@ -403,8 +403,8 @@ def test_the_shipped_readings_study_is_valid():
   preset = make_plan(TrainConfig(preset="deepbots", methods=spec.methods, seeds=spec.seeds, episodes=spec.episodes,
                                  out="x"))
   assert cell.agent_config == preset.agent_config
-  assert (cell.actor_lrs, cell.critic_lr, cell.exponential_rate, cell.reset_noise, cell.observation_range) == (
-      preset.actor_lrs, preset.critic_lr, preset.exponential_rate, preset.reset_noise, preset.observation_range)
+  assert (cell.actor_lrs, cell.critic_lr, cell.exponential_rate, cell.env) == (
+      preset.actor_lrs, preset.critic_lr, preset.exponential_rate, preset.env)
 
 
 def test_a_failed_write_is_one_line_and_exit_74(tmp_path):

@@ -40,13 +40,60 @@ ENV_FLAGS = {"model": "env_model", "xml_path": "mjcf", "reset_noise": "reset_noi
              "observation_range": "observation_range"}
 INT32_MAX = 2**31 - 1
 TEACHER_SEEDS = ("best", "same")
-# The settings of distillation (docs/distillation.md); they need --teacher.
-DISTILLATION_SETTINGS = ("teacher", "teacher_seed", "distill_kl", "distill_pkt", "pkt_layer", "distill_schedule",
-                         "distill_only", "distill_states")
+CHECKS = ("positive", "finite")
+# The help's groups (nnrl.train.HELP_GROUPS describes each); a setting in none is a common one.
+GROUPS = ("PPO", "DQN", "distillation", "devices and processes", "outputs")
+_RECORDED_FROM_THE_FIRST = object()  # ``Declared.before`` of a setting every config.json records
 
 
 class UsageError(ValueError):
   """Bad user input: reported as one line and exit code 2, before anything is written."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Declared:
+  """What a setting of :class:`TrainConfig` declares beside its type, default and help text.
+
+  A setting is declared once, as a field of TrainConfig: its type and default, its help (the
+  docstring under it) and this. The command line, make_plan's checks, config.json's schema, the
+  resume comparison and a study spec's validation are derived from the fields (issue 29).
+
+  Attributes:
+    agent: it overrides the agent config's setting of the same name (the preset's value); a
+      preset whose agent has no such setting refuses it.
+    check: what make_plan asks of a number: "positive" (finite and > 0) or "finite" (its range
+      is then the agent's or the env's to check, in their words).
+    limit: the most it may be (the int32 counters of the training state; finite loops).
+    before: the value that run folders written before the setting existed trained with: their
+      config.json lacks it and is read with it. Unset for a setting recorded from the first.
+    invocation: it belongs to one invocation, not to the run: ``--resume`` takes it from its own
+      command line, and a config.json may lack it.
+    group: the help group it is listed in (:data:`GROUPS`); None: the common settings.
+  """
+
+  agent: bool = False
+  check: str | None = None
+  limit: int | None = None
+  before: Any = _RECORDED_FROM_THE_FIRST
+  invocation: bool = False
+  group: str | None = None
+
+  @property
+  def added(self) -> bool:
+    return self.before is not _RECORDED_FROM_THE_FIRST
+
+
+def setting(default, **declared) -> Any:
+  """A TrainConfig field with its default and its :class:`Declared` properties (``nnrl`` in its metadata)."""
+  info = Declared(**declared)
+  if info.check not in (None, *CHECKS) or info.group not in (None, *GROUPS):
+    raise ValueError(f"bad declaration {info}: check is one of {CHECKS}, group one of {GROUPS}")
+  return dataclasses.field(default=default, metadata={"nnrl": info})
+
+
+def declared(field: dataclasses.Field) -> Declared:
+  """A TrainConfig field's declaration (a field declared without one declares nothing more)."""
+  return field.metadata.get("nnrl", Declared())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,137 +107,135 @@ class TrainConfig:
   """Training recipe: paper (Algorithm 1, the default), deepbots (the Deepbots agent's code that
   the paper ran on), vectorised (fast stand-in), tuned (every method balances), dqn (the
   non-negative DQN)."""
-  seeds: int = 5
+  seeds: int = setting(5, check="positive", limit=100_000)
   """Independent runs per method (vmapped: one compile for all); seeds are first-seed..first-seed+N-1."""
-  first_seed: int = 0
+  first_seed: int = setting(0, before=0)
   """The first run's seed: the runs are seeds K..K+N-1, seed k trained from PRNGKey(k), so seed 40 of a
   run started at 32 is seed 40 of a run started at 0 (fresh seeds for a confirmatory run)."""
-  episodes: int | None = None
+  episodes: int | None = setting(None, agent=True, check="positive", limit=10_000_000)
   """Training episodes per seed (default: the preset's: 10^4, or 3000 for dqn)."""
-  out: str | None = None
+  out: str | None = setting(None, invocation=True, group="outputs")
   """Run folder (default: runs/<preset>)."""
-  resume: str | None = None
+  resume: str | None = setting(None, invocation=True, group="outputs")
   """Continue the run in this folder from its last checkpoint (its config.json wins)."""
-  overwrite: bool = False
+  overwrite: bool = setting(False, group="outputs")
   """Replace an earlier nnrl run in the output folder (never a folder nnrl did not write)."""
-  checkpoint_every: int = 10
+  checkpoint_every: int = setting(10, check="positive", limit=INT32_MAX, group="outputs")
   """Save the full training state every this many chunks (and always at the end)."""
-  eval_episodes: int = 100
+  eval_episodes: int = setting(100, check="positive", limit=1_000_000)
   """Greedy evaluation episodes per seed, from random starts."""
-  env: str = DEFAULT_ENV
+  env: str = setting(DEFAULT_ENV, before=DEFAULT_ENV)
   """The environment: wheeled-cartpole (the Deepbots cart-pole the paper trained on, in MJX), or
   one registered with nnrl.settings.envs.register_env."""
   env_model: Literal[ENV_MODELS] = "rolling"
   """Cart-pole physics: rolling (contact-free wheels, fast) or contact (wheel-floor friction)."""
   mjcf: str | None = None
   """An MJCF file to use instead of the shipped model."""
-  reset_noise: float | None = None
+  reset_noise: float | None = setting(None, check="finite")
   """Half-width of the uniform start-state perturbation (m, m/s, rad, rad/s), for training and
   evaluation; 0: every episode starts at the upright rest state (Deepbots). Default: the
   preset's, else the env's (0.05; deepbots 0)."""
-  observation_range: Literal[OBSERVATION_RANGE_CHOICES] | None = None
+  observation_range: Literal[OBSERVATION_RANGE_CHOICES] | None = setting(None, before=None)
   """What the observations are mapped to: unit ([0, 1], clipped: the paper) or symmetric
   ([-1, 1], the cart position not clipped: the Deepbots supervisor). Default: the preset's, else
   the env's (unit; deepbots symmetric)."""
-  num_envs: int | None = None
+  num_envs: int | None = setting(None, agent=True, check="positive", limit=1_000_000)
   """Override the preset (vectorised agents): parallel environments per seed."""
-  rollout_length: int | None = None
+  rollout_length: int | None = setting(None, agent=True, check="positive", limit=1_000_000, group="PPO")
   """Override the preset (vectorised agents): steps per environment between updates."""
-  minibatch_size: int | None = None
+  minibatch_size: int | None = setting(None, agent=True, check="positive", limit=INT32_MAX)
   """Override the preset: transitions per gradient step."""
-  update_epochs: int | None = None
+  update_epochs: int | None = setting(None, agent=True, check="positive", limit=10_000, group="PPO")
   """Override the preset: epochs over each rollout (or episode)."""
-  advantage: Literal[ADVANTAGES] | None = None
+  advantage: Literal[ADVANTAGES] | None = setting(None, agent=True, before=None, group="PPO")
   """Override the preset (episodic-ppo): gae (the paper's Algorithm 1) or mc (the Deepbots
   agent: the discounted return G_t minus the critic's value, no bootstrap)."""
-  max_grad_norm: float | None = None
+  max_grad_norm: float | None = setting(None, agent=True, check="finite", before=None)
   """Override the preset: global-norm gradient clipping of each network (0: none)."""
-  actor_bias_init: float | None = None
+  actor_bias_init: float | None = setting(None, agent=True, check="finite", before=None, group="PPO")
   """Override the preset (PPO): start every actor bias at this constant (>= 0; 0 gives zero
   biases) instead of the method's own (asga: Exp(rate), like the weights; the others: 0)."""
-  updates_per_chunk: int | None = None
+  updates_per_chunk: int | None = setting(None, agent=True, check="positive", limit=INT32_MAX)
   """Override the preset: updates per jitted chunk (progress and checkpoint granularity;
   for the paper preset an update is one episode's). Left unset, the preset's shrinks to fit a
   short run."""
-  buffer_size: int | None = None
+  buffer_size: int | None = setting(None, agent=True, check="positive", limit=100_000_000, group="DQN")
   """Override the preset (dqn): transitions the replay buffer holds."""
-  learning_starts: int | None = None
+  learning_starts: int | None = setting(None, agent=True, check="finite", limit=INT32_MAX, group="DQN")
   """Override the preset (dqn): transitions in the buffer before the first gradient step."""
-  target_update_period: int | None = None
+  target_update_period: int | None = setting(None, agent=True, check="positive", limit=INT32_MAX, group="DQN")
   """Override the preset (dqn): updates between two refreshes of the target network."""
-  epsilon_start: float | None = None
+  epsilon_start: float | None = setting(None, agent=True, check="finite", group="DQN")
   """Override the preset (dqn): exploration rate at the start, in [0, 1]."""
-  epsilon_end: float | None = None
+  epsilon_end: float | None = setting(None, agent=True, check="finite", group="DQN")
   """Override the preset (dqn): exploration rate after the decay, in [0, 1]."""
-  epsilon_decay_steps: int | None = None
+  epsilon_decay_steps: int | None = setting(None, agent=True, check="positive", limit=INT32_MAX, group="DQN")
   """Override the preset (dqn): env steps over which epsilon falls linearly."""
-  actor_optimizer: Literal[OPTIMIZERS] | None = None
+  actor_optimizer: Literal[OPTIMIZERS] | None = setting(None, agent=True, group="PPO")
   """Override the preset: the actor's inner optimiser, sgd or adam (the projection stays last)."""
-  critic_optimizer: Literal[OPTIMIZERS] | None = None
+  critic_optimizer: Literal[OPTIMIZERS] | None = setting(None, agent=True, group="PPO")
   """Override the preset: the critic's optimiser, sgd or adam."""
-  actor_lr: float | None = None
+  actor_lr: float | None = setting(None, check="positive")
   """Override the preset: actor learning rate."""
-  critic_lr: float | None = None
+  critic_lr: float | None = setting(None, check="positive")
   """Override the preset: critic learning rate."""
-  exponential_rate: float | None = None
+  exponential_rate: float | None = setting(None, check="positive")
   """Override the preset: rate of the actor's exponential initialiser (asga)."""
-  teacher: str | None = None
+  teacher: str | None = setting(None, before=None, group="distillation")
   """Distil from this run folder's trained unconstrained actor (PPO presets; docs/distillation.md):
   give --distill-kl and/or --distill-pkt."""
-  teacher_seed: Literal[TEACHER_SEEDS] = "best"
+  teacher_seed: Literal[TEACHER_SEEDS] = setting("best", before="best", group="distillation")
   """Which of the teacher's runs teaches: best (its best evaluation, for every student run) or same
   (student seed k learns from the teacher's seed k, which it must have)."""
-  distill_kl: float = 0.0
+  distill_kl: float = setting(0.0, before=0.0, group="distillation")
   """Weight of the output distillation term: KL from the teacher's policy to the student's on the
   states trained on (Rusu et al. 2016)."""
-  distill_pkt: float = 0.0
+  distill_pkt: float = setting(0.0, before=0.0, group="distillation")
   """Weight of probabilistic knowledge transfer on --pkt-layer (Passalis and Tefas 2018)."""
-  pkt_layer: Literal[HIDDEN_LAYERS] = "hidden_1"
+  pkt_layer: Literal[HIDDEN_LAYERS] = setting("hidden_1", before="hidden_1", group="distillation")
   """The hidden layer PKT matches: hidden_0 or hidden_1 (its ReLU2 response)."""
-  distill_schedule: Literal[SCHEDULES] = "constant"
+  distill_schedule: Literal[SCHEDULES] = setting("constant", before="constant", group="distillation")
   """The distillation weights over the run: constant, or linear (falling to 0 at the last episode)."""
-  distill_only: bool = False
+  distill_only: bool = setting(False, before=False, group="distillation")
   """Train the actor by distillation alone, without the PPO surrogate (the critic still learns)."""
-  distill_states: Literal[STATES] = "student"
+  distill_states: Literal[STATES] = setting("student", before="student", group="distillation")
   """Whose episodes give the states distilled on: student (its own) or, with --distill-only,
   teacher (the teacher acts; the training log then records the teacher's episodes)."""
   sweep: bool = False
   """Also vmap over a grid of actor learning rates (--sweep-actor-lrs), one compile per method."""
   sweep_actor_lrs: tuple[float, ...] = (0.03, 0.1, 0.3)
   """The actor learning rates of --sweep."""
-  cpu_devices: int = 0
+  cpu_devices: int = setting(0, group="devices and processes")
   """JAX CPU devices to shard the runs over (0: one per CPU core). Each runs its share of the
   seeds on its own thread; the results are bit for bit those of a 1-device run. Only the CPU
   backend is affected."""
-  coordinator: str | None = None
+  coordinator: str | None = setting(None, invocation=True, group="devices and processes")
   """host:port of process 0, to share one run's devices across several processes or hosts
   (jax.distributed.initialize): start the same command in every process, each with its own
   --process-id. Process 0 writes the run folder."""
-  num_processes: int = 1
+  num_processes: int = setting(1, invocation=True, group="devices and processes")
   """Processes taking part in a --coordinator run."""
-  process_id: int = 0
+  process_id: int = setting(0, invocation=True, group="devices and processes")
   """This process's index, 0 .. num-processes - 1, in a --coordinator run."""
-  coordinator_timeout: int = 120
+  coordinator_timeout: int = setting(120, invocation=True, group="devices and processes")
   """Seconds a --coordinator run waits for every process to join before it gives up."""
-  explain: bool = True
+  explain: bool = setting(True, group="outputs")
   """Run nnrl.explain on the trained actors at the end."""
-  render: bool = True
+  render: bool = setting(True, group="outputs")
   """Render one video per method at the end (nnrl.render: its best seed, with the explanation)."""
-  progress: bool = True
+  progress: bool = setting(True, invocation=True, group="outputs")
   """Show a progress bar per method."""
 
 
-# Settings of the agents' configs that the command line may override, and which agents have them.
-AGENT_OVERRIDES = ("episodes", "num_envs", "rollout_length", "minibatch_size", "update_epochs",
-                   "updates_per_chunk", "actor_optimizer", "critic_optimizer", "advantage", "max_grad_norm",
-                   "actor_bias_init", "buffer_size", "learning_starts", "target_update_period", "epsilon_start",
-                   "epsilon_end", "epsilon_decay_steps")
+# What the declarations say, by setting (each derived from TrainConfig's fields, in their order).
+DECLARED = {f.name: declared(f) for f in dataclasses.fields(TrainConfig)}
+# Settings of the agents' configs that the command line may override (a preset's agent may lack one).
+AGENT_OVERRIDES = tuple(name for name, d in DECLARED.items() if d.agent)
 # Upper bounds that keep every count inside the int32 counters of the training state and
 # every loop finite; memory is checked separately, against the machine (nnrl.training.runner).
-COUNT_LIMITS = {"seeds": 100_000, "episodes": 10_000_000, "eval_episodes": 1_000_000, "num_envs": 1_000_000,
-                "rollout_length": 1_000_000, "minibatch_size": INT32_MAX, "update_epochs": 10_000,
-                "updates_per_chunk": INT32_MAX, "checkpoint_every": INT32_MAX, "buffer_size": 100_000_000,
-                "learning_starts": INT32_MAX, "target_update_period": INT32_MAX, "epsilon_decay_steps": INT32_MAX}
+COUNT_LIMITS = {name: d.limit for name, d in DECLARED.items() if d.limit is not None}
+# The settings of distillation (docs/distillation.md); they need --teacher.
+DISTILLATION_SETTINGS = tuple(name for name, d in DECLARED.items() if d.group == "distillation")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -270,13 +315,9 @@ def make_plan(config: TrainConfig) -> Plan:
       raise UsageError(f"unknown method {method!r}: choose from {', '.join(METHODS)}")
   if len(set(config.methods)) != len(config.methods):
     raise UsageError(f"--methods lists a method twice: {' '.join(config.methods)}")
-  for name in ("seeds", "episodes", "checkpoint_every", "eval_episodes", "num_envs", "rollout_length",
-               "minibatch_size", "update_epochs", "updates_per_chunk", "actor_lr", "critic_lr", "exponential_rate",
-               "buffer_size", "target_update_period", "epsilon_decay_steps"):
-    _check_number(name, getattr(config, name))
-  for name in ("learning_starts", "epsilon_start", "epsilon_end", "max_grad_norm", "actor_bias_init"):
-    _check_number(name, getattr(config, name), positive=False)
-  _check_number("reset_noise", config.reset_noise, positive=False)
+  for name, d in DECLARED.items():
+    if d.check is not None:
+      _check_number(name, getattr(config, name), positive=d.check == "positive")
   if config.first_seed < 0:
     raise UsageError(f"--first-seed must be >= 0, got {config.first_seed}")
   if config.first_seed > INT32_MAX - config.seeds + 1:  # a PRNG key's seed is an int32
@@ -460,12 +501,10 @@ def config_to_json(config: TrainConfig) -> dict:
 
 # Settings that belong to one invocation, not to the run: --resume takes them from its own
 # command line, so a config.json may lack them (one written before they existed, say).
-INVOCATION_SETTINGS = ("out", "resume", "progress", "coordinator", "num_processes", "process_id",
-                       "coordinator_timeout")
+INVOCATION_SETTINGS = tuple(name for name, d in DECLARED.items() if d.invocation)
 # Settings added after runs were first recorded: a config.json without one is a run from
-# before it existed, which trained with its default (the old behaviour).
-ADDED_SETTINGS = ("observation_range", "advantage", "max_grad_norm", "actor_bias_init", "first_seed", "env",
-                  *DISTILLATION_SETTINGS)
+# before it existed, which trained with its declared ``before`` value (the old behaviour).
+ADDED_SETTINGS = tuple(name for name, d in DECLARED.items() if d.added)
 # What config.json holds besides the settings: nnrl's marker and the derived plan.
 RECORD_KEYS = ("format", "plan")
 
@@ -551,6 +590,8 @@ def json_settings(data, source: str = "config.json", require_all: bool = True) -
   values = {}
   for key, annotation in hints.items():
     if key not in data:
+      if key in ADDED_SETTINGS:
+        values[key] = DECLARED[key].before  # a run from before the setting existed trained with it
       continue
     try:
       values[key] = _json_value(data[key], annotation)
