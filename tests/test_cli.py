@@ -104,6 +104,7 @@ TRAIN_CASES = [
      "or tuned"),
     ("advantage-with-vectorised", ["--advantage", "mc"], "--advantage does not apply to preset 'vectorised'"),
     ("negative-max-grad-norm", ["--max-grad-norm=-1"], "max-grad-norm must be >= 0 (0: no clipping), got -1.0"),
+    ("negative-entropy-coef", ["--entropy-coef=-1"], "entropy-coef must be >= 0 (0: no entropy bonus), got -1.0"),
     ("rollout-length-with-dqn", ["--preset", "dqn", "--rollout-length", "8"],
      "--rollout-length does not apply to preset 'dqn' (agent dqn)"),
     ("buffer-size-with-ppo", ["--buffer-size", "1000"], "--buffer-size does not apply to preset 'vectorised'"),

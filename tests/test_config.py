@@ -392,3 +392,23 @@ def test_a_run_without_a_teacher_records_no_distillation_setting():
   assert {k: with_teacher[k] for k in ("teacher", "distill_kl", "distill_only")} == {
       "teacher": "runs/teacher", "distill_kl": 1.0, "distill_only": False}
   assert config_from_json(dict(with_teacher, format=run_folder.FORMAT, plan={})).teacher == "runs/teacher"
+
+
+def test_the_entropy_coefficient_is_a_setting_of_the_ppo_agents():
+  # Added after the declarations (issue 29): one field in nnrl/settings/config.py, one check in
+  # nnrl/agents/configs.py; the command line, its help, config.json and resume follow.
+  for preset in ("paper", "deepbots", "vectorised", "tuned"):
+    assert make_plan(TrainConfig(preset=preset)).agent_config.entropy_coef == 0.0  # the paper has none
+    assert make_plan(TrainConfig(preset=preset, entropy_coef=0.01)).agent_config.entropy_coef == 0.01
+  with pytest.raises(UsageError, match="^--entropy-coef does not apply to preset 'dqn' \\(agent dqn\\)"):
+    make_plan(TrainConfig(preset="dqn", methods=("dqn",), entropy_coef=0.01))
+  with pytest.raises(UsageError, match="^entropy-coef must be >= 0 \\(0: no entropy bonus\\), got -0.1$"):
+    make_plan(TrainConfig(entropy_coef=-0.1))
+  with pytest.raises(UsageError, match="^--entropy-coef must be a finite number, got inf$"):
+    make_plan(TrainConfig(entropy_coef=float("inf")))
+  # A run folder from before it existed lacks it, and trained with the preset's (no override).
+  data = _valid_json()
+  del data["entropy_coef"]
+  assert config_from_json(data).entropy_coef is None
+  from nnrl.train import parse_args
+  assert parse_args(["--entropy-coef", "0.02"]).entropy_coef == 0.02

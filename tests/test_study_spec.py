@@ -463,3 +463,12 @@ def test_cells_picks_the_cells_to_run_and_seeds_overrides_the_spec(tmp_path, cap
   _expect_refusal(capsys, tmp_path, [spec_path, "--out", out, "--cells", "nope"],
                   "--cells: 'nope' is not a cell of", monkeypatch)
   _expect_refusal(capsys, tmp_path, [spec_path, "--out", out, "--seeds", "0"], "--seeds must be > 0", monkeypatch)
+
+
+def test_a_study_varies_a_setting_added_since_as_any_other(tmp_path):
+  # --entropy-coef (issue 29: declared once, in nnrl/settings/config.py) is a spec's level at once.
+  spec = load_spec(_spec(tmp_path, HEAD + "[factors.entropy]\nnone = {}\nsome = { entropy_coef = 0.01 }\n"))
+  cells = {cell.name: cell for cell in design_cells(spec)}
+  plan = make_plan(train_config(spec, cells["entropy=some"].settings, "x", "test"))
+  assert plan.agent_config.entropy_coef == 0.01
+  assert "--entropy-coef=0.01" in train_command(spec, cells["entropy=some"], "x", resume=False)

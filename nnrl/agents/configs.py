@@ -146,6 +146,8 @@ class PPOConfig:
       raise ValueError(f"clip-eps must be > 0, got {self.clip_eps}")
     if not self.max_grad_norm >= 0:
       raise ValueError(f"max-grad-norm must be >= 0 (0: no clipping), got {self.max_grad_norm}")
+    if not self.entropy_coef >= 0:
+      raise ValueError(f"entropy-coef must be >= 0 (0: no entropy bonus), got {self.entropy_coef}")
 
 
 @recorded_in_order("minibatch_size", "update_epochs", "actor_optimizer", "critic_optimizer", "gamma", "gae_lambda",

@@ -155,6 +155,9 @@ class TrainConfig:
   actor_bias_init: float | None = setting(None, agent=True, check="finite", before=None, group="PPO")
   """Override the preset (PPO): start every actor bias at this constant (>= 0; 0 gives zero
   biases) instead of the method's own (asga: Exp(rate), like the weights; the others: 0)."""
+  entropy_coef: float | None = setting(None, agent=True, check="finite", before=None, group="PPO")
+  """Override the preset (PPO): weight of the entropy bonus in the actor's loss (>= 0; every preset's
+  is 0, as the paper has none)."""
   updates_per_chunk: int | None = setting(None, agent=True, check="positive", limit=INT32_MAX)
   """Override the preset: updates per jitted chunk (progress and checkpoint granularity;
   for the paper preset an update is one episode's). Left unset, the preset's shrinks to fit a
