@@ -13,6 +13,7 @@ setting: XLA:CPU reads it when its backend starts, and ignores it as a per-progr
   python bench/batch_invariance.py --quick    # fewer batch sizes, no timing
 """
 
+import dataclasses
 from __future__ import annotations
 
 import argparse
@@ -27,23 +28,26 @@ import jax.numpy as jnp
 import numpy as np
 
 import _common
-from nnrl.agents import (DQNConfig, EpisodicPPOConfig, HParams, VectorisedPPOConfig, make_dqn, make_episodic_ppo,
-                         make_vectorised_ppo)
+from nnrl.agents import HParams, make_dqn, make_episodic_ppo, make_vectorised_ppo
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
 from nnrl.training import devices
+from nnrl.settings.presets import PRESETS
+
+# An agent config's values are a preset's.
+PAPER, VECTORISED, DQN = (PRESETS["paper"].config, PRESETS["vectorised"].config, PRESETS["dqn"].config)
 
 
 def agents(env):
   return {
       "episodic-ppo (paper)": make_episodic_ppo(
-          EpisodicPPOConfig(episode_length=60, episodes=200, updates_per_chunk=4), env, METHODS["asga"]),
+          dataclasses.replace(PAPER, episode_length=60, episodes=200, updates_per_chunk=4), env, METHODS["asga"]),
       "vectorised-ppo (adam)": make_vectorised_ppo(
-          VectorisedPPOConfig(num_envs=8, rollout_length=32, minibatch_size=128, update_epochs=2, episodes=1000,
-                              updates_per_chunk=2, actor_optimizer="adam", critic_optimizer="adam"),
+          dataclasses.replace(VECTORISED, num_envs=8, rollout_length=32, minibatch_size=128, update_epochs=2,
+                              episodes=1000, updates_per_chunk=2, actor_optimizer="adam", critic_optimizer="adam"),
           env, METHODS["asga"]),
-      "dqn": make_dqn(DQNConfig(num_envs=4, buffer_size=512, learning_starts=64, minibatch_size=32, episodes=100,
-                                updates_per_chunk=40, episode_length=60), env, METHODS["dqn-asga"]),
+      "dqn": make_dqn(dataclasses.replace(DQN, num_envs=4, buffer_size=512, learning_starts=64, minibatch_size=32,
+                                          episodes=100, updates_per_chunk=40, episode_length=60), env, METHODS["dqn-asga"]),
   }
 
 
@@ -81,7 +85,7 @@ def child(sizes, timing: bool) -> dict:
   options = devices.compiler_options()
   result = {"differing": {name: differing(agent, sizes, options) for name, agent in agents(env).items()}}
   if timing:
-    paper = make_episodic_ppo(EpisodicPPOConfig(updates_per_chunk=20, episodes=1000), env, METHODS["asga"])
+    paper = make_episodic_ppo(dataclasses.replace(PAPER, updates_per_chunk=20, episodes=1000), env, METHODS["asga"])
     result["seconds"] = {n: chunk_seconds(paper, n, options) for n in (1, 5, 32)}
   return result
 

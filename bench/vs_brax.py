@@ -232,7 +232,7 @@ def run(args) -> tuple[list[Record], dict[str, float], dict[str, Any]]:
   config = PPOConfig(
       num_envs=args.num_envs, rollout_length=args.rollout, minibatch_size=args.minibatch,
       update_epochs=args.epochs, actor_optimizer="adam", critic_optimizer="adam", gamma=0.99,
-      gae_lambda=0.95, clip_eps=0.2, max_grad_norm=0.5, entropy_coef=0.0, normalize_advantages=True,
+      gae_lambda=0.95, clip_eps=0.2, max_grad_norm=0.5, entropy_coef=0.0, normalize_advantages=True, anneal_lr=False,
       # An episode lasts >= ~10 control steps from the reset noise: this cap is never reached.
       episodes=max(1, total_steps // 8), episode_length=195, updates_per_chunk=updates)
   clock = CompileClock()

@@ -21,8 +21,17 @@ import pytest
 
 from nnrl.agents import HParams, make_agent
 from nnrl.agents.base import RunStatus, apply_if_finite, initial_status
-from nnrl.agents.configs import DQNConfig, EpisodicPPOConfig, PPOConfig, VectorisedPPOConfig
+from nnrl.agents.configs import DQNConfig, EpisodicPPOConfig, PPOConfig, VectorisedPPOConfig, recorded_before
 from nnrl.methods import METHODS
+from nnrl.settings.presets import PRESETS
+
+# An agent config's values are a preset's.
+PAPER, VECTORISED, DQN = (PRESETS["paper"].config, PRESETS["vectorised"].config, PRESETS["dqn"].config)
+PRESET_OF = {EpisodicPPOConfig: PAPER, VectorisedPPOConfig: VECTORISED, DQNConfig: DQN}
+NOT_VALUES = {EpisodicPPOConfig: {"episode_length": None, "actor_bias_init": None},
+              VectorisedPPOConfig: {"episode_length": None, "actor_bias_init": None}, DQNConfig: {"episode_length": None}}
+ADDED_SINCE = {EpisodicPPOConfig: {"actor_bias_init": None, "advantage": "gae"},
+               VectorisedPPOConfig: {"actor_bias_init": None}, DQNConfig: {}}
 
 @pytest.fixture(scope="module")
 def env():
@@ -33,10 +42,10 @@ def env():
 STATES = os.path.join(os.path.dirname(__file__), "golden", "agent_states.json")
 # The configs of tests/golden/agent_states.json's states (the method: asga, or dqn-asga for DQN).
 CASES = {
-    "episodic-ppo": EpisodicPPOConfig(episode_length=30, episodes=24, updates_per_chunk=6),
-    "vectorised-ppo": VectorisedPPOConfig(num_envs=4, rollout_length=8, minibatch_size=8, episodes=10),
-    "dqn": DQNConfig(num_envs=4, buffer_size=64, learning_starts=8, minibatch_size=8, episodes=10),
-    "dqn-plain": DQNConfig(num_envs=4, buffer_size=64, learning_starts=8, minibatch_size=8, episodes=10,
+    "episodic-ppo": dataclasses.replace(PAPER, episode_length=30, episodes=24, updates_per_chunk=6),
+    "vectorised-ppo": dataclasses.replace(VECTORISED, num_envs=4, rollout_length=8, minibatch_size=8, episodes=10),
+    "dqn": dataclasses.replace(DQN, num_envs=4, buffer_size=64, learning_starts=8, minibatch_size=8, episodes=10),
+    "dqn-plain": dataclasses.replace(DQN, num_envs=4, buffer_size=64, learning_starts=8, minibatch_size=8, episodes=10,
                            dueling=False),
 }
 # config.json's agent_config keys, in the order nnrl wrote them before the shared PPO base.
@@ -121,36 +130,46 @@ BAD_SHARED = [
 def test_both_ppo_configs_refuse_a_bad_shared_setting_with_the_same_line(bad, said):
   for config_class in (EpisodicPPOConfig, VectorisedPPOConfig):
     with pytest.raises(ValueError) as refused:
-      config_class(**bad).validate()
+      dataclasses.replace(PRESET_OF[config_class], **bad).validate()
     assert str(refused.value) == said, config_class
     assert "\n" not in str(refused.value)
 
 
 def test_each_ppo_config_still_checks_its_own_settings():
   with pytest.raises(ValueError, match="minibatch-size 40 is larger than an episode can be"):
-    EpisodicPPOConfig(minibatch_size=40, episode_length=30).validate()
+    dataclasses.replace(PAPER, minibatch_size=40, episode_length=30).validate()
   with pytest.raises(ValueError, match="advantage 'td' is not one of gae, mc"):
-    EpisodicPPOConfig(advantage="td").validate()
+    dataclasses.replace(PAPER, advantage="td").validate()
   with pytest.raises(ValueError, match="num-envs must be a positive integer"):
-    VectorisedPPOConfig(num_envs=0).validate()
+    dataclasses.replace(VECTORISED, num_envs=0).validate()
   with pytest.raises(ValueError, match="does not divide the batch"):
-    VectorisedPPOConfig(num_envs=3, rollout_length=3, minibatch_size=2).validate()
-  EpisodicPPOConfig().validate()
-  VectorisedPPOConfig().validate()
+    dataclasses.replace(VECTORISED, num_envs=3, rollout_length=3, minibatch_size=2).validate()
+  PAPER.validate()
+  VECTORISED.validate()
 
 
 @pytest.mark.parametrize("config_class", list(RECORDED))
 def test_a_ppo_config_is_recorded_as_before(config_class):
   assert issubclass(config_class, PPOConfig) and config_class.family == "ppo"
-  assert list(dataclasses.asdict(config_class())) == RECORDED[config_class]
+  config = PRESET_OF[config_class]
+  assert list(dataclasses.asdict(config)) == RECORDED[config_class]
   assert [f.name for f in dataclasses.fields(config_class)] == RECORDED[config_class]
-  # The agents' own defaults, not the base's.
-  assert EpisodicPPOConfig().normalize_advantages is False and VectorisedPPOConfig().normalize_advantages is True
-  assert (EpisodicPPOConfig().updates_per_chunk, VectorisedPPOConfig().updates_per_chunk) == (200, 10)
-  changed = dataclasses.replace(config_class(), gamma=0.9)
-  assert changed.gamma == 0.9 and changed != config_class() and hash(config_class()) == hash(config_class())
+  changed = dataclasses.replace(config, gamma=0.9)
+  assert changed.gamma == 0.9 and changed != config and hash(config) == hash(dataclasses.replace(config))
   with pytest.raises(TypeError):
     config_class(8)  # by keyword only: the record's order is not __init__'s
+
+
+@pytest.mark.parametrize("config_class", list(PRESET_OF))
+def test_an_agent_config_has_no_values_of_its_own(config_class):
+  # The presets write every value (nnrl.settings.presets); a config's only defaults are None,
+  # each meaning "not a value": the env's time limit, the method's own actor biases.
+  with pytest.raises(TypeError, match="missing .* required keyword-only argument"):
+    config_class()
+  defaults = {f.name: f.default for f in dataclasses.fields(config_class) if f.default is not dataclasses.MISSING}
+  assert defaults == NOT_VALUES[config_class]
+  # The fields added after run folders began recording the agent's settings say what older runs trained with.
+  assert recorded_before(PRESET_OF[config_class]) == ADDED_SINCE[config_class]
 
 
 @pytest.mark.parametrize("name", list(CASES))

@@ -1,11 +1,16 @@
 """The run axis on the devices: how runs are spread, padded and brought back."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from nnrl.training import devices
+from nnrl.settings.presets import PRESETS
+
+VECTORISED = PRESETS["vectorised"].config  # an agent config's values are a preset's
 
 
 @pytest.mark.parametrize("num_runs, num_devices, num_processes, expected", [
@@ -77,12 +82,12 @@ def test_xla_accepts_the_compiler_options():
 
 
 def _chunk_results(options, num_runs):
-  from nnrl.agents import HParams, VectorisedPPOConfig, make_vectorised_ppo
+  from nnrl.agents import HParams, make_vectorised_ppo
   from nnrl.envs import WheeledCartPole
   from nnrl.methods import METHODS
   # Adam and larger minibatches: the setting where a reordered sum shows most.
-  config = VectorisedPPOConfig(num_envs=8, rollout_length=32, minibatch_size=128, update_epochs=2, episodes=1000,
-                               updates_per_chunk=2, actor_optimizer="adam", critic_optimizer="adam",
+  config = dataclasses.replace(VECTORISED, num_envs=8, rollout_length=32, minibatch_size=128, update_epochs=2,
+                               episodes=1000, updates_per_chunk=2, actor_optimizer="adam", critic_optimizer="adam",
                                normalize_advantages=False)
   trainer = make_vectorised_ppo(config, WheeledCartPole(), METHODS["asga"])
   keys = jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)])

@@ -1,5 +1,6 @@
 """Distillation from a teacher actor (issue 31): the losses by hand, the projection, the command line."""
 
+import dataclasses
 import concurrent.futures
 import functools
 import json
@@ -21,6 +22,9 @@ from nnrl.agents.optimizers import init_with_rate, make_optimizer
 from nnrl.methods import METHODS, init_actor
 from nnrl.networks import Actor
 from nnrl.runs import run_folder
+from nnrl.settings.presets import PRESETS
+
+VECTORISED = PRESETS["vectorised"].config  # an agent config's values are a preset's
 
 ACTOR = Actor()
 TINY_PAPER = ["--seeds", "2", "--episodes", "6", "--updates-per-chunk", "3", "--eval-episodes", "4",
@@ -294,10 +298,10 @@ def test_pure_distillation_on_the_teachers_states_runs(teacher_run, tmp_path):
 
 @pytest.mark.parametrize("states", ["student", "teacher"])
 def test_the_vectorised_agent_distils_too(states):
-  from nnrl.agents import HParams, VectorisedPPOConfig, make_vectorised_ppo
+  from nnrl.agents import HParams, make_vectorised_ppo
   from nnrl.envs import WheeledCartPole
-  config = VectorisedPPOConfig(num_envs=4, rollout_length=16, minibatch_size=16, update_epochs=2, episodes=20,
-                               updates_per_chunk=3)
+  config = dataclasses.replace(VECTORISED, num_envs=4, rollout_length=16, minibatch_size=16, update_epochs=2,
+                               episodes=20, updates_per_chunk=3)
   setup = Distillation(pure=states == "teacher", states=states, schedule="constant")
   agent = make_vectorised_ppo(config, WheeledCartPole(), METHODS["asga"], setup)
   teacher = Teacher(ACTOR.init(jax.random.PRNGKey(7), jnp.zeros(4))["params"], jnp.float32(1.0), jnp.float32(1.0))

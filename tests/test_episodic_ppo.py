@@ -7,6 +7,7 @@ out by hand (clip the gradient's global norm, an SGD step, the method's projecti
 agent's fixed-shape, masked loops must give the same parameters.
 """
 
+import dataclasses
 import math
 
 import jax
@@ -14,13 +15,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from nnrl.agents import EpisodicPPOConfig, HParams, make_episodic_ppo
+from nnrl.agents import HParams, make_episodic_ppo
 from nnrl.agents.episodic_ppo import Episode
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
 from nnrl.training import devices
+from nnrl.settings.presets import PRESETS
 
-CONFIG = EpisodicPPOConfig(episode_length=30, episodes=24, updates_per_chunk=6)
+PAPER = PRESETS["paper"].config  # an agent config's values are a preset's
+
+CONFIG = dataclasses.replace(PAPER, episode_length=30, episodes=24, updates_per_chunk=6)
 
 
 @pytest.fixture(scope="module")

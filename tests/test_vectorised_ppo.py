@@ -1,22 +1,28 @@
 """Tests for vectorised PPO (nnrl.agents.vectorised_ppo): short real training runs."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from nnrl.training import devices
-from nnrl.agents import HParams, VectorisedPPOConfig, make_vectorised_ppo
+from nnrl.agents import HParams, make_vectorised_ppo
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
+from nnrl.settings.presets import PRESETS
 
-SMALL = VectorisedPPOConfig(num_envs=8, rollout_length=16, minibatch_size=32, update_epochs=2, episodes=40,
+VECTORISED = PRESETS["vectorised"].config  # an agent config's values are a preset's
+
+SMALL = dataclasses.replace(VECTORISED, num_envs=8, rollout_length=16, minibatch_size=32, update_epochs=2, episodes=40,
                             updates_per_chunk=4)
 
 
 def test_bad_minibatch_is_rejected(env):
   with pytest.raises(ValueError, match="minibatch-size 48 does not divide"):
-    make_vectorised_ppo(VectorisedPPOConfig(num_envs=8, rollout_length=16, minibatch_size=48), env, METHODS["asga"])
+    make_vectorised_ppo(dataclasses.replace(VECTORISED, num_envs=8, rollout_length=16, minibatch_size=48), env,
+                        METHODS["asga"])
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,7 @@
 """The agents' static settings, as plain dataclasses: what a preset holds and a run's plan checks.
 
-One frozen dataclass per agent (``nnrl.agents.AGENTS``), its defaults and its ``validate()``,
+One frozen dataclass per agent (``nnrl.agents.AGENTS``) and its ``validate()`` (the values are the
+presets' to write, ``nnrl.settings.presets``: a field has no default of its own),
 and the static settings of distillation (``nnrl.agents.distillation``). They shape the
 compiled program but hold no arrays, so they import nothing heavy: the command line builds
 and checks a run's settings from them (``nnrl.settings.config.make_plan``) and refuses a bad
@@ -18,6 +19,21 @@ ADVANTAGES = ("gae", "mc")  # EpisodicPPOConfig.advantage
 # Distillation.schedule and Distillation.states.
 SCHEDULES = ("constant", "linear")
 STATES = ("student", "teacher")
+
+
+def added(before, **field):
+  """A field added after run folders began recording the agent's settings (config.json's
+  ``plan.agent_config``): ``before`` is what runs from before it trained with, which a resumed
+  older run is compared with (``nnrl.runs.record``). Otherwise as ``dataclasses.field(**field)``.
+
+  The configs' other fields have no default: their values are the presets' to write.
+  """
+  return dataclasses.field(metadata={"before": before}, **field)
+
+
+def recorded_before(config) -> dict:
+  """``{field: its before value}`` of the fields of ``config`` that older run folders lack (:func:`added`)."""
+  return {f.name: f.metadata["before"] for f in dataclasses.fields(config) if "before" in f.metadata}
 
 
 def check_positive(config, names: Iterable[str]) -> None:
@@ -115,20 +131,20 @@ class PPOConfig:
 
   family: ClassVar[str] = "ppo"  # the methods it trains (nnrl.methods.Method.family): a PPO actor
 
-  minibatch_size: int = 8
-  update_epochs: int = 5
-  actor_optimizer: str = "sgd"
-  critic_optimizer: str = "sgd"
-  gamma: float = 0.99
-  gae_lambda: float = 0.95
-  clip_eps: float = 0.2
-  max_grad_norm: float = 0.5
-  entropy_coef: float = 0.0
-  normalize_advantages: bool  # each agent's default: its own
-  episodes: int = 10_000
-  episode_length: int | None = None
-  updates_per_chunk: int  # each agent's default: its own
-  actor_bias_init: float | None = None
+  minibatch_size: int
+  update_epochs: int
+  actor_optimizer: str
+  critic_optimizer: str
+  gamma: float
+  gae_lambda: float
+  clip_eps: float
+  max_grad_norm: float
+  entropy_coef: float
+  normalize_advantages: bool
+  episodes: int
+  episode_length: int | None = None  # None: not a value but the env's own (with_time_limit)
+  updates_per_chunk: int
+  actor_bias_init: float | None = added(before=None, default=None)  # None: not a value but the method's own
 
   @property
   def max_chunks(self) -> int:
@@ -167,9 +183,7 @@ class EpisodicPPOConfig(PPOConfig):
       with the critic of each minibatch step, and G_t the critic's target; no bootstrap).
   """
 
-  normalize_advantages: bool = False
-  updates_per_chunk: int = 200
-  advantage: str = "gae"
+  advantage: str = added(before="gae")
 
   @property
   def max_minibatches(self) -> int:
@@ -207,11 +221,9 @@ class VectorisedPPOConfig(PPOConfig):
       (as CleanRL's PPO does over its steps); a fixed rate otherwise.
   """
 
-  num_envs: int = 64
-  rollout_length: int = 32
-  normalize_advantages: bool = True
-  anneal_lr: bool = False
-  updates_per_chunk: int = 10
+  num_envs: int
+  rollout_length: int
+  anneal_lr: bool
 
   @property
   def batch_size(self) -> int:
@@ -236,11 +248,12 @@ class VectorisedPPOConfig(PPOConfig):
           f"num-envs x rollout-length = {self.batch_size}")
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class DQNConfig:
   """Static settings of DQN (baked into the compiled program).
 
-  The defaults are the ``dqn`` preset's (``nnrl.settings.presets``, where each choice has its reason).
+  Its values are the presets' to write (``nnrl.settings.presets``, the ``dqn`` preset, each choice
+  with its reason): a field has no default of its own.
 
   Attributes:
     num_envs: parallel environments per seed; each update takes one step in each.
@@ -276,26 +289,26 @@ class DQNConfig:
 
   family: ClassVar[str] = "dqn"  # the methods it trains (nnrl.methods.Method.family): a DQN's Q-network
 
-  num_envs: int = 16
-  episodes: int = 3_000
+  num_envs: int
+  episodes: int
   episode_length: int | None = None
-  updates_per_chunk: int = 1_000
-  buffer_size: int = 50_000
-  minibatch_size: int = 512
-  learning_starts: int = 1_000
-  gradient_steps: int = 1
-  target_update_period: int = 50
-  gamma: float = 0.98
-  reward_scale: float = 0.02
-  epsilon_start: float = 1.0
-  epsilon_end: float = 0.05
-  epsilon_decay_steps: int = 20_000
-  huber_delta: float = 1.0
-  optimizer: str = "adam"
-  max_grad_norm: float = 10.0
-  double_dqn: bool = True
-  anneal_lr: bool = False
-  dueling: bool = True
+  updates_per_chunk: int
+  buffer_size: int
+  minibatch_size: int
+  learning_starts: int
+  gradient_steps: int
+  target_update_period: int
+  gamma: float
+  reward_scale: float
+  epsilon_start: float
+  epsilon_end: float
+  epsilon_decay_steps: int
+  huber_delta: float
+  optimizer: str
+  max_grad_norm: float
+  double_dqn: bool
+  anneal_lr: bool
+  dueling: bool
 
   @property
   def batch_size(self) -> int:

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import os
 
+from nnrl.agents.configs import recorded_before
 from nnrl.runs import run_folder
 from nnrl.settings.envs import DEFAULT_ENV, ENV_SETTINGS, EnvConfig
 from nnrl.settings.config import DISTILLATION_SETTINGS, Plan, TrainConfig, UsageError, config_to_json
@@ -61,9 +62,10 @@ def check_agrees_with_record(plan: Plan, record, source: str) -> None:
   env = record.get("env") if isinstance(record.get("env"), dict) else {}
   was_config = record.get("agent_config") if isinstance(record.get("agent_config"), dict) else {}
   now = json.loads(json.dumps(plan_record(plan)))
-  # A setting the agent gained later is absent from older runs, which trained with its default.
-  defaults = {f.name: f.default for f in dataclasses.fields(plan.agent_config)}
-  pairs = [(f"agent_config.{k}", v, was_config.get(k, defaults.get(k))) for k, v in now.pop("agent_config").items()]
+  # A setting the agent gained later is absent from older runs, which trained with its declared
+  # before value (nnrl.agents.configs.added).
+  before = recorded_before(plan.agent_config)
+  pairs = [(f"agent_config.{k}", v, was_config.get(k, before.get(k))) for k, v in now.pop("agent_config").items()]
   pairs += [(k, v, record.get(k)) for k, v in now.items() if k not in ("runs", "first_seed") or k in record]
   # ("runs" is absent from runs started before it was recorded: the checkpoints' shapes still are checked;
   # "first_seed" from runs started before it existed, which trained seeds 0..N-1.)

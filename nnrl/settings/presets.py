@@ -80,6 +80,7 @@ PAPER_PRESET = Preset(
         critic_optimizer="sgd",
         gamma=0.99,
         gae_lambda=0.95,
+        advantage="gae",  # line 8: GAE
         clip_eps=0.2,
         episodes=10_000,
         # Left open by the paper, taken from the Deepbots agent it ran on:
@@ -146,6 +147,7 @@ VECTORISED_PRESET = Preset(
         max_grad_norm=0.5,  # the Deepbots agent's value; the paper is silent
         entropy_coef=0.0,  # the paper has no entropy bonus
         normalize_advantages=True,  # over each rollout; the paper is silent
+        anneal_lr=False,  # the paper's fixed rates
         episodes=10_000,
         updates_per_chunk=10,
     ),
