@@ -117,7 +117,7 @@ def test_whole_run_program_equals_the_chunked_run(env):
   keys = jnp.stack([jax.random.PRNGKey(i) for i in (0, 1)])
   hparams = HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003), jnp.full((2,), 100.0))
   whole, metrics = jax.jit(jax.vmap(trainer.train), compiler_options=devices.compiler_options())(keys, hparams)
-  assert metrics.actor_loss.shape == (2, SMALL.max_chunks, SMALL.updates_per_chunk)
+  assert metrics.actor_loss.shape == (2, trainer.config.max_chunks, SMALL.updates_per_chunk)
   _, chunked, _, _ = _run(env, "asga", [0.1, 0.1], chunks=0)
   init, chunk = _programs(env, "asga")
   while int(chunked.episodes.min()) < SMALL.episodes:
