@@ -84,6 +84,7 @@ def main(argv=None) -> int:
 def _explain(args) -> str:
   """Checks the request, then writes the explanations under the run's lock; returns what it wrote."""
   run = TrainedRun.open(args.run_dir)
+  run.env_config()  # an env not registered in this process: refused before anything is written
   run.check_free()  # a run still training there: refuse at once
   methods = run.check_methods(args.methods)
   if not 0 <= args.seed < run.num_runs:

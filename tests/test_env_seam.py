@@ -147,3 +147,20 @@ def test_a_run_folder_from_before_the_env_had_a_name_still_resumes(tmp_path):
   with open(path, "w") as f:
     json.dump(config, f)
   assert main(["--resume", out, "--no-progress", "--no-explain"]) == 2
+
+
+def test_the_command_lines_refuse_a_run_of_an_unregistered_env_writing_nothing(tmp_path):
+  from cli_helpers import run_command, snapshot
+  from nnrl.runs import run_folder
+  run_dir = tmp_path / "run"
+  (run_dir / "params").mkdir(parents=True)
+  (run_dir / "params" / "asga.msgpack").write_bytes(b"")
+  (run_dir / "config.json").write_text(json.dumps(
+      {"format": run_folder.FORMAT, "methods": ["asga"], "seeds": 1, "env": "moon-lander",
+       "plan": {"env": {"name": "moon-lander", "episode_length": 9}}}))
+  before = snapshot(tmp_path)
+  for module in ("nnrl.explain", "nnrl.render"):
+    done = run_command([str(run_dir)], cwd=str(tmp_path), module=module, timeout=120)
+    assert done.returncode == 2, (module, done.stderr)
+    assert done.stderr.count("\n") == 1 and "unknown env 'moon-lander'" in done.stderr, (module, done.stderr)
+  assert snapshot(tmp_path) == before  # no explain/ or videos/ folder, no lock left

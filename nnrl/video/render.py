@@ -141,8 +141,9 @@ def plan_videos(run_dir: str, methods: Sequence[str] | None = None, seed: int | 
     (the run, the videos to write).
 
   Raises:
-    ValueError (one line): not an nnrl run, an unknown method or format, a seed the run
-      does not have, no trained parameters, sizes out of range, a missing encoder.
+    ValueError (one line): not an nnrl run, an env not registered here, an unknown method or
+      format, a seed the run does not have, no trained parameters, sizes out of range, a missing
+      encoder.
   """
   for name, value, low in (("height", height, MIN_HEIGHT), ("width", width, MIN_WIDTH)):
     if not (isinstance(value, int) and low <= value <= MAX_SIZE):
@@ -154,6 +155,7 @@ def plan_videos(run_dir: str, methods: Sequence[str] | None = None, seed: int | 
   if problem:
     raise ValueError(problem)
   run = TrainedRun.open(run_dir)
+  run.env_config()  # an env not registered in this process: refused before its parameters are read
   folder = os.path.join(run_dir, "videos") if out is None else out
   if not folder.strip():
     raise ValueError("--out is empty: give a folder")
