@@ -14,7 +14,7 @@ import os
 
 from nnrl.agents.configs import recorded_before
 from nnrl.runs import run_folder
-from nnrl.settings.envs import DEFAULT_ENV, ENV_SETTINGS, EnvConfig
+from nnrl.settings.envs import DEFAULT_ENV, ENV_SETTINGS, EnvConfig, env_spec
 from nnrl.settings.config import DISTILLATION_SETTINGS, Plan, TrainConfig, UsageError, config_to_json
 
 
@@ -79,7 +79,7 @@ def check_agrees_with_record(plan: Plan, record, source: str) -> None:
             ("env.model", plan.env.model, env.get("model")),
             ("env.reset_noise", plan.env.reset_noise, env.get("reset_noise")),
             ("env.observation_range", plan.env.observation_range,
-             env.get("observation_range", "unit" if plan.env.name == DEFAULT_ENV else None))]
+             env.get("observation_range", env_spec(plan.env.name).defaults.observation_range))]
   for name, value, was in pairs:
     if value != was:
       raise UsageError(f"{source}: its settings give {name} = {json.dumps(value)}, but the run was started with "

@@ -409,11 +409,11 @@ def _given_env_settings(config: TrainConfig) -> dict[str, Any]:
   it is given only to an env that takes a model.
   """
   takes = ENVS[config.env].settings if config.env in ENVS else ENV_SETTINGS
-  defaults = TrainConfig()
+  defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
   given = {}
   for name, flag in ENV_FLAGS.items():
     value = getattr(config, flag)
-    given[name] = None if name not in takes and value == getattr(defaults, flag) else value
+    given[name] = None if name not in takes and value == defaults[flag] else value
   return given
 
 

@@ -75,8 +75,9 @@ def load_teacher(plan: Plan, network, observation_size: int) -> LoadedTeacher | 
   if taught_in.name != plan.env.name:
     raise _refuse(plan, f"was trained in env {taught_in.name!r}, this run trains in {plan.env.name!r}: give --env "
                         f"{taught_in.name}")
-  observation_range = taught_in.observation_range or "unit"  # the env's default where none is recorded
-  if observation_range != (plan.env.observation_range or "unit"):
+  default = run.env_spec().defaults.observation_range  # where none is recorded: the env's own
+  observation_range = taught_in.observation_range or default
+  if observation_range != (plan.env.observation_range or default):
     raise _refuse(plan, f"was trained on {observation_range} observations, this run uses "
                         f"{plan.env.observation_range} ones: give --observation-range {observation_range}")
   try:
