@@ -54,8 +54,10 @@ def asga() -> optax.GradientTransformation:
   up to the one rounding of that subtraction: within one ulp of
   ``max(params, |params + updates|)`` (exactly equal whenever the two are within
   a factor of two, by Sterbenz's lemma). XLA on CPU flushes subnormal numbers
-  to zero, so there a result smaller than the smallest normal float (1.2e-38 in
-  float32) may come out as 0, which is still non-negative. If
+  to zero, its inputs as well as its results, so there a result smaller than the
+  smallest normal float (1.2e-38 in float32) may come out as 0, and so may one
+  whose ``params`` and ``updates`` are both subnormal (``8e-39 + 8e-39``); both
+  are still non-negative. If
   ``params + updates`` overflows, the parameter becomes ``+inf``.
 
   Non-finite updates: a NaN update gives a NaN parameter (NaN is not silently

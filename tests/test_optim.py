@@ -122,6 +122,30 @@ _non_negative = st.floats(
 )
 
 
+_TINY = np.finfo(np.float32).smallest_normal
+
+
+def _flush(x):
+  return np.where(np.abs(x) < _TINY, np.float32(0), x).astype(np.float32)
+
+
+def _is_reflection(params, updates, new):
+  """Where ``new`` is |params + updates| to within asga's one rounding.
+
+  XLA's CPU kernels may treat subnormal inputs as zero and flush subnormal
+  results to zero (documented in nnrl.asga): 8e-39 + 8e-39 is 1.6e-38, a normal
+  float, yet comes out 0 once the inputs are flushed. So an element passes if it
+  is right for the inputs as given or for the inputs flushed.
+  """
+  def within_rounding(p, u):
+    with np.errstate(over="ignore", invalid="ignore"):  # inf - inf where it overflows
+      reflected = np.abs(p + u)  # float32, one rounding, as XLA computes it
+      ulp = np.maximum(np.spacing(np.maximum(p, reflected)), _TINY)
+      return np.abs(new - reflected) <= ulp
+
+  return within_rounding(params, updates) | within_rounding(_flush(params), _flush(updates))
+
+
 @settings(max_examples=300, deadline=None)
 @given(
     params=hnp.arrays(np.float32, 16, elements=_non_negative),
@@ -131,15 +155,23 @@ def test_asga_applied_params_are_non_negative_and_reflected(params, updates):
   new = np.asarray(_apply(nnrl.asga(), jnp.asarray(params), jnp.asarray(updates)))
   assert np.all(new >= 0), (params, updates, new)
   with np.errstate(over="ignore"):
-    exact = np.abs(params + updates)  # float32, one rounding, as XLA computes it
-  finite = np.isfinite(exact)
+    finite = np.isfinite(np.abs(params + updates))
   assert np.all(new[~finite] == np.inf)
-  with np.errstate(over="ignore"):
-    ulp = np.spacing(np.maximum(params, exact)[finite])
-  # XLA's CPU kernels flush subnormals to zero: allow an error below the
-  # smallest normal float as well (documented in nnrl.asga).
-  ulp = np.maximum(ulp, np.finfo(np.float32).smallest_normal)
-  assert np.all(np.abs(new[finite] - exact[finite]) <= ulp), (params, updates, new)
+  assert np.all(_is_reflection(params, updates, new)[finite]), (params, updates, new)
+
+
+def test_the_reflection_reference_admits_flushed_subnormals_and_nothing_else():
+  # The case hypothesis found on CI: both inputs subnormal, their sum normal.
+  sub = np.full(3, 8.265255e-39, np.float32)
+  assert _is_reflection(sub, sub, np.float32([0.0, 2 * 8.265255e-39, 0.0])).all()
+  new = np.asarray(_apply(nnrl.asga(), jnp.asarray(sub), jnp.asarray(sub)))
+  assert _is_reflection(sub, sub, new).all() and np.all(new >= 0)
+  # By hand: |1 + (-3)| = 2, |0.5 + 0.25| = 0.75; one ulp off passes, more does not.
+  p, u = np.float32([1.0, 0.5]), np.float32([-3.0, 0.25])
+  assert _is_reflection(p, u, np.float32([2.0, 0.75])).all()
+  assert _is_reflection(p, u, np.nextafter(np.float32([2.0, 0.75]), np.float32(9))).all()
+  assert not _is_reflection(p, u, np.float32([4.0, 0.5])).any()
+  assert not _is_reflection(p, u, np.float32([2.001, 0.7501])).any()
 
 
 @settings(max_examples=200, deadline=None)
