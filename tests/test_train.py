@@ -319,6 +319,30 @@ def test_paper_preset_trains_every_episode_and_compares_with_the_paper(paper_run
   assert rows["csga-kaiming"]["asga_minus_this_training_difference"] != ""
 
 
+def test_methods_of_one_program_compile_it_once_and_train_as_they_would_alone(tmp_path):
+  # csga-kaiming and csga-xavier differ only in their initial parameters (data, not code): the
+  # second trains on the first's compiled chunk program, and its every output is what a run of
+  # it alone writes. As a user runs it, in subprocesses.
+  tiny = ["--preset", "paper", "--seeds", "2", "--episodes", "6", "--updates-per-chunk", "3", "--eval-episodes", "3",
+          "--cpu-devices", "1", "--no-progress", "--no-explain", "--no-render"]
+  both, alone = str(tmp_path / "both"), str(tmp_path / "alone")
+  runs = {out: subprocess.run([sys.executable, "-m", "nnrl.train", *tiny, "--methods", *methods, "--out", out],
+                              capture_output=True, text=True, timeout=600)
+          for out, methods in ((both, ["csga-kaiming", "csga-xavier"]), (alone, ["csga-xavier"]))}
+  for result in runs.values():
+    assert result.returncode == 0, result.stderr
+  assert "csga-xavier: the chunk program of csga-kaiming, compiled once" in runs[both].stderr
+  assert "compiled once" not in runs[alone].stderr
+  for name in ("params/csga-xavier.msgpack", "metrics/csga-xavier.csv"):
+    assert open(os.path.join(both, name), "rb").read() == open(os.path.join(alone, name), "rb").read(), name
+  timings = ("compile_s", "train_s", "steps_per_s")
+  joint, single = ({k: v for k, v in json.load(open(os.path.join(out, "results", "csga-xavier.json"))).items()
+                    if k not in timings} for out in (both, alone))
+  assert joint == single
+  # That nothing is shared where the code differs (asga's projection is another program) is
+  # tests/test_golden.py's paper case: asga then csga-kaiming, each bit for bit as recorded.
+
+
 def test_paper_preset_interrupted_and_resumed_equals_uninterrupted(paper_run, tmp_path):
   from nnrl.experiment import run_experiment
   from nnrl.training.runner import Runner

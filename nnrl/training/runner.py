@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import json
 import os
 import sys
@@ -89,11 +90,32 @@ class Runner:
     # One evaluation program for every method (their acting networks share a structure).
     network = next(iter(self.agents.values())).network
     episode_length = plan.agent_config.episode_length
+    self._programs: dict[str, tuple[str, Any]] = {}  # module text digest -> (method that compiled it, program)
     self._evaluate = jax.jit(jax.vmap(
         lambda params, key: policy.evaluate(self.env, network, params, key, cfg.eval_episodes, episode_length)),
         compiler_options=devices.compiler_options())
 
   # -- helpers ------------------------------------------------------------------------
+  def _compile(self, method: str, lowered) -> tuple[Any, str | None]:
+    """(the compiled chunk program, the method that compiled it if an earlier one did).
+
+    Methods whose chunk programs are the same program are compiled once: csga-kaiming and
+    csga-xavier differ only in their initial parameters, which are the program's data, not its
+    code, so the default command and every study cell with both compiled the same program twice
+    (15-60 s each here). The key is the lowered module's full text (constants included), so
+    only an identical program is shared, and running the same executable on the same state gives
+    the same bits. Deliberately not JAX's persistent compilation cache, which would do this on
+    disk: it writes entries in place, so a process killed mid-write leaves an entry that every
+    later run warns about and recompiles (tests/conftest.py).
+    """
+    key = hashlib.sha256(lowered.as_text().encode()).hexdigest()
+    if key in self._programs:
+      compiled_by, program = self._programs[key]
+      return program, compiled_by
+    program = lowered.compile()
+    self._programs[key] = (method, program)
+    return program, None
+
   def _checkpointer(self, method: str) -> Checkpointer:
     return Checkpointer(os.path.join(self.plan.out, "checkpoints", method))
 
@@ -190,9 +212,12 @@ class Runner:
     state = self.layout.place(state)
 
     start = time.perf_counter()
-    chunk = jax.jit(self.layout.vmap(agent.run_chunk), donate_argnums=0, compiler_options=devices.compiler_options(),
-                    **self.layout.jit_shardings).lower(state).compile()
+    chunk, shared_with = self._compile(method, jax.jit(
+        self.layout.vmap(agent.run_chunk), donate_argnums=0, compiler_options=devices.compiler_options(),
+        **self.layout.jit_shardings).lower(state))
     compile_s = time.perf_counter() - start
+    if shared_with is not None:
+      print(f"{method}: the chunk program of {shared_with}, compiled once", file=sys.stderr)
 
     view = self.layout.to_host(_HostView.of(state))
     log = PointBuffer([self._tensorboard_dir(method, i) for i in range(plan.num_runs)], self.primary,
