@@ -67,7 +67,9 @@ def run_command(args: list[str]) -> tuple[float, dict, int]:
   wall = time.perf_counter() - start
   if done.returncode:
     raise RuntimeError(f"nnrl.train {' '.join(args)} failed:\n{done.stderr[-3000:]}")
-  compiles = len(re.findall(r"Compiling jit\(run_chunk\)", done.stderr))
+  # "Compiling jit(...)" is logged when a program is lowered; the XLA compile is the line after.
+  # (A method whose program an earlier method compiled is lowered, not compiled: nnrl.training.runner.)
+  compiles = len(re.findall(r"Finished XLA compilation of jit\(run_chunk\)", done.stderr))
   out = args[args.index("--out") + 1]
   results = {}
   for name in sorted(os.listdir(os.path.join(out, "results"))):
