@@ -1,5 +1,6 @@
 """The reproduction report's numbers are its study.csv's: every table of docs/reproduction.md
-that names its source checks, value by value, against that csv (issue 27).
+(and of docs/distillation.md) that names its source checks, value by value, against that csv
+(issues 27 and 31).
 
 A table names its source in an HTML comment on the line before its header:
 
@@ -30,6 +31,7 @@ import pytest
 
 DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs")
 REPORT = os.path.join(DOCS, "reproduction.md")
+DISTILLATION = os.path.join(DOCS, "distillation.md")  # the distillation study's report (issue 31)
 SOURCE = re.compile(r"<!-- numbers: (\S+) score=(\S+) -->")
 TESTS = re.compile(r"<!-- tests: (\S+) -->")
 WINDOWS = re.compile(r"<!-- windows: (\S+) -->")
@@ -183,10 +185,11 @@ def test_every_confirmatory_test_the_report_prints_is_its_csvs():
     assert check_tests_table(*table) > 0
 
 
-def test_every_sourced_table_of_the_report_matches_its_csv():
-  with open(REPORT) as f:
+@pytest.mark.parametrize("report", [REPORT, DISTILLATION])
+def test_every_sourced_table_of_the_report_matches_its_csv(report):
+  with open(report) as f:
     tables = sourced_tables(f.read())
-  assert tables, "docs/reproduction.md names no table's source: its numbers go unchecked"
+  assert tables, f"{os.path.relpath(report, DOCS)} names no table's source: its numbers go unchecked"
   assert sum(check_table(*table) for table in tables) > 0
 
 

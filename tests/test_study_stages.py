@@ -410,6 +410,21 @@ def test_the_readings_study_declares_its_stages_as_the_issue_asks():
   assert sum(len(h.methods) - 1 for h in spec.hypotheses) == 7  # the tests Holm corrects over
 
 
+def test_the_distillation_study_declares_its_family_for_fresh_seeds_only():
+  # studies/distillation.toml (issue 31): a screen on seeds 0-31, then its declared hypotheses
+  # tested on the confirm stage's fresh seeds 32-63, on the cells they name and no others.
+  spec = load_spec(os.path.join(os.path.dirname(__file__), os.pardir, "studies", "distillation.toml"))
+  screen, confirm = spec.stages
+  assert (screen.cells, screen.seed_range, screen.confirmatory) == (None, range(0, 32), False)
+  assert (confirm.confirmatory, confirm.seed_range) == (True, range(32, 64))
+  assert {(h.stage, h.first_seed, h.seeds) for h in spec.hypotheses} == {("confirm", 32, 32)}
+  named = {c for h in spec.hypotheses for c in (h.cells or (h.cell,))}
+  assert named == set(confirm.cells) == {"base", "distillation=output", "distillation=both", "pure"}
+  assert len(spec.hypotheses) == 7 and all(len(h.cells or h.methods) == 2 for h in spec.hypotheses)
+  lowers = next(h for h in spec.hypotheses if h.name == "output-lowers-asga")
+  assert (lowers.methods, lowers.cells, lowers.direction) == (("asga",), ("base", "distillation=output"), "greater")
+
+
 
 def test_stages_runs_the_named_stages_alone_and_the_rest_later(tmp_path, capsys):
   """--stages confirm runs the confirmatory stage before the screen (its seeds are fresh whatever the
