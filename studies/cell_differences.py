@@ -22,12 +22,12 @@ import sys
 
 from nnrl.analysis import stats
 
-SCORES = {"training": "training", "evaluation": "evaluation"}
+SCORES = ("training", "evaluation")  # keys of results/<method>.json
 
 
 def scores(cell_dir: str, method: str, score: str) -> list[float | None]:
   with open(os.path.join(cell_dir, "results", f"{method}.json")) as f:
-    return json.load(f)[SCORES[score]]
+    return json.load(f)[score]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -40,11 +40,10 @@ def main(argv: list[str] | None = None) -> int:
                       help="cell:score pairs not to print (default: pure's training columns, the teacher's episodes)")
   args = parser.parse_args(argv)
   cells_dir = os.path.join(args.stage_dir, "cells")
-  if not os.path.isdir(os.path.join(cells_dir, args.base)):
-    print(f"cell_differences: error: {cells_dir!r} has no cell {args.base!r}", file=sys.stderr)
-    return 2
-  cells = args.cells or sorted(c for c in os.listdir(cells_dir) if c != args.base)
-  missing = [c for c in cells if not os.path.isdir(os.path.join(cells_dir, c))]
+  cells = args.cells
+  if cells is None:
+    cells = sorted(c for c in os.listdir(cells_dir) if c != args.base) if os.path.isdir(cells_dir) else []
+  missing = [c for c in [args.base, *cells] if not os.path.isdir(os.path.join(cells_dir, c))]
   if missing:
     print(f"cell_differences: error: {cells_dir!r} has no cell {missing[0]!r}", file=sys.stderr)
     return 2
