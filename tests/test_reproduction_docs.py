@@ -13,7 +13,7 @@ number must be the csv's value rounded to the digits printed. ``score=column`` r
 score from its second column (``training``, ``training, all episodes`` or ``evaluation``).
 
 The confirmatory tests are checked the same way against the study's confirmatory.csv: a table
-after ``<!-- tests: reproduction/<study>/confirmatory.csv -->`` has the columns of study.md's
+after ``<!-- tests: reproduction/<study>/confirmatory.csv -->`` (or ``distillation/confirmatory.csv``) has the columns of study.md's
 tests table (hypothesis, test, seeds, runs, ``estimate [95% CI]``, r, ``p (one-sided)``,
 ``Holm p``, rejected), and every row must be a row of the csv with those values.
 
@@ -178,9 +178,11 @@ def test_the_budget_table_is_its_csvs():
     check_windows_table(source, header, bad)
 
 
-def test_every_confirmatory_test_the_report_prints_is_its_csvs():
-  with open(REPORT) as f:
+@pytest.mark.parametrize("report", [REPORT, DISTILLATION])
+def test_every_confirmatory_test_the_report_prints_is_its_csvs(report):
+  with open(report) as f:
     tables = sourced_tables(f.read(), TESTS)
+  assert tables, f"{os.path.relpath(report, DOCS)} prints no confirmatory tests table: its verdicts go unchecked"
   for table in tables:
     assert check_tests_table(*table) > 0
 
