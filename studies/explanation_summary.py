@@ -55,8 +55,10 @@ def per_seed(explain: dict, method: str, measure: str) -> dict[int, float | None
   for entry in explain["methods"][method]["per_seed"]:
     try:
       value = read(entry)
-    except (KeyError, TypeError):
+    except TypeError:  # a seed whose numbers are null (a run that failed): no value
       value = None
+    except KeyError as e:  # another format: say so rather than print "-" for every seed
+      raise ValueError(f"{method} seed {entry.get('seed')}: no {e.args[0]!r} for {measure} in explain.json") from None
     # NaN where a measure is undefined for the seed (a normalised AOPC of a seed whose every
     # state has f(x) = f(b)): left out, as nnrl.explain's means over seeds leave it out.
     values[int(entry["seed"])] = None if value is None or not math.isfinite(value) else float(value)

@@ -50,9 +50,11 @@ def test_means_and_paired_differences_by_hand(tmp_path, capsys):
 def test_another_seed_set_or_a_missing_cell_or_method_is_one_line_exit_2(tmp_path, capsys):
   _cell(tmp_path, "base", [_seed(0, 0.0, 1.0, 1.0)])
   _cell(tmp_path, "teacher", [_seed(1, 0.0, 1.0, 1.0)])
+  _cell(tmp_path, "old", [{k: v for k, v in _seed(0, 0.0, 1.0, 1.0).items() if k != "faithfulness"}])
   for argv, message in ((["--cells", "teacher", "--methods", "asga"], "teacher and base explain other seeds for asga"),
                         (["--cells", "nope"], "has no nope/explain.json"),
-                        (["--cells", "teacher", "--methods", "dqn"], "has no method 'dqn'")):
+                        (["--cells", "teacher", "--methods", "dqn"], "has no method 'dqn'"),
+                        (["--cells", "old", "--methods", "asga"], "asga seed 0: no 'faithfulness' for parts_for_90")):
     assert explanation_summary.main([str(tmp_path), *argv]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0], err
