@@ -31,8 +31,9 @@ devices.cap_vector_isa()
 # hands each worker whole files in collection order (pyproject: --dist loadfile
 # --no-loadscope-reorder), so starting the long ones first keeps one worker from running the
 # longest file alone at the end. Only the order changes, never what runs.
-_LONGEST_FIRST = ("test_cli.py", "test_train.py", "test_config.py", "test_episodic_ppo.py", "test_dqn.py",
-                  "test_vectorised_ppo.py", "test_devices.py")
+_LONGEST_FIRST = ("test_train.py", "test_episodic_ppo.py", "test_distillation.py", "test_golden.py", "test_cli.py",
+                  "test_study_cli.py", "test_dqn.py", "test_env_seam.py", "test_config.py", "test_vectorised_ppo.py",
+                  "test_explain.py")
 
 
 def pytest_collection_modifyitems(items):

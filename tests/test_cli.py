@@ -258,6 +258,7 @@ def _wait_for(predicate, process, timeout=300):
     time.sleep(0.02)
 
 
+@pytest.mark.slow
 def test_one_process_per_run_folder(finished_run, tmp_path):
   out = str(tmp_path / "busy")
   first = subprocess.Popen([sys.executable, "-m", "nnrl.train", *LONGER, "--out", out], cwd=str(tmp_path),
@@ -304,6 +305,7 @@ def longer_run(tmp_path_factory):
   return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("limit_kb, fails_in", [(8, "checkpoints"), (70, "training.png")])
 def test_a_file_size_limit_fails_fast_and_resumes_to_the_same_result(longer_run, tmp_path, limit_kb, fails_in):
   # 8 KB: smaller than the first checkpoint (about 58 KB); 70 KB: larger, but smaller than
@@ -323,6 +325,7 @@ def test_a_file_size_limit_fails_fast_and_resumes_to_the_same_result(longer_run,
   _same_outputs(longer_run, out)
 
 
+@pytest.mark.slow
 def test_a_full_disk_fails_fast_and_resumes_to_the_same_result(longer_run, tmp_path):
   disk = tmp_path / "disk"
   disk.mkdir()
@@ -344,6 +347,7 @@ def test_a_full_disk_fails_fast_and_resumes_to_the_same_result(longer_run, tmp_p
   _same_outputs(longer_run, moved)
 
 
+@pytest.mark.slow
 def test_killed_before_the_first_checkpoint_resumes_from_the_beginning(longer_run, tmp_path):
   out = str(tmp_path / "early")
   process = subprocess.Popen([sys.executable, "-m", "nnrl.train", *LONGER, "--out", out], cwd=str(tmp_path),
@@ -360,6 +364,7 @@ def test_killed_before_the_first_checkpoint_resumes_from_the_beginning(longer_ru
   _same_outputs(longer_run, out)
 
 
+@pytest.mark.slow
 def test_sigint_in_the_finishing_phase_stops_and_names_what_is_left(tmp_path):
   out = str(tmp_path / "finishing")
   args = [a for a in TINY if a not in ("--no-explain", "--no-render")] + ["--out", out]

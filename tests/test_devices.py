@@ -98,6 +98,7 @@ def _chunk_results(options, num_runs):
   return jax.device_get((state.actor_params, state.critic_params, metrics))
 
 
+@pytest.mark.slow
 def test_a_run_does_not_depend_on_the_runs_beside_it():
   # What makes a sharded run equal a 1-device run: each run's numbers are the
   # same whether 3 or 5 runs share the device (5 seeds on one device or on two);

@@ -47,6 +47,7 @@ def test_constant_units_by_hand():
   assert shares == {"never_fire": 2 / 6, "always_saturated": 2 / 6}
 
 
+@pytest.mark.slow
 def test_the_first_update_is_rebuilt_from_the_seed(paper_run):
   # The first episode the diagnostics roll out is the run's own first training episode.
   run = TrainedRun.open(paper_run)
@@ -65,6 +66,7 @@ def test_the_first_update_is_rebuilt_from_the_seed(paper_run):
   assert np.all((gradients["clip_factor"] > 0) & (gradients["clip_factor"] <= 1))
 
 
+@pytest.mark.slow
 def test_the_command_line_prints_the_methods_asked_for_and_writes_only_its_json(paper_run, tmp_path):
   before = snapshot(paper_run)
   target = str(tmp_path / "numbers.json")
@@ -77,6 +79,7 @@ def test_the_command_line_prints_the_methods_asked_for_and_writes_only_its_json(
   assert snapshot(paper_run) == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, message", [
     (["{tmp}/missing"], "config.json is missing"),
     (["{run}", "--methods", "unconstrained"], "has no method unconstrained"),

@@ -239,6 +239,7 @@ def teacher_run(tmp_path_factory):
   return out
 
 
+@pytest.mark.slow
 def test_a_short_run_with_a_teacher_trains_a_non_negative_student_and_reports_agreement(teacher_run, tmp_path):
   out = str(tmp_path / "student")
   result = run_command(["--methods", "asga", "csga-kaiming", *TINY_PAPER, "--out", out, "--teacher", teacher_run,
@@ -263,6 +264,7 @@ def test_a_short_run_with_a_teacher_trains_a_non_negative_student_and_reports_ag
   assert "greedy agreement with the teacher" in result.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("edit", ["add", "drop"])
 def test_a_resumed_run_keeps_its_teacher_or_its_lack_of_one(teacher_run, tmp_path, edit):
   run = str(tmp_path / "run")
@@ -284,6 +286,7 @@ def test_a_resumed_run_keeps_its_teacher_or_its_lack_of_one(teacher_run, tmp_pat
   assert snapshot(str(tmp_path)) == before
 
 
+@pytest.mark.slow
 def test_pure_distillation_on_the_teachers_states_runs(teacher_run, tmp_path):
   out = str(tmp_path / "pure")
   result = run_command(["--methods", "asga", *TINY_PAPER, "--out", out, "--teacher", teacher_run, "--distill-kl", "1",
@@ -296,7 +299,7 @@ def test_pure_distillation_on_the_teachers_states_runs(teacher_run, tmp_path):
   assert results["min_actor_param"] >= 0.0
 
 
-@pytest.mark.parametrize("states", ["student", "teacher"])
+@pytest.mark.parametrize("states", ["student", pytest.param("teacher", marks=pytest.mark.slow)])
 def test_the_vectorised_agent_distils_too(states):
   from nnrl.agents import HParams, make_vectorised_ppo
   from nnrl.envs import WheeledCartPole

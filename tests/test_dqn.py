@@ -168,6 +168,7 @@ def test_dqn_asga_learns(asga_run):
   assert log[:, -100:, 0].mean() > 1.5 * random_return, (random_return, log[:, -100:, 0].mean(axis=1))
 
 
+@pytest.mark.slow
 def test_a_finished_run_stops_changing_and_nonfinite_stops_alone(env):
   # A 30-step time limit keeps the run short: 15 x 30 updates in 5 chunks.
   config = dataclasses.replace(SHORT, episodes=60, num_envs=4, episode_length=30, buffer_size=2000,

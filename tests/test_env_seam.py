@@ -128,6 +128,7 @@ def test_older_run_folders_read_as_the_cartpole():
   assert read(trainer).settings() == {"model": "contact", "reset_noise": 0.03}
 
 
+@pytest.mark.slow
 def test_a_run_folder_from_before_the_env_had_a_name_still_resumes(tmp_path):
   # Today's config.json less what this change added ("env", and the name in plan.env) is what
   # main wrote before it (tests/golden/restructure.json: every other file the same, bit for bit).

@@ -204,7 +204,7 @@ def _train(agent, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):
   return state, metrics, chunk
 
 
-@pytest.mark.parametrize("method", ["asga", "csga-xavier"])
+@pytest.mark.parametrize("method", ["asga", pytest.param("csga-xavier", marks=pytest.mark.slow)])
 def test_short_run_keeps_the_actor_non_negative_and_logs_every_episode(env, method):
   agent = _agent(env, method)
   state, metrics, chunk = _train(agent)
@@ -243,6 +243,7 @@ def test_a_run_does_not_depend_on_the_runs_beside_it(env):
     np.testing.assert_array_equal(a, b[:2])
 
 
+@pytest.mark.slow
 def test_whole_run_program_equals_the_chunked_run(env):
   agent = _agent(env, "asga")
   chunked, _, _ = _train(agent)

@@ -156,6 +156,7 @@ def test_every_number_explain_md_reports_is_in_explain_json(fake_run, explained)
     assert 0.0 <= optimisation["agreement_with_shapley_share"] <= 1.0
 
 
+@pytest.mark.slow
 def test_a_symmetric_range_run_is_read_on_the_unit_range(fake_run, tmp_path, capsys):
   # The actors trained on [-1, 1] are read as the same actors on (x + 1) / 2: their numbers are
   # those of a unit-range run of the rewritten actors on the mapped states, and a non-negative

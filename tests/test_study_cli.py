@@ -17,6 +17,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 SPEC = """
 name = "tiny"
 preset = "vectorised"
@@ -80,6 +82,7 @@ def _results(cell):
   return {k: results[k] for k in ("training", "evaluation", "evaluation_returns", "episodes", "env_steps")}, metrics
 
 
+@pytest.mark.slow
 def test_a_study_interrupted_twice_ends_as_an_uninterrupted_one(tmp_path):
   (tmp_path / "spec.toml").write_text(SPEC)
   base, again = (str(tmp_path / "study" / "cells" / name) for name in ("base", "again"))

@@ -314,6 +314,7 @@ def _rows_by_cell(study_dir):
   return rows
 
 
+@pytest.mark.slow
 def test_submitits_local_executor_runs_a_cell_end_to_end(tmp_path):
   # One cell of the tiny study (one compile: the test stays short); both cells, against a local run: slow, below.
   _spec(tmp_path)

@@ -165,7 +165,7 @@ def longer_reference(tmp_path_factory):
   return out
 
 
-@pytest.mark.parametrize("signum", [signal.SIGKILL, signal.SIGTERM])
+@pytest.mark.parametrize("signum", [signal.SIGKILL, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)])
 def test_killed_process_resumes_to_the_same_result(longer_reference, tmp_path, signum):
   out = str(tmp_path / "killed")
   process = subprocess.Popen([sys.executable, "-m", "nnrl.train", *LONGER, "--out", out, "--checkpoint-every", "1"],
@@ -319,6 +319,7 @@ def test_paper_preset_trains_every_episode_and_compares_with_the_paper(paper_run
   assert rows["csga-kaiming"]["asga_minus_this_training_difference"] != ""
 
 
+@pytest.mark.slow
 def test_methods_of_one_program_compile_it_once_and_train_as_they_would_alone(tmp_path):
   # csga-kaiming and csga-xavier differ only in their initial parameters (data, not code): the
   # second trains on the first's compiled chunk program, and its every output is what a run of
@@ -357,6 +358,7 @@ def test_paper_preset_interrupted_and_resumed_equals_uninterrupted(paper_run, tm
   assert open(os.path.join(out, "table.md")).read() == open(os.path.join(paper_run, "table.md")).read()
 
 
+@pytest.mark.slow
 def test_paper_preset_on_two_devices_gives_the_one_device_results(paper_run, tmp_path):
   out = str(tmp_path / "paper_sharded")
   argv = TINY_PAPER[:-1] + ["2"]
@@ -368,6 +370,7 @@ def test_paper_preset_on_two_devices_gives_the_one_device_results(paper_run, tmp
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[:2])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("xla_flags", [None, "--xla_cpu_max_isa=AVX2"])
 def test_seeds_0_and_1_train_the_same_beside_3_more(paper_run, tmp_path, xla_flags):
   # A run is a function of its settings and its seed, not of the runs beside it (issue 25):
@@ -398,6 +401,7 @@ def dqn_run(tmp_path_factory):
   return out
 
 
+@pytest.mark.slow
 def test_dqn_run_writes_every_output(dqn_run):
   out = dqn_run
   config = run_folder.load_config(out)
@@ -421,6 +425,7 @@ def test_dqn_run_writes_every_output(dqn_run):
                                         "episode/chosen_action_probability"}
 
 
+@pytest.mark.slow
 def test_dqn_interrupted_and_resumed_equals_uninterrupted(dqn_run, tmp_path):
   # The replay buffer, the target network and epsilon's schedule travel in the checkpoint:
   # with any of them lost the resumed run would learn from other samples.
@@ -436,6 +441,7 @@ def test_dqn_interrupted_and_resumed_equals_uninterrupted(dqn_run, tmp_path):
   assert all(len(values) == 1 for values in _scalars(out, "dqn-asga").values())
 
 
+@pytest.mark.slow
 def test_dqn_on_two_devices_gives_the_one_device_results(dqn_run, tmp_path):
   out = str(tmp_path / "dqn_sharded")
   argv = TINY_DQN[:-1] + ["2"]

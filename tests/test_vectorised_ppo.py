@@ -54,7 +54,7 @@ def _run(env, method, actor_lrs, chunks, seeds=(0, 1)):
   return initial, state, metrics, chunk
 
 
-@pytest.mark.parametrize("method", ["asga", "csga-kaiming"])
+@pytest.mark.parametrize("method", ["asga", pytest.param("csga-kaiming", marks=pytest.mark.slow)])
 def test_short_training_keeps_actor_non_negative(env, method):
   initial, state, metrics, chunk = _run(env, method, [0.1, 0.1], chunks=2)
   for leaf in jax.tree.leaves(state.actor_params):
@@ -76,6 +76,7 @@ def test_short_training_keeps_actor_non_negative(env, method):
   assert not np.array_equal(log[0], log[1])
 
 
+@pytest.mark.slow
 def test_unconstrained_actor_goes_negative(env):
   _, state, _, _ = _run(env, "unconstrained", [0.1, 0.1], chunks=1)
   assert min(float(leaf.min()) for leaf in jax.tree.leaves(state.actor_params)) < 0
@@ -92,6 +93,7 @@ def test_run_freezes_once_its_episodes_are_done(env):
     np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow
 def test_nonfinite_update_stops_only_that_run(env):
   # An infinite learning rate makes run 1's update non-finite at once (a merely
   # huge one saturates ReLU2 and its gradient vanishes instead); run 0 goes on.
@@ -110,6 +112,7 @@ def test_same_seed_is_bitwise_identical_and_chunk_compiles_once(env):
     np.testing.assert_array_equal(leaf[0], leaf[1])
 
 
+@pytest.mark.slow
 def test_whole_run_program_equals_the_chunked_run(env):
   # trainer.train is the whole run as one program; the CLI runs the same updates
   # chunk by chunk and stops once every seed has its episodes.
@@ -145,7 +148,7 @@ RECORDED_BEFORE_THE_MOVE = {
 }
 
 
-@pytest.mark.parametrize("method", sorted(RECORDED_BEFORE_THE_MOVE))
+@pytest.mark.parametrize("method", ["asga", *(pytest.param(m, marks=pytest.mark.slow) for m in sorted(RECORDED_BEFORE_THE_MOVE) if m != "asga")])
 def test_results_are_those_recorded_before_the_restructure(env, method):
   _, state, _, _ = _run(env, method, [0.1, 0.1], chunks=2)  # the trainer's program, seeds 0 and 1
   expected = RECORDED_BEFORE_THE_MOVE[method]
