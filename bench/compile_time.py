@@ -1,0 +1,129 @@
+"""What a short training run's fixed cost is made of, and whether XLA:CPU options shorten its compile.
+
+``python bench/compile_time.py [--seeds 2] [--episodes 40] [--updates-per-chunk 20] [--no-append]``
+
+The test suite is bound by fixed costs, not by training (issue 29): a tiny run trains in a tenth of
+a second and spends the rest importing, tracing and compiling. This script measures, on this
+machine:
+
+1. ``python -m nnrl.train`` on a tiny `paper` run (asga, ``--seeds`` seeds, ``--episodes``
+   episodes, no explanations or videos), twice with one fresh JAX compilation cache: the first
+   compiles, the second reads its programs from the cache, so what is left is imports, tracing
+   and lowering, which no cache skips; and the imports a run makes (``import nnrl.train,
+   nnrl.experiment, nnrl.training.runner``: JAX, MuJoCo, MJX, flax, optax, orbax).
+2. One chunk of Algorithm 1 (the same settings, in this process, the persistent cache off):
+   tracing and lowering ``jax.jit(jax.vmap(agent.run_chunk))``, then its XLA compile under
+   nnrl's options (nnrl.training.devices.compiler_options) and under each compile-time candidate
+   added to them, with whether the chunk's outputs are bit for bit nnrl's. nnrl's options run
+   first and again last: the spread between those two rows is the noise of the measurement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import _common
+
+CANDIDATES = {
+    "backend optimisation level 0": {"xla_backend_optimization_level": 0},
+    "backend optimisation level 1": {"xla_backend_optimization_level": 1},
+    "LLVM's expensive passes off": {"xla_llvm_disable_expensive_passes": True},
+    "parallel codegen split 1": {"xla_cpu_parallel_codegen_split_count": 1},
+    "parallel codegen split 4": {"xla_cpu_parallel_codegen_split_count": 4},
+    "fusion emitters on": {"xla_cpu_use_fusion_emitters": True},
+    "copy insertion by region analysis": {"xla_cpu_copy_insertion_use_region_analysis": True},
+}
+
+
+def _timed(command: list[str], env: dict[str, str]) -> float:
+  start = time.perf_counter()
+  done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=900)
+  if done.returncode != 0:
+    raise RuntimeError(f"{' '.join(command)} exited {done.returncode}:\n{done.stderr[-2000:]}")
+  return time.perf_counter() - start
+
+
+def command_costs(seeds: int, episodes: int, updates_per_chunk: int) -> dict[str, float]:
+  """Wall seconds: the imports, then the same tiny run cold and warm (one fresh cache)."""
+  with tempfile.TemporaryDirectory(prefix="nnrl-compile-time-") as tmp:
+    env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=os.path.join(tmp, "cache"),
+               JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    run = [sys.executable, "-m", "nnrl.train", "--methods", "asga", "--seeds", str(seeds), "--episodes",
+           str(episodes), "--updates-per-chunk", str(updates_per_chunk), "--eval-episodes", "8", "--no-progress",
+           "--no-explain", "--no-render", "--cpu-devices", "1"]
+    imports = "import nnrl.train, nnrl.experiment, nnrl.training.runner"
+    return {"imports": _timed([sys.executable, "-c", imports], env),
+            "cold": _timed(run + ["--out", os.path.join(tmp, "cold")], env),
+            "warm": _timed(run + ["--out", os.path.join(tmp, "warm")], env)}
+
+
+def chunk_compiles(seeds: int, episodes: int, updates_per_chunk: int) -> tuple[float, list[dict]]:
+  """(trace-and-lower seconds, one row per option set: compile seconds and same bits)."""
+  from nnrl.training import devices  # pylint: disable=g-import-not-at-top
+  devices.cap_vector_isa()
+  import jax  # pylint: disable=g-import-not-at-top
+  import jax.numpy as jnp  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from nnrl.agents import make_episodic_ppo  # pylint: disable=g-import-not-at-top
+  from nnrl.envs import WheeledCartPole  # pylint: disable=g-import-not-at-top
+  from nnrl.methods import METHODS  # pylint: disable=g-import-not-at-top
+  from nnrl.settings.presets import PRESETS  # pylint: disable=g-import-not-at-top
+
+  jax.config.update("jax_enable_compilation_cache", False)  # every compile below is a real one
+  preset = PRESETS["paper"]
+  config = dataclasses.replace(preset.config, episodes=episodes, updates_per_chunk=updates_per_chunk)
+  agent = make_episodic_ppo(config, WheeledCartPole(), METHODS["asga"])
+  keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(seeds))
+  hparams = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,)), preset.hparams())
+  state = jax.jit(jax.vmap(agent.init))(keys, hparams)
+  start = time.perf_counter()
+  jax.jit(jax.vmap(agent.run_chunk), compiler_options=devices.compiler_options()).lower(state)
+  lower_s = time.perf_counter() - start
+  variants = {"nnrl's options": {}, **CANDIDATES, "nnrl's options, again": {}}
+  rows, reference = [], None
+  for name, extra in variants.items():
+    lowered = jax.jit(jax.vmap(agent.run_chunk), compiler_options=dict(devices.compiler_options(), **extra)
+                      ).lower(state)
+    start = time.perf_counter()
+    program = lowered.compile()
+    compile_s = time.perf_counter() - start
+    out = [np.asarray(x) for x in jax.tree.leaves(jax.block_until_ready(program(state)))]
+    reference = out if reference is None else reference
+    same = all(np.array_equal(a, b, equal_nan=True) for a, b in zip(reference, out, strict=True))
+    rows.append({"name": name, "options": extra, "compile_s": compile_s, "same_bits": same})
+  return lower_s, rows
+
+
+def main() -> None:
+  parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  parser.add_argument("--seeds", type=int, default=2)
+  parser.add_argument("--episodes", type=int, default=40)
+  parser.add_argument("--updates-per-chunk", type=int, default=20)
+  parser.add_argument("--no-append", action="store_true")
+  args = parser.parse_args()
+  sizes = (args.seeds, args.episodes, args.updates_per_chunk)
+  costs = command_costs(*sizes)
+  lower_s, rows = chunk_compiles(*sizes)
+  lines = [
+      f"### A short run's fixed cost, and XLA:CPU options on its compile: {_common.machine()}", "",
+      f"`python bench/compile_time.py --seeds {args.seeds} --episodes {args.episodes} --updates-per-chunk "
+      f"{args.updates_per_chunk}`, load {_common.load_average()}. `python -m nnrl.train --methods asga` "
+      f"(the `paper` preset, no explanations or videos) with one fresh compilation cache: "
+      f"{costs['cold']:.1f} s the first time, {costs['warm']:.1f} s the second, of which "
+      f"{costs['imports']:.1f} s is the imports a run makes. One chunk's program, traced and lowered in "
+      f"{lower_s:.1f} s, compiled (no cache) with each option added to nnrl's own:",
+      "", "| options | added | compile s | chunk's outputs as nnrl's |", "| --- | --- | ---: | --- |"]
+  for row in rows:
+    added = ", ".join(f"`{k}={v}`" for k, v in row["options"].items()) or "none"
+    lines.append(f"| {row['name']} | {added} | {row['compile_s']:.1f} | {'same' if row['same_bits'] else 'differ'} |")
+  _common.publish("\n".join(lines), append=not args.no_append)
+
+
+if __name__ == "__main__":
+  main()
