@@ -62,7 +62,10 @@ def _reference_update(agent, state, episode, key):
   n = int(episode.length)
   f64 = lambda x: np.asarray(x, np.float64)
   obs, next_obs = f64(episode.obs[:n]), f64(episode.next_obs[:n])
-  critic = lambda params, x: agent.critic.apply({"params": params}, x)
+  # Each gradient and critic value below is jitted on its own, one call per minibatch: the loop, the
+  # clipping, the step and the projection stay plain Python and float64; only the evaluation of one
+  # function is compiled (eager jax.grad costs 0.1 s a call, 5 s a case).
+  critic = jax.jit(lambda params, x: agent.critic.apply({"params": params}, x))
   values, next_values = f64(critic(state.critic_params, obs)), f64(critic(state.critic_params, next_obs))
   terminated = bool(episode.terminated[n - 1])
   advantages, running = np.zeros(n), 0.0
@@ -96,8 +99,10 @@ def _reference_update(agent, state, episode, key):
     adv = jnp.asarray(adv, jnp.float32)
     return -jnp.mean(jnp.minimum(ratio * adv, jnp.clip(ratio, 0.8, 1.2) * adv))
 
-  def value_loss(params, idx):
-    return jnp.mean((critic(params, episode.obs[idx]) - jnp.asarray(returns[idx], jnp.float32)) ** 2)
+  def value_loss(params, idx, target):
+    return jnp.mean((critic(params, episode.obs[idx]) - target) ** 2)
+
+  actor_grad, critic_grad = jax.jit(jax.grad(surrogate_loss)), jax.jit(jax.grad(value_loss))
 
   actor_params = jax.tree.map(f64, state.actor_params)
   critic_params = jax.tree.map(f64, state.critic_params)
@@ -111,9 +116,9 @@ def _reference_update(agent, state, episode, key):
         adv = returns[np.asarray(idx)] - f64(critic(as32(critic_params), episode.obs[idx]))
       else:
         adv = advantages[np.asarray(idx)]
-      grads = clipped(jax.grad(surrogate_loss)(as32(actor_params), idx, adv))
+      grads = clipped(actor_grad(as32(actor_params), idx, adv))
       actor_params = jax.tree.map(lambda p, g: projection(p - lr_actor * g), actor_params, grads)
-      grads = clipped(jax.grad(value_loss)(as32(critic_params), idx))
+      grads = clipped(critic_grad(as32(critic_params), idx, jnp.asarray(returns[np.asarray(idx)], jnp.float32)))
       critic_params = jax.tree.map(lambda p, g: p - lr_critic * g, critic_params, grads)
   return actor_params, critic_params
 
@@ -172,23 +177,26 @@ def test_padding_changes_nothing(env):
 def test_rollout_stops_at_the_end_of_the_episode(env):
   agent = _agent(env, "unconstrained")
   state = _state(agent)
-  episodes = jax.jit(jax.vmap(lambda k: agent.rollout(state.actor_params, k, jnp.bool_(True))))(
-      jax.random.split(jax.random.PRNGKey(0), 16))
-  lengths = np.asarray(episodes.length)
+  # 16 runs acting and, in the same batch (one compile), one that does not: its rollout is empty.
+  active = np.arange(17) < 16
+  episodes = jax.jit(jax.vmap(lambda k, a: agent.rollout(state.actor_params, k, a)))(
+      jax.random.split(jax.random.PRNGKey(0), 17), jnp.asarray(active))
+  episodes = jax.tree.map(np.asarray, episodes)
+  assert episodes.length[16] == 0 and not episodes.terminated[16].any() and not episodes.reward[16].any()
+  lengths = episodes.length[:16]
   assert lengths.min() >= 1 and lengths.max() <= 30 and len(set(lengths.tolist())) > 1
+  # Every step's log-probability, computed here in one call; the padding's rows are never read.
+  log_probs = np.asarray(jax.nn.log_softmax(agent.network.apply({"params": state.actor_params}, episodes.obs)))
   for i, n in enumerate(lengths):
-    terminated = np.asarray(episodes.terminated[i])
-    assert terminated[n:].sum() == 0 and np.asarray(episodes.reward[i, n:]).sum() == 0
+    terminated = episodes.terminated[i]
+    assert terminated[n:].sum() == 0 and episodes.reward[i, n:].sum() == 0
     assert terminated[:n - 1].sum() == 0  # only the last step can be a failure
     if n < 30:
       assert terminated[n - 1] == 1.0  # an episode shorter than the limit failed
-    np.testing.assert_array_equal(np.asarray(episodes.obs[i, n:]), 0.0)
-    np.testing.assert_allclose(np.asarray(episodes.obs[i, 1:n]), np.asarray(episodes.next_obs[i, :n - 1]), atol=1e-6)
-    log_probs = jax.nn.log_softmax(agent.network.apply({"params": state.actor_params}, episodes.obs[i, :n]))
-    taken = np.asarray(log_probs)[np.arange(n), np.asarray(episodes.action[i, :n])]
-    np.testing.assert_allclose(np.asarray(episodes.log_prob[i, :n]), taken, rtol=1e-5)
-  idle = agent.rollout(state.actor_params, jax.random.PRNGKey(0), jnp.bool_(False))
-  assert int(idle.length) == 0
+    np.testing.assert_array_equal(episodes.obs[i, n:], 0.0)
+    np.testing.assert_allclose(episodes.obs[i, 1:n], episodes.next_obs[i, :n - 1], atol=1e-6)
+    taken = log_probs[i, np.arange(n), episodes.action[i, :n]]
+    np.testing.assert_allclose(episodes.log_prob[i, :n], taken, rtol=1e-5)
 
 
 def _train(agent, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):

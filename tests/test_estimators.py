@@ -17,8 +17,11 @@ must agree exactly; the intervals are Monte-Carlo estimates on both sides (rliab
 arch bootstrap and ours draw different resamples), so they agree to within its noise.
 """
 
+import hypothesis
+import hypothesis.strategies as st
 import numpy as np
 import pytest
+import scipy.stats
 
 from nnrl.analysis import estimators as ag
 
@@ -127,6 +130,28 @@ def test_iqm_by_hand():
   # An outlier moves the mean, not the IQM.
   assert ag.iqm(np.array([[1.0], [2.0], [3.0], [1000.0]])) == 2.5
   assert ag.mean(np.array([[1.0, 10.0], [3.0, 30.0]])) == 11.0
+
+
+@pytest.mark.filterwarnings("ignore:Mean of empty slice", "ignore:invalid value encountered")  # a cut of 0.5, even n
+@hypothesis.settings(max_examples=200, deadline=None)
+@hypothesis.given(batch=st.integers(1, 4), cases=st.integers(1, 40), distinct=st.sampled_from([3, 1000, 0]),
+                  cut=st.sampled_from([0.0, 0.1, 0.25, 0.4, 0.5]), seed=st.integers(0, 2**31 - 1))
+def test_trim_mean_is_scipys_bit_for_bit(batch, cases, distinct, cut, seed):
+  # nnrl's copy of scipy.stats.trim_mean (what rliable's IQM calls), with many ties or none.
+  rng = np.random.default_rng(seed)
+  a = rng.integers(0, distinct, (batch, cases)).astype(float) if distinct else rng.normal(0, 1e3, (batch, cases))
+  want = scipy.stats.trim_mean(a, proportiontocut=cut, axis=-1)
+  got = ag.trim_mean(a, cut)
+  assert got.dtype == want.dtype and got.shape == want.shape
+  np.testing.assert_array_equal(got, want, strict=True)
+
+
+@pytest.mark.filterwarnings("ignore:One or more sample arguments is too small")  # scipy, on the empty case
+def test_trim_mean_of_nothing_and_a_cut_over_half_are_scipys():
+  assert np.isnan(ag.trim_mean(np.zeros((0,)), 0.25)) and np.isnan(scipy.stats.trim_mean(np.zeros((0,)), 0.25))
+  for trim in (lambda a: ag.trim_mean(a, 0.75), lambda a: scipy.stats.trim_mean(a, 0.75, axis=-1)):
+    with pytest.raises(ValueError):
+      trim(np.arange(4.0))
 
 
 def test_probability_of_improvement_by_hand():

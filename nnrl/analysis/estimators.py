@@ -34,7 +34,6 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
-from scipy import stats
 
 CONFIDENCE = 0.95
 RESAMPLES = 10_000
@@ -56,10 +55,29 @@ class Estimate(NamedTuple):
     return f"{self.value:{sign}.{digits}f}{interval}"
 
 
+def trim_mean(a: np.ndarray, proportiontocut: float) -> np.ndarray:
+  """``scipy.stats.trim_mean(a, proportiontocut, axis=-1)``, the same numpy calls in the same order.
+
+  Deliberately not scipy's own: ``import scipy.stats`` costs 0.7-1.0 s here, paid by every
+  ``python -m nnrl.train`` that writes a table (issue 29), for these four lines. The result equals
+  scipy's bit for bit (tests/test_estimators.py).
+  """
+  a = np.asarray(a)
+  if a.size == 0:
+    return np.float64(np.nan)
+  cases = a.shape[-1]
+  low = int(proportiontocut * cases)
+  high = cases - low
+  if low > high:
+    raise ValueError(f"proportiontocut {proportiontocut} is too big: at most 0.5")
+  kept = np.partition(a, (low, high - 1), axis=-1)[..., low:high]
+  return np.mean(kept, axis=-1)
+
+
 def iqm(scores: np.ndarray) -> np.ndarray:
   """Interquartile mean of every score: ``[..., runs, tasks] -> [...]``."""
   scores = np.asarray(scores, np.float64)
-  return stats.trim_mean(scores.reshape(*scores.shape[:-2], -1), proportiontocut=0.25, axis=-1)
+  return trim_mean(scores.reshape(*scores.shape[:-2], -1), proportiontocut=0.25)
 
 
 def mean(scores: np.ndarray) -> np.ndarray:
