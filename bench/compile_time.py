@@ -16,6 +16,11 @@ machine:
    nnrl's options (nnrl.training.devices.compiler_options) and under each compile-time candidate
    added to them, with whether the chunk's outputs are bit for bit nnrl's. nnrl's options run
    first and again last: the spread between those two rows is the noise of the measurement.
+3. The programs a run executes once (nnrl.compile_options): the initial states of two methods of
+   each of the paper, vectorised, tuned and dqn presets (``--seeds`` runs) and a video's one-episode rollout, each compiled at
+   XLA's default level and with ``run_once_compiler_options`` (the persistent cache off): compile
+   and run seconds (the rollout's actor is untrained: a short episode), and whether the outputs are
+   the same bits.
 """
 
 from __future__ import annotations
@@ -100,6 +105,61 @@ def chunk_compiles(seeds: int, episodes: int, updates_per_chunk: int) -> tuple[f
   return lower_s, rows
 
 
+def run_once_compiles(seeds: int) -> list[dict]:
+  """One row per run-once program: compile and run seconds at each level, and same bits."""
+  from nnrl.training import devices  # pylint: disable=g-import-not-at-top
+  devices.cap_vector_isa()
+  import jax  # pylint: disable=g-import-not-at-top
+  import numpy as np  # pylint: disable=g-import-not-at-top
+  from nnrl import policy  # pylint: disable=g-import-not-at-top
+  import tyro  # pylint: disable=g-import-not-at-top
+  from nnrl.compile_options import run_once_compiler_options  # pylint: disable=g-import-not-at-top
+  from nnrl.settings.config import TrainConfig  # pylint: disable=g-import-not-at-top
+  from nnrl.training.output import resolve  # pylint: disable=g-import-not-at-top
+  from nnrl.training.runner import Runner  # pylint: disable=g-import-not-at-top
+
+  jax.config.update("jax_enable_compilation_cache", False)  # every compile below is a real one
+
+  def measure(name, function, args):
+    row = {"name": name}
+    outputs = {}
+    for level, options in (("default", {}), ("run once", run_once_compiler_options())):
+      start = time.perf_counter()
+      program = jax.jit(function, compiler_options=options).lower(*args).compile()
+      row[f"{level} compile_s"] = time.perf_counter() - start
+      start = time.perf_counter()
+      outputs[level] = [np.asarray(x) for x in jax.tree.leaves(jax.block_until_ready(program(*args)))]
+      row[f"{level} run_s"] = time.perf_counter() - start
+    row["same_bits"] = all(np.array_equal(a, b, equal_nan=True)
+                           for a, b in zip(outputs["default"], outputs["run once"], strict=True))
+    return row
+
+  rows, video = [], None
+  for preset, methods in (("paper", ("asga", "csga-kaiming")), ("vectorised", ("asga", "csga-xavier")),
+                          ("tuned", ("asga", "unconstrained")), ("dqn", ("dqn-asga", "dqn"))):
+    # The initial states exactly as `python -m nnrl.train` builds them (its plan, its runner).
+    out = os.path.join(tempfile.mkdtemp(prefix="nnrl-compile-time-"), "run")
+    config = tyro.cli(TrainConfig, args=["--preset", preset, "--methods", *methods, "--seeds", str(seeds),
+                                         "--cpu-devices", "1", "--out", out])
+    runner = Runner(*resolve(config))
+    for method, agent in runner.agents.items():
+      rows.append(measure(f"initial states, {preset} {method}", jax.vmap(agent.init), runner.init_args))
+      if video is None:
+        state = jax.jit(jax.vmap(agent.init))(*runner.init_args)
+        video = (runner.env, agent.network, jax.tree.map(lambda x: x[0], agent.acting_params(state)),
+                 runner.plan.agent_config.episode_length)
+  env, network, params, length = video
+  rows.append(measure("a video's rollout (1 episode)",
+                      lambda p, k: policy.rollout(env, network, p, k, 1, length, with_qpos=True),
+                      (params, jax.random.PRNGKey(0))))
+  # For comparison, a program that stays at the default level: the evaluation (100 episodes a run).
+  many = jax.tree.map(lambda x: np.broadcast_to(x, (seeds,) + np.shape(x)), params)
+  rows.append(measure("not run once: the evaluation, 100 episodes a run",
+                      jax.vmap(lambda p, k: policy.evaluate(env, network, p, k, 100, length)),
+                      (many, jax.vmap(jax.random.PRNGKey)(np.arange(seeds)))))
+  return rows
+
+
 def main() -> None:
   parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
   parser.add_argument("--seeds", type=int, default=2)
@@ -122,6 +182,14 @@ def main() -> None:
   for row in rows:
     added = ", ".join(f"`{k}={v}`" for k, v in row["options"].items()) or "none"
     lines.append(f"| {row['name']} | {added} | {row['compile_s']:.1f} | {'same' if row['same_bits'] else 'differ'} |")
+  once = run_once_compiles(args.seeds)
+  lines += ["", f"The programs a run executes once, {args.seeds} runs, compiled at XLA's default level and with "
+            "`nnrl.compile_options.run_once_compiler_options()`:", "",
+            "| program | compile s, default | run s, default | compile s, run once | run s, run once | same bits |",
+            "| --- | ---: | ---: | ---: | ---: | --- |"]
+  for row in once:
+    lines.append(f"| {row['name']} | {row['default compile_s']:.2f} | {row['default run_s']:.3f} | "
+                 f"{row['run once compile_s']:.2f} | {row['run once run_s']:.3f} | {'yes' if row['same_bits'] else 'no'} |")
   _common.publish("\n".join(lines), append=not args.no_append)
 
 

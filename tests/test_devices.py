@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nnrl.compile_options import run_once_compiler_options
 from nnrl.training import devices
 from nnrl.settings.presets import PRESETS
 
@@ -93,7 +94,7 @@ def _chunk_results(options, num_runs):
   keys = jnp.stack([jax.random.PRNGKey(i) for i in range(num_runs)])
   hparams = HParams(0.01 * (1 + jnp.arange(num_runs, dtype=jnp.float32)), jnp.full((num_runs,), 0.005),
                     jnp.full((num_runs,), 10.0))
-  state = jax.jit(jax.vmap(trainer.init))(keys, hparams)
+  state = jax.jit(jax.vmap(trainer.init), compiler_options=run_once_compiler_options())(keys, hparams)
   state, metrics = jax.jit(jax.vmap(trainer.run_chunk), compiler_options=options)(state)
   return jax.device_get((state.actor_params, state.critic_params, metrics))
 

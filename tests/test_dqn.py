@@ -18,6 +18,7 @@ import pytest
 from nnrl.agents import DQNConfig, HParams, make_dqn
 from nnrl.agents.dqn_losses import dueling_q, td_targets
 from nnrl.agents.replay import Replay, ReplayBatch
+from nnrl.compile_options import run_once_compiler_options
 from nnrl.envs import WheeledCartPole, wheeled_cartpole
 from nnrl.methods import METHODS
 from nnrl.settings.presets import PRESETS
@@ -178,7 +179,7 @@ def test_a_finished_run_stops_changing_and_nonfinite_stops_alone(env):
   hparams = HParams(jnp.array([3e-4, jnp.inf], jnp.float32), jnp.full((2,), 1e-3, jnp.float32),
                     jnp.full((2,), 30.0, jnp.float32))
   keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(2))
-  state = jax.jit(jax.vmap(agent.init))(keys, hparams)
+  state = jax.jit(jax.vmap(agent.init), compiler_options=run_once_compiler_options())(keys, hparams)
   chunk = jax.jit(jax.vmap(agent.run_chunk))
   for _ in range(agent.config.max_chunks):
     state, _ = chunk(state)

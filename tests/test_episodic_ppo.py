@@ -17,6 +17,7 @@ import pytest
 
 from nnrl.agents import HParams, make_episodic_ppo
 from nnrl.agents.episodic_ppo import Episode
+from nnrl.compile_options import run_once_compiler_options
 from nnrl.envs import WheeledCartPole
 from nnrl.methods import METHODS
 from nnrl.training import devices
@@ -203,7 +204,7 @@ def _train(agent, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):
   keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
   n = len(seeds)
   hparams = HParams(jnp.asarray(actor_lrs, jnp.float32), jnp.full((n,), 0.003), jnp.full((n,), 100.0))
-  state = jax.jit(jax.vmap(agent.init))(keys, hparams)
+  state = jax.jit(jax.vmap(agent.init), compiler_options=run_once_compiler_options())(keys, hparams)
   chunk = jax.jit(jax.vmap(agent.run_chunk), compiler_options=devices.compiler_options())
   metrics = []
   for _ in range(agent.config.max_chunks if chunks is None else chunks):

@@ -32,9 +32,10 @@ from nnrl.train import main
 TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
         "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",
         "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
-# The paper's Algorithm 1 (the default preset), shortened.
-TINY_PAPER = ["--methods", "asga", "csga-kaiming", "--seeds", "2", "--episodes", "40", "--updates-per-chunk", "10",
-              "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
+# The paper's Algorithm 1 (the default preset), shortened: two chunks a method. The sizes of
+# tests/test_golden.py's paper case, so that its programs compile once for both (the session's cache).
+TINY_PAPER = ["--methods", "asga", "csga-kaiming", "--seeds", "2", "--episodes", "6", "--updates-per-chunk", "3",
+              "--eval-episodes", "3", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 # The DQN preset, shortened: learning starts after 4 updates and the 1000-slot buffer wraps.
 TINY_DQN = ["--preset", "dqn", "--methods", "dqn-asga", "dqn", "--seeds", "2", "--episodes", "60",
             "--buffer-size", "1000", "--learning-starts", "64", "--updates-per-chunk", "10", "--eval-episodes", "8",
@@ -305,10 +306,10 @@ def test_paper_preset_trains_every_episode_and_compares_with_the_paper(paper_run
   assert config["plan"]["agent"] == "episodic-ppo" and config["plan"]["agent_config"]["minibatch_size"] == 8
   for method in ("asga", "csga-kaiming"):
     results = json.load(open(os.path.join(paper_run, "results", f"{method}.json")))
-    assert results["episodes"] == [40, 40] and results["min_actor_param"] >= 0
+    assert results["episodes"] == [6, 6] and results["min_actor_param"] >= 0
     with open(os.path.join(paper_run, "metrics", f"{method}.csv")) as f:
       rows = [r for r in csv.DictReader(f) if r["seed"] == "0"]
-    assert [int(r["update"]) for r in rows] == list(range(40))  # an update after every episode
+    assert [int(r["update"]) for r in rows] == list(range(6))  # an update after every episode
     assert results["env_steps"][0] == sum(int(r["length"]) for r in rows)
   table = open(os.path.join(paper_run, "table.md")).read()
   assert "| asga | " in table and "| 62.83 | 89.00 |" in table and "| 39.64 |" in table and "| csga-kaiming | " in table
@@ -349,7 +350,7 @@ def test_paper_preset_interrupted_and_resumed_equals_uninterrupted(paper_run, tm
   from nnrl.training.runner import Runner
   out = str(tmp_path / "paper_interrupted")
   plan, resuming = resolve(_config(TINY_PAPER + ["--out", out, "--checkpoint-every", "1"]))
-  assert run_experiment(Runner(plan, resuming), _StopAfter(chunks=6)) == 130  # asga done, csga-kaiming part-way
+  assert run_experiment(Runner(plan, resuming), _StopAfter(chunks=3)) == 130  # asga done, csga-kaiming part-way
   assert os.path.exists(os.path.join(out, "results", "asga.json"))
   assert not os.path.exists(os.path.join(out, "results", "csga-kaiming.json"))
   assert main(["--resume", out, "--no-progress"]) == 0

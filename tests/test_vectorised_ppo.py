@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from nnrl.compile_options import run_once_compiler_options
 from nnrl.training import devices
 from nnrl.agents import HParams, make_vectorised_ppo
 from nnrl.envs import WheeledCartPole
@@ -38,7 +39,7 @@ def _programs(env, method):
   compiler options the trainer's own chunk program uses (nnrl.training.runner)."""
   if method not in _COMPILED:
     trainer = make_vectorised_ppo(SMALL, env, METHODS[method])
-    _COMPILED[method] = (jax.jit(jax.vmap(trainer.init)),
+    _COMPILED[method] = (jax.jit(jax.vmap(trainer.init), compiler_options=run_once_compiler_options()),
                          jax.jit(jax.vmap(trainer.run_chunk), compiler_options=devices.compiler_options()))
   return _COMPILED[method]
 

@@ -211,7 +211,9 @@ def faithfulness_arrays(params: dict, states: jax.Array, baseline: jax.Array, pr
     |piece change|)``), "same_piece" (b in x's linear piece), "ig_completeness_error",
     "ig_zero_completeness_error", "shapley_efficiency_error" (``|sum - (m(x) - m(reference))|``,
     the methods' own checks): [N]; "attributions": {explanation: [N, inputs]}; "deletion",
-    "insertion": {explanation or "random": [N, inputs + 1]}}.
+    "insertion": {explanation or "random": [N, inputs + 1]}; "aopc": {explanation or "random":
+    [N]} (:func:`aopc`); "attribution_parts_for_coverage": {explanation: [N]} (:func:`compactness`
+    of its attributions)}.
   """
   baseline = jnp.broadcast_to(jnp.asarray(baseline, states.dtype), states.shape[-1:])
   split = attribution.margin_parts(params, states)
@@ -240,7 +242,12 @@ def faithfulness_arrays(params: dict, states: jax.Array, baseline: jax.Array, pr
           "ig_zero_completeness_error": jnp.abs(ig["ig_zero"].sum(-1) - (split["margin"] - margin_at_zero)),
           "shapley_efficiency_error": jnp.abs(shapley["shapley_margin"].sum(-1) - against["margin_change"]),
           "attributions": attributions, "deletion": {k: v[0] for k, v in curves.items()},
-          "insertion": {k: v[1] for k, v in curves.items()}}
+          "insertion": {k: v[1] for k, v in curves.items()},
+          # Per state here, not in `summarise`: there, on each seed's own number of states, every
+          # new count compiled 15 small programs again (about 1 s each time; the same numbers).
+          "aopc": {k: aopc(v[0]) for k, v in curves.items()},
+          "attribution_parts_for_coverage": {k: compactness(a, 0.0)["parts_for_coverage"]
+                                             for k, a in attributions.items()}}
 
 
 def nan_mean(values: np.ndarray, axis=0):
@@ -269,7 +276,7 @@ def summarise(arrays: dict, weight: np.ndarray) -> dict:
   explanations = {}
   for name in EXPLANATIONS:
     deletion, insertion, _ = normalised_curves(flat["deletion"][name], flat["insertion"][name])
-    numbers = {"aopc": float(aopc(flat["deletion"][name]).mean()),
+    numbers = {"aopc": float(jnp.mean(flat["aopc"][name])),
                "aopc_deletion_normalised": float(normalised_aopc(deletion)),
                "aopc_insertion_normalised": float(normalised_aopc(insertion)),
                "deletion_curve": flat["deletion"][name].mean(0).round(6).tolist(),
@@ -277,8 +284,7 @@ def summarise(arrays: dict, weight: np.ndarray) -> dict:
                "deletion_curve_normalised": deletion.round(6).tolist(),
                "insertion_curve_normalised": insertion.round(6).tolist()}
     if name in flat["attributions"]:
-      numbers["parts_for_90pct"] = float(np.asarray(compactness(flat["attributions"][name], 0.0)
-                                                    ["parts_for_coverage"]).mean())
+      numbers["parts_for_90pct"] = float(flat["attribution_parts_for_coverage"][name].mean())
       if name != REFERENCE:
         numbers["rank_agreement_with_shapley"] = rank_agreement(flat["attributions"][name],
                                                                 flat["attributions"][REFERENCE])

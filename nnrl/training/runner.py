@@ -40,6 +40,7 @@ import numpy as np
 
 from nnrl import policy
 from nnrl.agents import HParams, make_agent
+from nnrl.compile_options import run_once_compiler_options
 from nnrl.episode_log import RETURN
 from nnrl.methods import METHODS
 from nnrl.runs import record, run_folder
@@ -207,7 +208,8 @@ class Runner:
       saved = chunks_done
       print(f"{method}: resuming from checkpoint {chunks_done}", file=sys.stderr)
     else:
-      chunks_done, state = 0, jax.jit(jax.vmap(agent.init))(*self.init_args)
+      chunks_done, state = 0, jax.jit(jax.vmap(agent.init), compiler_options=run_once_compiler_options())(
+          *self.init_args)
       saved = None
     state = self.layout.place(state)
 

@@ -190,10 +190,12 @@ def _rollout_fn(env, num_episodes: int, max_steps: int):
   """The greedy rollout, compiled once per env and size: every method's video shares it."""
   import jax
   from nnrl import policy
+  from nnrl.compile_options import run_once_compiler_options
   from nnrl.networks import Actor
   network = Actor(num_actions=env.action_size)
+  # One episode, run once: compiled unoptimised (nnrl.compile_options).
   return jax.jit(lambda params, key: policy.rollout(env, network, params, key, num_episodes, max_steps,
-                                                    with_qpos=True))
+                                                    with_qpos=True), compiler_options=run_once_compiler_options())
 
 
 def render_video(env, video: Video, *, fmt: str, height: int, width: int, episodes: int,
