@@ -211,9 +211,8 @@ def faithfulness_arrays(params: dict, states: jax.Array, baseline: jax.Array, pr
     |piece change|)``), "same_piece" (b in x's linear piece), "ig_completeness_error",
     "ig_zero_completeness_error", "shapley_efficiency_error" (``|sum - (m(x) - m(reference))|``,
     the methods' own checks): [N]; "attributions": {explanation: [N, inputs]}; "deletion",
-    "insertion": {explanation or "random": [N, inputs + 1]}; "aopc": {explanation or "random":
-    [N]} (:func:`aopc`); "attribution_parts_for_coverage": {explanation: [N]} (:func:`compactness`
-    of its attributions)}.
+    "insertion": {explanation or "random": [N, inputs + 1]}; "attribution_parts_for_coverage":
+    {explanation: [N]} (:func:`compactness` of its attributions)}.
   """
   baseline = jnp.broadcast_to(jnp.asarray(baseline, states.dtype), states.shape[-1:])
   split = attribution.margin_parts(params, states)
@@ -244,8 +243,9 @@ def faithfulness_arrays(params: dict, states: jax.Array, baseline: jax.Array, pr
           "attributions": attributions, "deletion": {k: v[0] for k, v in curves.items()},
           "insertion": {k: v[1] for k, v in curves.items()},
           # Per state here, not in `summarise`: there, on each seed's own number of states, every
-          # new count compiled 15 small programs again (about 1 s each time; the same numbers).
-          "aopc": {k: aopc(v[0]) for k, v in curves.items()},
+          # new count compiled 13 small programs again (the same counts: every preset's golden
+          # digests hold). Not the AOPC: computed in this program, its float32 mean moved by an ulp
+          # (the dqn preset's golden case).
           "attribution_parts_for_coverage": {k: compactness(a, 0.0)["parts_for_coverage"]
                                              for k, a in attributions.items()}}
 
@@ -276,7 +276,7 @@ def summarise(arrays: dict, weight: np.ndarray) -> dict:
   explanations = {}
   for name in EXPLANATIONS:
     deletion, insertion, _ = normalised_curves(flat["deletion"][name], flat["insertion"][name])
-    numbers = {"aopc": float(jnp.mean(flat["aopc"][name])),
+    numbers = {"aopc": float(aopc(flat["deletion"][name]).mean()),
                "aopc_deletion_normalised": float(normalised_aopc(deletion)),
                "aopc_insertion_normalised": float(normalised_aopc(insertion)),
                "deletion_curve": flat["deletion"][name].mean(0).round(6).tolist(),
