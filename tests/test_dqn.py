@@ -39,8 +39,18 @@ def _hparams(runs, actor_lr=PRESET.actor_lr):
 
 
 def _train(agent, seeds=2, hparams=None):
+  """(final state, every chunk's metrics stacked [chunks, ...]), chunk by chunk as the runner trains."""
   keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(seeds))
-  return jax.jit(jax.vmap(agent.train))(keys, _hparams(seeds) if hparams is None else hparams)
+  state = jax.jit(jax.vmap(agent.init), compiler_options=run_once_compiler_options())(
+      keys, _hparams(seeds) if hparams is None else hparams)
+  # The chunk program, not the whole run in one (agent.train): half the compile, the same
+  # states (the whole-run program equals the chunked run: tests/test_episodic_ppo.py, slow).
+  chunk = jax.jit(jax.vmap(agent.run_chunk))
+  metrics = []
+  for _ in range(agent.config.max_chunks):
+    state, chunk_metrics = chunk(state)
+    metrics.append(chunk_metrics)
+  return state, jax.tree.map(lambda *m: np.stack(m), *metrics)
 
 
 # -- the pieces, by hand ---------------------------------------------------------------
