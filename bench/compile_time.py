@@ -1,6 +1,7 @@
 """What a short training run's fixed cost is made of, and whether XLA:CPU options shorten its compile.
 
-``python bench/compile_time.py [--seeds 2] [--episodes 40] [--updates-per-chunk 20] [--no-append]``
+``python bench/compile_time.py [--seeds 2] [--episodes 40] [--updates-per-chunk 20] [--only run-once] [--uncapped]
+[--no-append]``
 
 The test suite is bound by fixed costs, not by training (issue 29): a tiny run trains in a tenth of
 a second and spends the rest importing, tracing and compiling. This script measures, on this
@@ -20,7 +21,9 @@ machine:
    each of the paper, vectorised, tuned and dqn presets (``--seeds`` runs) and a video's one-episode rollout, each compiled at
    XLA's default level and with ``run_once_compiler_options`` (the persistent cache off): compile
    and run seconds (the rollout's actor is untrained: a short episode), and whether the outputs are
-   the same bits.
+   the same bits. With ``--uncapped`` (and ``--only run-once``) they compile for the vector ISA
+   that ``XLA_FLAGS`` names instead of nnrl's cap (nnrl.training.vector_isa), e.g.
+   ``XLA_FLAGS=--xla_cpu_max_isa=AVX2``: what a library user's process on an FMA CPU compiles.
 """
 
 from __future__ import annotations
@@ -105,10 +108,11 @@ def chunk_compiles(seeds: int, episodes: int, updates_per_chunk: int) -> tuple[f
   return lower_s, rows
 
 
-def run_once_compiles(seeds: int) -> list[dict]:
+def run_once_compiles(seeds: int, capped: bool = True) -> list[dict]:
   """One row per run-once program: compile and run seconds at each level, and same bits."""
   from nnrl.training import devices  # pylint: disable=g-import-not-at-top
-  devices.cap_vector_isa()
+  if capped:
+    devices.cap_vector_isa()
   import jax  # pylint: disable=g-import-not-at-top
   import numpy as np  # pylint: disable=g-import-not-at-top
   from nnrl import policy  # pylint: disable=g-import-not-at-top
@@ -165,8 +169,21 @@ def main() -> None:
   parser.add_argument("--seeds", type=int, default=2)
   parser.add_argument("--episodes", type=int, default=40)
   parser.add_argument("--updates-per-chunk", type=int, default=20)
+  parser.add_argument("--only", choices=["run-once"], help="only the programs a run executes once (part 3)")
+  parser.add_argument("--uncapped", action="store_true",
+                      help="part 3 compiles for the ISA in XLA_FLAGS, not nnrl's cap (needs --only run-once)")
   parser.add_argument("--no-append", action="store_true")
   args = parser.parse_args()
+  if args.uncapped and args.only != "run-once":
+    parser.error("--uncapped needs --only run-once (the run's own commands always cap the ISA)")
+  if args.only == "run-once":
+    isa = f"the ISA of XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, uncapped" if args.uncapped else "nnrl's ISA cap"
+    _common.publish("\n".join([f"### Programs a run executes once, compiled for {isa}: {_common.machine()}", "",
+                                f"`python bench/compile_time.py --only run-once{' --uncapped' * args.uncapped}`, "
+                                f"load {_common.load_average()}.", "",
+                                *_run_once_table(run_once_compiles(args.seeds, capped=not args.uncapped), args.seeds)]),
+                    append=not args.no_append)
+    return
   sizes = (args.seeds, args.episodes, args.updates_per_chunk)
   costs = command_costs(*sizes)
   lower_s, rows = chunk_compiles(*sizes)
@@ -182,15 +199,19 @@ def main() -> None:
   for row in rows:
     added = ", ".join(f"`{k}={v}`" for k, v in row["options"].items()) or "none"
     lines.append(f"| {row['name']} | {added} | {row['compile_s']:.1f} | {'same' if row['same_bits'] else 'differ'} |")
-  once = run_once_compiles(args.seeds)
-  lines += ["", f"The programs a run executes once, {args.seeds} runs, compiled at XLA's default level and with "
-            "`nnrl.compile_options.run_once_compiler_options()`:", "",
-            "| program | compile s, default | run s, default | compile s, run once | run s, run once | same bits |",
-            "| --- | ---: | ---: | ---: | ---: | --- |"]
+  lines += ["", *_run_once_table(run_once_compiles(args.seeds), args.seeds)]
+  _common.publish("\n".join(lines), append=not args.no_append)
+
+
+def _run_once_table(once: list[dict], seeds: int) -> list[str]:
+  lines = [f"The programs a run executes once, {seeds} runs, compiled at XLA's default level and with "
+           "`nnrl.compile_options.run_once_compiler_options()`:", "",
+           "| program | compile s, default | run s, default | compile s, run once | run s, run once | same bits |",
+           "| --- | ---: | ---: | ---: | ---: | --- |"]
   for row in once:
     lines.append(f"| {row['name']} | {row['default compile_s']:.2f} | {row['default run_s']:.3f} | "
                  f"{row['run once compile_s']:.2f} | {row['run once run_s']:.3f} | {'yes' if row['same_bits'] else 'no'} |")
-  _common.publish("\n".join(lines), append=not args.no_append)
+  return lines
 
 
 if __name__ == "__main__":

@@ -7,8 +7,12 @@ their cost, paid on every cold start. They are compiled at backend optimisation 
 (``python bench/compile_time.py``, bench/RESULTS.md): the initial states of two methods of each
 preset took 3.3-7.4 s to compile and 0.7-2.0 s at level 0, running in 2-7 ms either way; a
 video's one-episode rollout 5.1 -> 2.9 s, running in 5 -> 6 ms. Both give the same bits at
-either level (the script compares every output leaf; tests/test_golden.py's digests, which cover
-the parameters trained from those states and the videos, hold).
+either level when compiled for nnrl's vector-ISA cap (AVX, no FMA; nnrl.training.vector_isa),
+which its command lines set: the script compares every output leaf, and tests/test_golden.py's
+digests, which cover the parameters trained from those states and the videos, hold. Compiled
+for an ISA with FMA (a library user's process on an FMA CPU; ``XLA_FLAGS=--xla_cpu_max_isa=AVX2
+python bench/compile_time.py --only run-once --uncapped``) the two levels give other last bits,
+as contracting ``a * b + c`` into an FMA or not does.
 
 Deliberately not the chunk program, the evaluation or the explanations' rollouts: they run
 long enough that unoptimised code costs more than it saves (the evaluation, 100 untrained and
