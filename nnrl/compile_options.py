@@ -18,8 +18,8 @@ Deliberately not the chunk program, the evaluation or the explanations' rollouts
 long enough that unoptimised code costs more than it saves (the evaluation, 100 untrained and
 so short episodes of 2 runs: 7.1 -> 2.5 s to compile, 0.10 -> 0.89 s to run; a trained actor's
 episodes are ten times longer, and a study's runs many more), and the chunk's bits differ at
-level 0 (bench/RESULTS.md). The chunk programs' own options, which keep a run's numbers independent of
-the runs beside it, are ``nnrl.training.devices.compiler_options``.
+level 0 (bench/RESULTS.md). The chunk programs' own options, which keep a run's numbers
+independent of the runs beside it, are ``nnrl.training.devices.compiler_options``.
 """
 
 from typing import Any
