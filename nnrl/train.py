@@ -34,7 +34,7 @@ import tyro
 from nnrl import command_line
 from nnrl.runs.exit_codes import EXIT_BUSY, EXIT_IO, EXIT_USAGE  # and 1, 130 / 143 from nnrl.experiment
 from nnrl.settings.config import DECLARED, GROUPS, TrainConfig, UsageError
-from nnrl.training import vector_isa
+from nnrl.training import teacher_folder, vector_isa
 from nnrl.training.output import resolve
 
 
@@ -204,6 +204,7 @@ def main(argv: list[str] | None = None) -> int:
   try:
     config = parse_args(argv)
     plan, resuming = resolve(config)
+    teacher_folder.open_teacher(plan)  # a --teacher that cannot teach is refused before JAX loads
     _join_processes(plan.config)
     _use_cpu_devices(plan.config.cpu_devices)
     from nnrl.experiment import run_experiment

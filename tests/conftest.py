@@ -10,9 +10,12 @@ sessions.
 """
 
 import atexit
+import fcntl
 import os
 import shutil
 import tempfile
+
+import pytest
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
   _CACHE = tempfile.mkdtemp(prefix="nnrl-test-jax-cache-")
@@ -39,3 +42,28 @@ _LONGEST_FIRST = ("test_train.py", "test_episodic_ppo.py", "test_distillation.py
 def pytest_collection_modifyitems(items):
   rank = {name: i for i, name in enumerate(_LONGEST_FIRST)}
   items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
+@pytest.fixture(scope="session")
+def finished_tiny_run(tmp_path_factory, worker_id):
+  """A finished ``python -m nnrl.train`` run of cli_helpers.TINY, trained once per test session.
+
+  The test files that need one (tests/test_cli.py, tests/test_config.py) may run on different
+  pytest-xdist workers: the first to ask trains it, under a lock in the session's own folder
+  (``getbasetemp().parent`` is shared by the workers of one session, and by no other session),
+  and the others wait for it. Read only: copy it to change it.
+  """
+  from cli_helpers import TINY, run_command  # pylint: disable=g-import-not-at-top
+  root = tmp_path_factory.getbasetemp()
+  if worker_id != "master":
+    root = root.parent
+  folder = root / "finished-tiny-run"
+  with open(root / "finished-tiny-run.lock", "w") as lock:
+    fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+    if not (folder / "done").exists():
+      shutil.rmtree(folder, ignore_errors=True)
+      folder.mkdir()
+      result = run_command(TINY + ["--out", str(folder / "run")], cwd=str(folder), timeout=300)
+      assert result.returncode == 0, result.stderr
+      (folder / "done").write_text("")
+  return str(folder / "run")

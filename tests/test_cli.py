@@ -223,11 +223,8 @@ def test_explain_bad_input_is_one_line_exit_2_nothing_written(tmp_path):
 
 # -- whose folder ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def finished_run(tmp_path_factory):
-  out = str(tmp_path_factory.mktemp("finished") / "run")
-  result = _run(TINY + ["--out", out], cwd=os.path.dirname(out))
-  assert result.returncode == 0, result.stderr
-  return out
+def finished_run(finished_tiny_run):
+  return finished_tiny_run  # tests/conftest.py: one per session, read only
 
 
 def test_overwrite_never_deletes_what_nnrl_did_not_write(finished_run, tmp_path):

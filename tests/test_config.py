@@ -89,11 +89,8 @@ def test_json_numbers_become_the_field_types_and_invocation_settings_may_be_abse
 
 # -- --resume of an edited folder, through the command line ---------------------------------------
 @pytest.fixture(scope="module")
-def finished_run(tmp_path_factory):
-  out = str(tmp_path_factory.mktemp("finished") / "run")
-  result = _cli(TINY + ["--out", out], cwd=os.path.dirname(out))
-  assert result.returncode == 0, result.stderr
-  return out
+def finished_run(finished_tiny_run):
+  return finished_tiny_run  # tests/conftest.py: one per session, read only
 
 
 def _edited(finished_run, where, edit):

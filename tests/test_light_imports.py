@@ -31,6 +31,7 @@ REFUSALS = [
     ("nnrl.train", ["--preset", "dqn", "--methods", "asga"], "method 'asga' trains a PPO agent"),
     ("nnrl.train", ["--pkt-layer", "output"], "--pkt-layer 'output' is not one of hidden_0, hidden_1"),
     ("nnrl.train", ["--resume", "missing"], "'missing' is not an nnrl run folder"),
+    ("nnrl.train", ["--teacher", "missing", "--distill-kl", "1"], "--teacher 'missing': 'missing' is not an nnrl run"),
     ("nnrl.explain", ["runs/x", "--baseline", "2"], "argument --baseline: must be in [0, 1]"),
     ("nnrl.render", ["runs/x", "--format", "avi"], "--format 'avi' is not one of gif, mp4"),
     ("nnrl.study", ["spec.toml", "--executor", "bogus"], "--executor 'bogus' is not one of local, ray, slurm"),

@@ -3,8 +3,9 @@
 ``--teacher RUN_DIR`` names a folder that ``nnrl.train`` wrote and finished, with a trained
 ``unconstrained`` method (a PPO actor without constraints). :func:`load_teacher` reads it through
 ``nnrl.runs.trained_run`` (the one reader of run folders) and checks that it can teach this
-student: the same observations (an actor trained on [-1, 1] inputs says nothing sensible on
-[0, 1] ones) and the student's architecture. Each of the student's runs gets one of the
+student: the folder's checks, which need no JAX and so also run with the command line's
+(nnrl.training.teacher_folder: the same env and observations, for an actor trained on [-1, 1]
+inputs says nothing sensible on [0, 1] ones), then the student's architecture. Each of the student's runs gets one of the
 teacher's runs (``--teacher-seed``: its best, or the same seed), stacked along the run axis as
 the traced data of ``nnrl.agents.distillation.Teacher``. Every refusal is a ``UsageError``: one
 line, raised before anything is written.
@@ -25,11 +26,8 @@ import numpy as np
 
 from nnrl import policy
 from nnrl.agents.distillation import Teacher, greedy_agreement
-from nnrl.runs import run_folder
-from nnrl.runs.trained_run import Refused, TrainedRun
-from nnrl.settings.config import Plan, UsageError
-
-TEACHER_METHOD = "unconstrained"
+from nnrl.settings.config import Plan
+from nnrl.training.teacher_folder import TEACHER_METHOD, open_teacher, refusal, teacher_runs
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,10 +43,6 @@ class LoadedTeacher:
   record: dict
 
 
-def _refuse(plan: Plan, message: str) -> UsageError:
-  return UsageError(f"--teacher {plan.config.teacher!r}: {message}")
-
-
 def load_teacher(plan: Plan, network, observation_size: int) -> LoadedTeacher | None:
   """The teacher of ``plan`` (None without --teacher); UsageError if the folder cannot teach.
 
@@ -57,35 +51,16 @@ def load_teacher(plan: Plan, network, observation_size: int) -> LoadedTeacher | 
     network: the student's acting network (``agent.network``); the teacher must fit it.
     observation_size: the env's observation length.
   """
-  cfg = plan.config
-  if cfg.teacher is None:
+  run = open_teacher(plan)  # the folder's checks (nnrl.training.teacher_folder)
+  if run is None:
     return None
-  if os.path.realpath(cfg.teacher) == os.path.realpath(plan.out):
-    raise _refuse(plan, "is this run's own --out: a teacher is another, finished run")
-  try:
-    run = TrainedRun.open(cfg.teacher)
-  except Refused as error:
-    raise _refuse(plan, str(error)) from None
-  if TEACHER_METHOD not in run.methods:
-    raise _refuse(plan, f"has no {TEACHER_METHOD!r} method (it has {', '.join(run.methods)}): a teacher is a "
-                        "trained unconstrained PPO actor")
-  if not os.path.isfile(run_folder.results_path(run.path, TEACHER_METHOD)):
-    raise _refuse(plan, f"has not finished training {TEACHER_METHOD!r} (no results/{TEACHER_METHOD}.json)")
-  taught_in = run.env_config()
-  if taught_in.name != plan.env.name:
-    raise _refuse(plan, f"was trained in env {taught_in.name!r}, this run trains in {plan.env.name!r}: give --env "
-                        f"{taught_in.name}")
-  default = run.env_spec().defaults.observation_range  # where none is recorded: the env's own
-  observation_range = taught_in.observation_range or default
-  if observation_range != (plan.env.observation_range or default):
-    raise _refuse(plan, f"was trained on {observation_range} observations, this run uses "
-                        f"{plan.env.observation_range} ones: give --observation-range {observation_range}")
+  cfg = plan.config
   try:
     params, _ = run.acting_params(TEACHER_METHOD)
   except (FileNotFoundError, ValueError) as error:
-    raise _refuse(plan, str(error)) from None
+    raise refusal(plan, str(error)) from None
   _check_fits(plan, params, network, observation_size, run.num_runs)
-  indices = _teacher_runs(plan, run)
+  indices = teacher_runs(plan, run)
   stacked = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)[indices], jnp.float32), params)
   runs = plan.num_runs
   teacher = Teacher(stacked, jnp.full((runs,), cfg.distill_kl, jnp.float32),
@@ -97,35 +72,20 @@ def load_teacher(plan: Plan, network, observation_size: int) -> LoadedTeacher | 
   return LoadedTeacher(teacher, record)
 
 
-def _check_fits(plan: Plan, params, network, observation_size: int, teacher_runs: int) -> None:
-  """UsageError unless ``params`` (leaves [teacher runs, ...]) are parameters of ``network``."""
+def _check_fits(plan: Plan, params, network, observation_size: int, runs: int) -> None:
+  """UsageError unless ``params`` (leaves [runs, ...]: the teacher's) are parameters of ``network``."""
   expected = jax.eval_shape(lambda: network.init(jax.random.PRNGKey(0), jnp.zeros((observation_size,)))["params"])
   expected_leaves, expected_tree = jax.tree.flatten(expected)
   try:
     leaves, tree = jax.tree.flatten(params)
   except Exception:  # a malformed file: anything but a tree of arrays
     tree, leaves = None, []
-  if tree != expected_tree or any(np.shape(x)[1:] != e.shape or np.shape(x)[:1] != (teacher_runs,)
+  if tree != expected_tree or any(np.shape(x)[1:] != e.shape or np.shape(x)[:1] != (runs,)
                                   for x, e in zip(leaves, expected_leaves)):
     shapes = {jax.tree_util.keystr(p): list(np.shape(x)) for p, x in jax.tree_util.tree_flatten_with_path(params)[0]}
-    raise _refuse(plan, f"its {TEACHER_METHOD} actor is not this student's architecture "
+    raise refusal(plan, f"its {TEACHER_METHOD} actor is not this student's architecture "
                         f"({len(leaves)} arrays, e.g. {next(iter(shapes.items()), ('none', []))}), "
-                        f"or holds other than its {teacher_runs} runs")
-
-
-def _teacher_runs(plan: Plan, run: TrainedRun) -> list[int]:
-  """The teacher's run index for each of the student's runs (``--teacher-seed``)."""
-  if plan.config.teacher_seed == "best":
-    return [run.best_seed(TEACHER_METHOD, run.num_runs)] * plan.num_runs
-  if run.config.get("sweep"):
-    raise _refuse(plan, "is a learning-rate sweep: its runs have no one seed each; use --teacher-seed best")
-  first = int(run.config.get("first_seed", 0))
-  seeds = range(first, first + run.num_runs)
-  missing = [seed for _, seed in plan.run_labels() if seed not in seeds]
-  if missing:
-    raise _refuse(plan, f"has seeds {seeds.start}..{seeds.stop - 1}, not seed {missing[0]}: --teacher-seed same "
-                        "needs the student's every seed; use --teacher-seed best, or a teacher with those seeds")
-  return [seed - first for _, seed in plan.run_labels()]
+                        f"or holds other than its {runs} runs")
 
 
 def agreement_program(env, network, episodes: int, episode_length: int):
