@@ -27,9 +27,10 @@ import _common
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 # (command, a bad command line): a typo'd choice, a value out of range, ... (the run folders need not
-# exist: each is refused before a folder is read).
+# exist: each is refused before a folder is read, or because none is there).
 CASES = (
     ("train", ["--methods", "bogus"]),
+    ("train", ["--teacher", "runs/x", "--distill-kl", "1"]),  # a teacher's folder that is not there
     ("explain", ["runs/x", "--baseline", "2"]),
     ("render", ["runs/x", "--format", "avi"]),
     ("study", ["spec.toml", "--executor", "bogus"]),
@@ -79,20 +80,21 @@ def main() -> None:
   parser.add_argument("--no-append", action="store_true", help="print only; leave RESULTS.md alone")
   args = parser.parse_args()
   trees = [os.path.abspath(tree) for tree in args.trees]
-  times = {(tree, command): [] for tree in trees for command, _ in CASES}
+  times = {(tree, command, tuple(bad)): [] for tree in trees for command, bad in CASES}
   with tempfile.TemporaryDirectory() as cwd:  # nothing is written; if something were, not here
     for _ in range(args.runs):
       for command, bad in CASES:
         for tree in trees:
-          times[tree, command].append(time_once(tree, command, bad, cwd))
-    heavy = {(tree, command): heavy_imports(tree, command, bad, cwd) for tree in trees for command, bad in CASES}
+          times[tree, command, tuple(bad)].append(time_once(tree, command, bad, cwd))
+    heavy = {(tree, command, tuple(bad)): heavy_imports(tree, command, bad, cwd) for tree in trees for command, bad in CASES}
   head = ["command (bad input)"] + [f"{os.path.basename(tree)}: median s, heavy imports" for tree in trees]
   lines = [f"## Refusing bad input: {args.runs} runs each, {_common.cpu_name()}, load {_common.load_average()}\n",
            "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
   for command, bad in CASES:
     cells = [f"`nnrl.{command} {' '.join(bad)}`"]
     for tree in trees:
-      cells.append(f"{statistics.median(times[tree, command]):.2f}, {', '.join(heavy[tree, command]) or 'none'}")
+      key = (tree, command, tuple(bad))
+      cells.append(f"{statistics.median(times[key]):.2f}, {', '.join(heavy[key]) or 'none'}")
     lines.append("| " + " | ".join(cells) + " |")
   _common.publish("\n".join(lines) + "\n", append=not args.no_append)
 
