@@ -3,12 +3,12 @@
 ``--teacher RUN_DIR`` names a folder that ``nnrl.train`` wrote and finished, with a trained
 ``unconstrained`` method (a PPO actor without constraints). :func:`load_teacher` reads it through
 ``nnrl.runs.trained_run`` (the one reader of run folders) and checks that it can teach this
-student: the folder's checks, which need no JAX and so also run with the command line's
+student: first the folder's checks, which need no JAX and so also run with the command line's
 (nnrl.training.teacher_folder: the same env and observations, for an actor trained on [-1, 1]
-inputs says nothing sensible on [0, 1] ones), then the student's architecture. Each of the student's runs gets one of the
-teacher's runs (``--teacher-seed``: its best, or the same seed), stacked along the run axis as
-the traced data of ``nnrl.agents.distillation.Teacher``. Every refusal is a ``UsageError``: one
-line, raised before anything is written.
+inputs says nothing sensible on [0, 1] ones), then the student's architecture. Each of the
+student's runs gets one of the teacher's runs (``--teacher-seed``: its best, or the same seed),
+stacked along the run axis as the traced data of ``nnrl.agents.distillation.Teacher``. Every
+refusal is a ``UsageError``: one line, raised before anything is written.
 
 After training, :func:`agreement_program` measures how often the student's greedy action is the
 teacher's, on the states of each one's greedy episodes from the evaluation's starts.

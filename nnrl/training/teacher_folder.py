@@ -3,10 +3,10 @@
 ``--teacher RUN_DIR`` must name another run folder that ``nnrl.train`` wrote, finished training
 an ``unconstrained`` method in, in the student's env and on its observations, with the seeds
 that ``--teacher-seed same`` asks for. :func:`open_teacher` checks all of that from the folder's
-config.json and results, so the command line refuses a wrong folder with its other checks
-(nnrl.training.output.resolve), before JAX loads (issue 29). nnrl.training.teacher calls it
-again when it loads the teacher's arrays, and adds the one check that needs them: that they
-are parameters of the student's architecture.
+config.json and results, so ``python -m nnrl.train`` refuses a wrong folder as soon as it has
+its plan, before JAX loads (issue 29). nnrl.training.teacher calls it again when it loads the
+teacher's arrays, and adds the one check that needs them: that they are parameters of the
+student's architecture.
 """
 
 from __future__ import annotations
