@@ -374,7 +374,8 @@ def test_sigint_in_the_finishing_phase_stops_and_names_what_is_left(tmp_path):
   start = time.time()
   _, err = process.communicate(timeout=60)
   assert process.returncode == 130, err
-  assert time.time() - start < 30
+  stopped_in = time.time() - start
+  assert stopped_in < 30, (stopped_in, err[-2000:])
   assert os.path.exists(os.path.join(out, "results", "asga.json"))  # the training outputs are kept
   # What is left: the explanations and the videos, or only the videos when the signal landed
   # inside a finaliser (Python drops the exception; the runner stops after that step).
