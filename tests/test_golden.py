@@ -15,14 +15,10 @@ The ``paper`` case is in the default suite (about a minute); the other presets a
 """
 
 import json
-import os
-import sys
 import warnings
 
 import pytest
-
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "golden"))
-import restructure  # noqa: E402
+import restructure  # tests/golden, which tests/conftest.py puts on sys.path
 
 with open(restructure.GOLDEN) as _f:
   GOLDEN = json.load(_f)
@@ -34,10 +30,13 @@ with open(restructure.GOLDEN) as _f:
     pytest.param("tuned", marks=pytest.mark.slow),
     pytest.param("dqn", marks=pytest.mark.slow),
 ])
-def test_a_short_run_writes_what_it_wrote_before(preset, tmp_path):
+def test_a_short_run_writes_what_it_wrote_before(preset, tmp_path, request):
   recorded = GOLDEN[preset]
   assert recorded["command"][3:] == [*restructure.COMMON, *restructure.CASES[preset]]
-  digests, values = restructure.run_case(preset, str(tmp_path / preset))
+  if preset == "paper":  # run once per session, its digests taken at once (tests/conftest.py)
+    _, digests, values = request.getfixturevalue("golden_paper_run")
+  else:
+    digests, values = restructure.run_case(preset, str(tmp_path / preset))
   problems = restructure.compare_values(recorded["values"], values)
   assert not problems, f"{preset}: the numbers differ from the recorded ones: {problems}"
   machine = restructure.fingerprint()

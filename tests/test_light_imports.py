@@ -32,6 +32,8 @@ REFUSALS = [
     ("nnrl.train", ["--pkt-layer", "output"], "--pkt-layer 'output' is not one of hidden_0, hidden_1"),
     ("nnrl.train", ["--resume", "missing"], "'missing' is not an nnrl run folder"),
     ("nnrl.train", ["--teacher", "missing", "--distill-kl", "1"], "--teacher 'missing': 'missing' is not an nnrl run"),
+    ("nnrl.train", ["--out", f"{sys.executable}/run"], "run' cannot be created: Not a directory"),  # under a file
+    ("nnrl.train", ["--out", "x" * 300], "cannot be created: File name too long"),
     ("nnrl.explain", ["runs/x", "--baseline", "2"], "argument --baseline: must be in [0, 1]"),
     ("nnrl.render", ["runs/x", "--format", "avi"], "--format 'avi' is not one of gif, mp4"),
     ("nnrl.study", ["spec.toml", "--executor", "bogus"], "--executor 'bogus' is not one of local, ray, slurm"),

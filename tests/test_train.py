@@ -22,18 +22,18 @@ import numpy as np
 import pytest
 import tyro
 
+from cli_helpers import TINY
 from nnrl.runs import run_folder
 from nnrl.settings.config import TrainConfig
 from nnrl.training.output import resolve
 from tensorboard_points import read_points
 from nnrl.train import main
 
-# A run small enough for the test suite: 1 method, 2 seeds, a few seconds of training.
-TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "60", "--num-envs", "8",
-        "--rollout-length", "16", "--minibatch-size", "32", "--update-epochs", "2", "--updates-per-chunk", "2",
-        "--eval-episodes", "8", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
-# The paper's Algorithm 1 (the default preset), shortened: two chunks a method. The sizes of
-# tests/test_golden.py's paper case, so that its programs compile once for both (the session's cache).
+# TINY (tests/cli_helpers.py): a run small enough for the test suite, 1 method, 2 seeds, a few
+# seconds of training; tests/conftest.py's finished_tiny_run is one, trained once per session.
+# The paper's Algorithm 1 (the default preset), shortened: two chunks a method. tests/golden's paper
+# case without its explanations and video, so that tests/conftest.py's golden_paper_run, that case
+# run once per session, is the yardstick of these runs.
 TINY_PAPER = ["--methods", "asga", "csga-kaiming", "--seeds", "2", "--episodes", "6", "--updates-per-chunk", "3",
               "--eval-episodes", "3", "--no-progress", "--no-explain", "--no-render", "--cpu-devices", "1"]
 # The DQN preset, shortened: learning starts after 4 updates and the 1000-slot buffer wraps.
@@ -93,21 +93,18 @@ def _latest_checkpoint(out, method="asga"):
 
 
 @pytest.fixture(scope="module")
-def reference_run(tmp_path_factory):
-  """One uninterrupted tiny run, the yardstick of the interruption tests."""
-  out = str(tmp_path_factory.mktemp("reference") / "run")
-  # With the explanations and the videos, so that every output of the command is checked.
-  assert main([a for a in TINY if a not in ("--no-explain", "--no-render")] + ["--out", out]) == 0
-  return out
+def reference_run(finished_tiny_run):
+  """One uninterrupted tiny run, the yardstick of the interruption tests (read only)."""
+  return finished_tiny_run  # tests/conftest.py: `python -m nnrl.train` of TINY, once per session
 
 
 def test_writes_every_output(reference_run):
+  # Its explanations and videos are off (--no-explain --no-render); the paper run's are checked
+  # below (test_paper_preset_writes_its_explanations_and_a_video_per_method).
   out = reference_run
-  for name in ("config.json", "table.md", "table.csv", "training.png", "metrics/asga.csv", "results/asga.json",
-               "explain/part_based.png", "explain/input_optimisation.png", "explain/explain.json",
-               "explain/explain.md"):
+  for name in ("config.json", "table.md", "table.csv", "training.png", "metrics/asga.csv", "results/asga.json"):
     assert os.path.getsize(os.path.join(out, name)) > 0, name
-  assert len(os.listdir(os.path.join(out, "videos"))) == 1  # the best seed's, with its explanation
+  assert not os.path.exists(os.path.join(out, "explain")) and not os.path.exists(os.path.join(out, "videos"))
   assert run_folder.nnrl_run_problem(out) is None  # provably nnrl's, nothing else in it
   points = _scalars(out)
   assert [step for tag, step in points if tag == "episode/return"] == list(range(60))  # every episode once
@@ -295,10 +292,12 @@ def test_two_processes_give_the_one_process_results(reference_run, tmp_path):
 
 # -- the paper preset (Algorithm 1) -----------------------------------------------------------
 @pytest.fixture(scope="module")
-def paper_run(tmp_path_factory):
-  out = str(tmp_path_factory.mktemp("paper") / "run")
-  assert main(TINY_PAPER + ["--out", out]) == 0
-  return out
+def paper_run(golden_paper_run):
+  """TINY_PAPER's run, with its explanations and video (tests/conftest.py; read only)."""
+  import restructure  # pylint: disable=g-import-not-at-top  (tests/golden)
+  golden = [*restructure.COMMON, *restructure.CASES["paper"], "--no-explain", "--no-render"]
+  assert _config(golden) == _config(TINY_PAPER)  # the same run, but for what it writes after training
+  return golden_paper_run[0]
 
 
 def test_paper_preset_trains_every_episode_and_compares_with_the_paper(paper_run):
@@ -318,6 +317,16 @@ def test_paper_preset_trains_every_episode_and_compares_with_the_paper(paper_run
     rows = {r["method"]: r for r in csv.DictReader(f)}
   assert float(rows["csga-kaiming"]["paper_training_mean"]) == 62.83
   assert rows["csga-kaiming"]["asga_minus_this_training_difference"] != ""
+
+
+def test_paper_preset_writes_its_explanations_and_a_video_per_method(paper_run):
+  # The default command's outputs after training, shortened (tests/test_golden.py checks their bits).
+  for name in ("explain/part_based.png", "explain/input_optimisation.png", "explain/explain.json",
+               "explain/explain.md"):
+    assert os.path.getsize(os.path.join(paper_run, name)) > 0, name
+  videos = sorted(os.listdir(os.path.join(paper_run, "videos")))  # each method's best seed, with its explanation
+  assert [name.rsplit("_seed", 1)[0] for name in videos] == ["asga", "csga-kaiming"] and videos[0].endswith(".gif")
+  assert run_folder.nnrl_run_problem(paper_run) is None  # provably nnrl's, nothing else in it
 
 
 @pytest.mark.slow

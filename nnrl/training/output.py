@@ -45,6 +45,8 @@ def resolve(config: TrainConfig) -> tuple[Plan, bool]:
     return plan, False  # the folder is process 0's to check and write
   if os.path.lexists(plan.out) and not os.path.isdir(plan.out):
     raise UsageError(f"--out {plan.out!r} exists and is not a folder")
+  if not os.path.lexists(plan.out):
+    _check_creatable(plan.out)
   if os.path.isdir(plan.out):
     run_folder.RunLock(plan.out).check_free()
     check_output_folder(plan.out, config.overwrite)
@@ -106,6 +108,23 @@ def open_folder(plan: Plan, resuming: bool, summary: dict) -> run_folder.RunLock
       run_folder.remove_folders(created)
     raise
   return lock
+
+
+def _check_creatable(path: str) -> None:
+  """Raises UsageError if the missing folder ``path`` cannot be made, as far as the path tells.
+
+  ``os.stat`` gives the kernel's verdict on the path without creating anything: a component
+  that is a file (Not a directory), a name over the file system's limit (File name too long),
+  a parent that cannot be searched. The folder is made later, under its lock
+  (:func:`open_folder`), and what only trying can tell (an immutable parent) surfaces there, in
+  the same words. Here it costs nothing: the command line has not loaded JAX yet.
+  """
+  try:
+    os.stat(path)
+  except FileNotFoundError:
+    pass
+  except OSError as error:
+    raise UsageError(f"--out {path!r} cannot be created: {error.strerror}") from None
 
 
 def _make_folders(path: str) -> list[str]:
