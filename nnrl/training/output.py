@@ -43,11 +43,11 @@ def resolve(config: TrainConfig) -> tuple[Plan, bool]:
   plan = make_plan(config)
   if config.process_id > 0:
     return plan, False  # the folder is process 0's to check and write
-  if os.path.lexists(plan.out) and not os.path.isdir(plan.out):
-    raise UsageError(f"--out {plan.out!r} exists and is not a folder")
   if not os.path.lexists(plan.out):
     _check_creatable(plan.out)
-  if os.path.isdir(plan.out):
+  elif not os.path.isdir(plan.out):
+    raise UsageError(f"--out {plan.out!r} exists and is not a folder")
+  else:
     run_folder.RunLock(plan.out).check_free()
     check_output_folder(plan.out, config.overwrite)
   return plan, False
