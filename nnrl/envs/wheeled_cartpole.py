@@ -197,12 +197,14 @@ class WheeledCartPole(Env):
     # quantity from them first, so an mjx.forward in reset would be wasted work.
     self._template_data = mjx.put_data(self.mj_model, mj_data, device=device)
     self._observation_scale = 0.5 / np.asarray(OBSERVATION_RANGES, dtype=np.float32)
-    # The step as its own jitted function, so that each program using it traces MJX's Python
-    # once per abstract signature and vmap batches the cached jaxpr: a vmapped step traced from
-    # Python took ~2.3 s here, every time, and a run traces one per method's chunk program, plus
-    # the evaluation's, the explanations' and the video's rollouts. XLA inlines the call, so
-    # the compiled programs compute the same bits (tests/test_golden.py).
-    self._jitted_step = jax.jit(self._step)
+    # A step's physics as its own jitted function, so that each program using it traces MJX's
+    # Python once per signature and vmap batches the cached jaxpr (once per batch shape): a
+    # vmapped step traced from Python took ~2.3 s here every time, and a run traces one per
+    # method's chunk program plus the evaluation's, the explanations' and the video's rollouts.
+    # Its arguments are the physics state alone, not the env State, whose info differs with the
+    # wrappers around the env. XLA inlines the call, so the compiled programs compute the same
+    # bits (tests/test_golden.py).
+    self._jitted_physics = jax.jit(self._physics)
 
   # The time limit a trainer applies (nnrl.agents builds its agents with it unless told otherwise).
   episode_length = EPISODE_LENGTH
@@ -263,23 +265,24 @@ class WheeledCartPole(Env):
         integer, e.g. a continuous action vector of shape [action_size].
     """
     check_action(action)
-    return self._jitted_step(state, action)
-
-  def _step(self, state: State, action: jax.Array) -> State:
-    wheel_speed = jnp.where(action == 0, WHEEL_SPEED, -WHEEL_SPEED).astype(jnp.float32)
-    data = state.pipeline_state.replace(
-        ctrl=jnp.full((self.mj_model.nu,), wheel_speed, dtype=jnp.float32))
-
-    def substep(data, _):
-      return mjx.step(self.mjx_model, data), None
-
-    data, _ = jax.lax.scan(substep, data, None, length=self.n_substeps)
+    data = self._jitted_physics(state.pipeline_state, action)
     return state.replace(
         pipeline_state=data,
         obs=self.observe(data.qpos, data.qvel),
         reward=jnp.ones((), dtype=jnp.float32),
         done=self.terminated(data.qpos),
     )
+
+  def _physics(self, data: mjx.Data, action: jax.Array) -> mjx.Data:
+    """The physics of one step: the wheels' speed set by ``action``, ``n_substeps`` MJX steps."""
+    wheel_speed = jnp.where(action == 0, WHEEL_SPEED, -WHEEL_SPEED).astype(jnp.float32)
+    data = data.replace(ctrl=jnp.full((self.mj_model.nu,), wheel_speed, dtype=jnp.float32))
+
+    def substep(data, _):
+      return mjx.step(self.mjx_model, data), None
+
+    data, _ = jax.lax.scan(substep, data, None, length=self.n_substeps)
+    return data
 
   def render(self, trajectory: np.ndarray, height: int = 240, width: int = 320,
              camera: str | int | mujoco.MjvCamera | None = None,
