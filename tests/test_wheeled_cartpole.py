@@ -267,3 +267,29 @@ def test_symmetric_observations_by_hand():
 def test_unknown_observation_range():
   with pytest.raises(ValueError, match="observation range 'wide' is not one of unit, symmetric"):
     WheeledCartPole(observation_range="wide")
+
+
+def test_envs_share_a_physics_step_only_when_their_physics_are_the_same(tmp_path):
+  # (wheeled_cartpole._PHYSICS_STEPS: one jitted physics step per distinct compiled model, so that
+  # MJX is traced once per process, not once per env.)
+  unit, symmetric = WheeledCartPole(), WheeledCartPole(observation_range="symmetric")
+  assert unit._jitted_physics is symmetric._jitted_physics  # the observation is not the physics
+  assert WheeledCartPole("contact")._jitted_physics is not unit._jitted_physics
+  # The shipped MJCF with a pole of twice the mass, as a file of the user's: its own step, by its physics.
+  with open(wc.default_xml_path("rolling")) as f:
+    xml = f.read()
+  heavy_pole = 'size="0.01 0.01 0.5" pos="0 0 0.5" mass="0.2"'
+  assert xml.count(heavy_pole) == 1
+  path = tmp_path / "heavy_pole.xml"
+  path.write_text(xml.replace(heavy_pole, heavy_pole.replace('mass="0.2"', 'mass="0.4"')))
+  heavy = WheeledCartPole(xml_path=str(path))
+  assert heavy._jitted_physics is not unit._jitted_physics
+  tilted = lambda env: _set_state(env, env.reset(jax.random.PRNGKey(0)), pole_angle=0.1)
+  after = [jax.jit(env.step)(tilted(env), jnp.int32(0)).pipeline_state.qvel for env in (unit, heavy)]
+  assert not np.allclose(after[0], after[1])
+  # ... and each env steps as MJX steps its own model.
+  for env, qvel in zip((unit, heavy), after):
+    data = tilted(env).pipeline_state.replace(ctrl=jnp.full(env.mj_model.nu, wc.WHEEL_SPEED))
+    for _ in range(env.n_substeps):
+      data = jax.jit(mjx.step)(env.mjx_model, data)
+    np.testing.assert_allclose(qvel, data.qvel, rtol=1e-5, atol=1e-6)

@@ -39,7 +39,9 @@ time-limited, auto-resetting version a trainer uses):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 import copy
+import hashlib
 import importlib.resources
 import os
 import pathlib
@@ -147,6 +149,25 @@ def wheel_dofs(mj_model: mujoco.MjModel) -> np.ndarray:
   return np.array([dof for _, dof in filter(None, wheels)], dtype=np.int32)
 
 
+# A step's physics as one jitted function per distinct model in this process, so that MJX's
+# Python is traced once (per signature) and every program that steps the env, vmapped or not,
+# reuses the jaxpr: a vmapped step traced from Python took ~2 s here every time, and a run
+# traced one per method's chunk program, the evaluation's, the explanations' and the video's
+# rollouts, and again for every env built (the explanations' own, each test's). Keyed by the
+# compiled model's bytes (mj_saveModel), so two envs share it only when their physics are the
+# same; the function closes over the first such env's device model. Its arguments are the
+# physics state and the action, not the env State, whose info differs with the wrappers
+# around the env. XLA inlines the call: the compiled programs compute the same bits
+# (tests/test_golden.py).
+_PHYSICS_STEPS: dict[str, Callable[[mjx.Data, jax.Array], mjx.Data]] = {}
+
+
+def _model_digest(mj_model: mujoco.MjModel) -> str:
+  buffer = np.zeros(mujoco.mj_sizeModel(mj_model), np.uint8)
+  mujoco.mj_saveModel(mj_model, None, buffer)
+  return hashlib.sha256(buffer.tobytes()).hexdigest()
+
+
 class WheeledCartPole(Env):
   """Wheeled cart-pole, two discrete actions, observations in [0, 1] or [-1, 1] (see module docstring).
 
@@ -197,14 +218,10 @@ class WheeledCartPole(Env):
     # quantity from them first, so an mjx.forward in reset would be wasted work.
     self._template_data = mjx.put_data(self.mj_model, mj_data, device=device)
     self._observation_scale = 0.5 / np.asarray(OBSERVATION_RANGES, dtype=np.float32)
-    # A step's physics as its own jitted function, so that each program using it traces MJX's
-    # Python once per signature and vmap batches the cached jaxpr (once per batch shape): a
-    # vmapped step traced from Python took ~2.3 s here every time, and a run traces one per
-    # method's chunk program plus the evaluation's, the explanations' and the video's rollouts.
-    # Its arguments are the physics state alone, not the env State, whose info differs with the
-    # wrappers around the env. XLA inlines the call, so the compiled programs compute the same
-    # bits (tests/test_golden.py).
-    self._jitted_physics = jax.jit(self._physics)
+    model = _model_digest(self.mj_model)
+    if model not in _PHYSICS_STEPS:
+      _PHYSICS_STEPS[model] = jax.jit(self._physics)
+    self._jitted_physics = _PHYSICS_STEPS[model]
 
   # The time limit a trainer applies (nnrl.agents builds its agents with it unless told otherwise).
   episode_length = EPISODE_LENGTH
