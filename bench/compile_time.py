@@ -2,6 +2,8 @@
 
 ``python bench/compile_time.py [--seeds 2] [--episodes 40] [--updates-per-chunk 20] [--only run-once] [--uncapped]
 [--no-append]``
+``python bench/compile_time.py --trees OLD NEW [--methods asga csga-kaiming csga-xavier unconstrained] [--explain]
+[--repeats 2] [--no-append]``
 
 The test suite is bound by fixed costs, not by training (issue 29): a tiny run trains in a tenth of
 a second and spends the rest importing, tracing and compiling. This script measures, on this
@@ -24,6 +26,13 @@ machine:
    the same bits. With ``--uncapped`` (and ``--only run-once``) they compile for the vector ISA
    that ``XLA_FLAGS`` names instead of nnrl's cap (nnrl.training.vector_isa), e.g.
    ``XLA_FLAGS=--xla_cpu_max_isa=AVX2``: what a library user's process on an FMA CPU compiles.
+
+With ``--trees`` (nnrl checkouts, e.g. a ``git worktree`` of the commit before a change, the
+baseline first) it measures only a study cell's fixed cost, in each tree in turn: the same tiny
+`paper` run of ``--methods`` (a readings cell's four by default; ``--explain``: with the
+explanations and the videos, as the default command), cold and then warm with a fresh compilation
+cache per tree, ``--repeats`` times, the trees' order reversed every other repeat (this VM's
+speed drifts by 10-25% over tens of minutes), each tree's nnrl first on ``PYTHONPATH``.
 """
 
 from __future__ import annotations
@@ -49,9 +58,9 @@ CANDIDATES = {
 }
 
 
-def _timed(command: list[str], env: dict[str, str]) -> float:
+def _timed(command: list[str], env: dict[str, str], cwd: str | None = None) -> float:
   start = time.perf_counter()
-  done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=900)
+  done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=900, cwd=cwd)
   if done.returncode != 0:
     raise RuntimeError(f"{' '.join(command)} exited {done.returncode}:\n{done.stderr[-2000:]}")
   return time.perf_counter() - start
@@ -69,6 +78,45 @@ def command_costs(seeds: int, episodes: int, updates_per_chunk: int) -> dict[str
     return {"imports": _timed([sys.executable, "-c", imports], env),
             "cold": _timed(run + ["--out", os.path.join(tmp, "cold")], env),
             "warm": _timed(run + ["--out", os.path.join(tmp, "warm")], env)}
+
+
+def tree_costs(trees: list[str], methods: list[str], explain: bool, repeats: int, seeds: int, episodes: int,
+               updates_per_chunk: int) -> list[dict]:
+  """One row per (repeat, tree): wall seconds of the same tiny run, cold and warm (one fresh cache)."""
+  rows = []
+  for repeat in range(repeats):
+    for tree in (trees if repeat % 2 == 0 else trees[::-1]):
+      with tempfile.TemporaryDirectory(prefix="nnrl-compile-time-") as tmp:
+        env = dict(os.environ, JAX_COMPILATION_CACHE_DIR=os.path.join(tmp, "cache"),
+                   JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0", JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
+                   PYTHONPATH=os.pathsep.join(filter(None, [tree, os.environ.get("PYTHONPATH")])))
+        run = [sys.executable, "-m", "nnrl.train", "--methods", *methods, "--seeds", str(seeds), "--episodes",
+               str(episodes), "--updates-per-chunk", str(updates_per_chunk), "--eval-episodes", "8",
+               "--no-progress", "--cpu-devices", "1", *([] if explain else ["--no-explain", "--no-render"])]
+        rows.append({"repeat": repeat, "tree": tree,
+                     "cold": _timed(run + ["--out", os.path.join(tmp, "cold")], env, cwd=tree),
+                     "warm": _timed(run + ["--out", os.path.join(tmp, "warm")], env, cwd=tree)})
+  return rows
+
+
+def _tree_table(rows: list[dict], trees: list[str]) -> list[str]:
+  lines = ["| repeat | tree | cold s | warm s | cold, ratio to the first tree | warm, ratio to the first tree |",
+           "| ---: | --- | ---: | ---: | ---: | ---: |"]
+  for row in rows:
+    base = next(r for r in rows if r["repeat"] == row["repeat"] and r["tree"] == trees[0])
+    lines.append(f"| {row['repeat'] + 1} | `{row['tree']}` | {row['cold']:.1f} | {row['warm']:.1f} | "
+                 f"{base['cold'] / row['cold']:.2f}x | {base['warm'] / row['warm']:.2f}x |")
+  for tree in trees:
+    mine = [r for r in rows if r["tree"] == tree]
+    lines.append(f"| median | `{tree}` | {_median([r['cold'] for r in mine]):.1f} | "
+                 f"{_median([r['warm'] for r in mine]):.1f} | | |")
+  return lines
+
+
+def _median(values: list[float]) -> float:
+  values = sorted(values)
+  middle = len(values) // 2
+  return values[middle] if len(values) % 2 else (values[middle - 1] + values[middle]) / 2
 
 
 def chunk_compiles(seeds: int, episodes: int, updates_per_chunk: int) -> tuple[float, list[dict]]:
@@ -173,7 +221,26 @@ def main() -> None:
   parser.add_argument("--uncapped", action="store_true",
                       help="part 3 compiles for the ISA in XLA_FLAGS, not nnrl's cap (needs --only run-once)")
   parser.add_argument("--no-append", action="store_true")
+  parser.add_argument("--trees", nargs="+", help="nnrl checkouts, the baseline first: only their fixed costs (above)")
+  parser.add_argument("--methods", nargs="+", default=["asga", "csga-kaiming", "csga-xavier", "unconstrained"],
+                      help="with --trees: the run's methods")
+  parser.add_argument("--explain", action="store_true", help="with --trees: with the explanations and videos")
+  parser.add_argument("--repeats", type=int, default=2, help="with --trees")
   args = parser.parse_args()
+  if args.trees:
+    trees = [os.path.abspath(tree) for tree in args.trees]
+    rows = tree_costs(trees, args.methods, args.explain, args.repeats, args.seeds, args.episodes,
+                      args.updates_per_chunk)
+    _common.publish("\n".join([
+        f"### A study cell's fixed cost in each tree: {_common.machine()}", "",
+        f"`python bench/compile_time.py --trees {' '.join(args.trees)} --methods {' '.join(args.methods)}"
+        f"{' --explain' * args.explain} --repeats {args.repeats} --seeds {args.seeds} --episodes {args.episodes} "
+        f"--updates-per-chunk {args.updates_per_chunk}`, load {_common.load_average()}: `python -m nnrl.train` "
+        f"(the `paper` preset, {'with explanations and videos' if args.explain else 'no explanations or videos'}) "
+        "cold, then warm, with a "
+        "fresh compilation cache per tree; the trees' order reversed every other repeat.", "",
+        *_tree_table(rows, trees)]), append=not args.no_append)
+    return
   if args.uncapped and args.only != "run-once":
     parser.error("--uncapped needs --only run-once (the run's own commands always cap the ISA)")
   if args.only == "run-once":
