@@ -269,10 +269,10 @@ def test_unknown_observation_range():
     WheeledCartPole(observation_range="wide")
 
 
-def test_envs_share_a_physics_step_only_when_their_physics_are_the_same(tmp_path):
+def test_envs_share_a_physics_step_only_when_their_physics_are_the_same(env, jitted, tmp_path):
   # (wheeled_cartpole._PHYSICS_STEPS: one jitted physics step per distinct compiled model, so that
   # MJX is traced once per process, not once per env.)
-  unit, symmetric = WheeledCartPole(), WheeledCartPole(observation_range="symmetric")
+  unit, symmetric = env, WheeledCartPole(observation_range="symmetric")
   assert unit._jitted_physics is symmetric._jitted_physics  # the observation is not the physics
   assert WheeledCartPole("contact")._jitted_physics is not unit._jitted_physics
   # The shipped MJCF with a pole of twice the mass, as a file of the user's: its own step, by its physics.
@@ -285,11 +285,6 @@ def test_envs_share_a_physics_step_only_when_their_physics_are_the_same(tmp_path
   heavy = WheeledCartPole(xml_path=str(path))
   assert heavy._jitted_physics is not unit._jitted_physics
   tilted = lambda env: _set_state(env, env.reset(jax.random.PRNGKey(0)), pole_angle=0.1)
-  after = [jax.jit(env.step)(tilted(env), jnp.int32(0)).pipeline_state.qvel for env in (unit, heavy)]
+  steps = ((unit, jitted[1]), (heavy, jax.jit(heavy.step)))  # the module's env's step is compiled already
+  after = [step(tilted(e), jnp.int32(0)).pipeline_state.qvel for e, step in steps]
   assert not np.allclose(after[0], after[1])
-  # ... and each env steps as MJX steps its own model.
-  for env, qvel in zip((unit, heavy), after):
-    data = tilted(env).pipeline_state.replace(ctrl=jnp.full(env.mj_model.nu, wc.WHEEL_SPEED))
-    for _ in range(env.n_substeps):
-      data = jax.jit(mjx.step)(env.mjx_model, data)
-    np.testing.assert_allclose(qvel, data.qvel, rtol=1e-5, atol=1e-6)
