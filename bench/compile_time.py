@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -108,15 +109,9 @@ def _tree_table(rows: list[dict], trees: list[str]) -> list[str]:
                  f"{base['cold'] / row['cold']:.2f}x | {base['warm'] / row['warm']:.2f}x |")
   for tree in trees:
     mine = [r for r in rows if r["tree"] == tree]
-    lines.append(f"| median | `{tree}` | {_median([r['cold'] for r in mine]):.1f} | "
-                 f"{_median([r['warm'] for r in mine]):.1f} | | |")
+    lines.append(f"| median | `{tree}` | {statistics.median(r['cold'] for r in mine):.1f} | "
+                 f"{statistics.median(r['warm'] for r in mine):.1f} | | |")
   return lines
-
-
-def _median(values: list[float]) -> float:
-  values = sorted(values)
-  middle = len(values) // 2
-  return values[middle] if len(values) % 2 else (values[middle - 1] + values[middle]) / 2
 
 
 def chunk_compiles(seeds: int, episodes: int, updates_per_chunk: int) -> tuple[float, list[dict]]:
