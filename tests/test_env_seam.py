@@ -17,7 +17,7 @@ from nnrl.settings.config import TrainConfig, UsageError, make_plan
 from nnrl.settings.envs import ENVS, WHEELED_CARTPOLE, EnvConfig, EnvSpec, env_spec, make_env, register_env
 from nnrl.train import main
 
-TINY = ["--preset", "vectorised", "--methods", "asga", "unconstrained", "--seeds", "2", "--episodes", "40",
+TINY = ["--preset", "vectorised", "--methods", "asga", "--seeds", "2", "--episodes", "40",
         "--num-envs", "4", "--rollout-length", "10", "--minibatch-size", "8", "--update-epochs", "2",
         "--updates-per-chunk", "5", "--eval-episodes", "4", "--no-progress", "--no-render", "--cpu-devices", "1"]
 
@@ -87,10 +87,9 @@ def test_a_registered_env_trains_is_explained_and_reads_back(tmp_path):
   run = TrainedRun.open(out)
   assert run.env_config() == point_mass.SPEC.defaults and run.env_spec() is point_mass.SPEC
   assert isinstance(run.make_env(), point_mass.PointMass)
-  for method in ("asga", "unconstrained"):
-    with open(os.path.join(out, "results", f"{method}.json")) as f:
-      evaluation = json.load(f)["evaluation"]
-    assert len(evaluation) == 2 and all(0 < r <= point_mass.EPISODE_LENGTH for r in evaluation)
+  with open(os.path.join(out, "results", "asga.json")) as f:
+    evaluation = json.load(f)["evaluation"]
+  assert len(evaluation) == 2 and all(0 < r <= point_mass.EPISODE_LENGTH for r in evaluation)
   # The explanations speak of the env's inputs, actions and states.
   with open(os.path.join(out, "explain", "explain.json")) as f:
     explained = json.load(f)
@@ -133,7 +132,7 @@ def test_a_run_folder_from_before_the_env_had_a_name_still_resumes(tmp_path):
   # Today's config.json less what this change added ("env", and the name in plan.env) is what
   # main wrote before it (tests/golden/restructure.json: every other file the same, bit for bit).
   out = str(tmp_path / "run")
-  cartpole = [a if a != "asga" else "csga-xavier" for a in TINY if a != "unconstrained"]
+  cartpole = [a if a != "asga" else "csga-xavier" for a in TINY]
   assert main([*cartpole, "--no-explain", "--out", out]) == 0
   path = os.path.join(out, "config.json")
   with open(path) as f:

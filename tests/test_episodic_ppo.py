@@ -237,8 +237,19 @@ def test_short_run_keeps_the_actor_non_negative_and_logs_every_episode(env, meth
 
 
 def test_unconstrained_actor_goes_negative(env):
-  state, _, _ = _train(_agent(env, "unconstrained"), chunks=1)
-  assert min(float(leaf.min()) for leaf in jax.tree.leaves(state.actor_params)) < 0
+  # The projection is what keeps the actor non-negative: from the same exponential initial actor
+  # and the same episode, ASGA's update stays non-negative and the unconstrained one's does not.
+  # (One update, not a run: unconstrained's own initial actor has negative weights already, and
+  # these updates are test_one_update_equals_the_plain_loop's programs, compiled by then.)
+  asga, free = _agent(env, "asga"), _agent(env, "unconstrained")
+  state = _state(asga, seed=3, actor_lr=0.5, critic_lr=0.05)
+  assert min(float(leaf.min()) for leaf in jax.tree.leaves(state.actor_params)) >= 0
+  episode, key = _episode(asga, state, 8, True), jax.random.PRNGKey(7)
+  (projected, *_), _ = jax.jit(asga.learn)(state, episode, key)
+  free_state = _state(free, seed=3, actor_lr=0.5, critic_lr=0.05).replace(actor_params=state.actor_params)
+  (unprojected, *_), _ = jax.jit(free.learn)(free_state, episode, key)
+  assert min(float(leaf.min()) for leaf in jax.tree.leaves(projected)) >= 0
+  assert min(float(leaf.min()) for leaf in jax.tree.leaves(unprojected)) < 0
 
 
 def test_a_run_does_not_depend_on_the_runs_beside_it(env):
@@ -265,7 +276,8 @@ def test_whole_run_program_equals_the_chunked_run(env):
 
 
 def test_nonfinite_update_stops_only_that_run(env):
-  state, metrics, _ = _train(_agent(env, "unconstrained"), chunks=1, actor_lrs=(0.1, float("inf")))
+  # (asga, whose program this module has compiled: |theta + inf * g| is not finite either.)
+  state, metrics, _ = _train(_agent(env, "asga"), chunks=1, actor_lrs=(0.1, float("inf")))
   assert np.asarray(state.nonfinite_update).tolist() == [-1, 0]
   assert np.asarray(state.episodes).tolist() == [6, 1]  # the failed run logs nothing more
   for leaf in jax.tree.leaves(state.actor_params):

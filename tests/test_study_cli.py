@@ -141,20 +141,19 @@ def test_a_study_interrupted_twice_ends_as_an_uninterrupted_one(tmp_path):
   assert done.returncode == 0 and done.stderr.count("finished earlier, kept") == 2, done.stderr
 
 
+# The golden paper case's run (tests/golden/restructure.py, the run tests/conftest.py's
+# golden_paper_run makes): the same chunk and evaluation programs, read from this session's
+# compilation cache once that run has compiled them.
 STAGED = """
 name = "staged"
-preset = "vectorised"
-methods = ["asga", "unconstrained"]
+preset = "paper"
+methods = ["asga", "csga-kaiming"]
 seeds = 2
-episodes = 60
+episodes = 6
 
 [settings]
-num_envs = 8
-rollout_length = 16
-minibatch_size = 32
-update_epochs = 2
-updates_per_chunk = 2
-eval_episodes = 8
+updates_per_chunk = 3
+eval_episodes = 3
 cpu_devices = 1
 explain = false
 
@@ -175,7 +174,7 @@ HYPOTHESIS = """
 cell = "base"
 score = "evaluation"
 direction = "greater"
-methods = ["unconstrained", "asga"]
+methods = ["csga-kaiming", "asga"]
 """
 
 
@@ -195,14 +194,14 @@ def test_a_study_in_stages_tests_its_hypotheses_on_fresh_seeds_and_keeps_them(tm
   assert confirm["evaluation_returns"] != screen["evaluation_returns"]  # other seeds, other runs
   overview = (study / "study.md").read_text()
   assert "## Confirmatory tests" in overview
-  assert "| H1 | unconstrained > asga | base | evaluation | mean | 2-3" in overview
-  assert "| H1 | unconstrained > asga | 2-3 | 2 |" in overview
+  assert "| H1 | csga-kaiming > asga | base | evaluation | mean | 2-3" in overview
+  assert "| H1 | csga-kaiming > asga | 2-3 | 2 |" in overview
   assert (study / "hypotheses.json").is_file() and (study / "confirmatory.csv").is_file()
   assert "(seeds 2-3)" in (study / "confirm" / "study.md").read_text()
   assert "(seeds 2-3)" in (study / "confirm" / "cells" / "base" / "table.md").read_text()
 
   # The hypothesis turned round after its seeds ran: one line, exit 2, nothing written.
-  spec.write_text(STAGED + HYPOTHESIS.replace('["unconstrained", "asga"]', '["asga", "unconstrained"]'))
+  spec.write_text(STAGED + HYPOTHESIS.replace('["csga-kaiming", "asga"]', '["asga", "csga-kaiming"]'))
   record = (study / "hypotheses.json").read_text()
   refused = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=120)
   assert refused.returncode == 2 and refused.stderr.count("\n") == 1, refused.stderr

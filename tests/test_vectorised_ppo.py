@@ -161,8 +161,10 @@ def test_results_are_those_recorded_before_the_restructure(env, method):
 
 
 def test_a_failed_run_logs_no_more_episodes(env):
-  # Its frozen policy's episodes are not training: they must not enter its score.
-  _, state, _, chunk = _run(env, "unconstrained", [0.1, float("inf")], chunks=1)
+  # Its frozen policy's episodes are not training: they must not enter its score. (asga, whose
+  # program the module has compiled: |theta + inf * g| is not finite either.)
+  _, state, _, chunk = _run(env, "asga", [0.1, float("inf")], chunks=1)
+  assert np.asarray(state.nonfinite_update).tolist() == [-1, 0]
   before = np.asarray(state.episodes)
   state, _ = chunk(state)
   after = np.asarray(state.episodes)
