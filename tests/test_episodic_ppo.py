@@ -200,12 +200,25 @@ def test_rollout_stops_at_the_end_of_the_episode(env):
     np.testing.assert_allclose(episodes.log_prob[i, :n], taken, rtol=1e-5)
 
 
-def _train(agent, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):
+_PROGRAMS = {}
+
+
+def _programs(env, method, runs):
+  """(agent, init, chunk) of CONFIG's ``method`` for ``runs`` vmapped runs, traced once for the
+  module (the trainer's compiler options, nnrl.training.runner)."""
+  if (method, runs) not in _PROGRAMS:
+    agent = _agent(env, method)
+    _PROGRAMS[method, runs] = (agent, jax.jit(jax.vmap(agent.init), compiler_options=run_once_compiler_options()),
+                               jax.jit(jax.vmap(agent.run_chunk), compiler_options=devices.compiler_options()))
+  return _PROGRAMS[method, runs]
+
+
+def _train(env, method, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):
+  agent, init, chunk = _programs(env, method, len(seeds))
   keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
   n = len(seeds)
   hparams = HParams(jnp.asarray(actor_lrs, jnp.float32), jnp.full((n,), 0.003), jnp.full((n,), 100.0))
-  state = jax.jit(jax.vmap(agent.init), compiler_options=run_once_compiler_options())(keys, hparams)
-  chunk = jax.jit(jax.vmap(agent.run_chunk), compiler_options=devices.compiler_options())
+  state = init(keys, hparams)
   metrics = []
   for _ in range(agent.config.max_chunks if chunks is None else chunks):
     state, m = chunk(state)
@@ -215,8 +228,7 @@ def _train(agent, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):
 
 @pytest.mark.parametrize("method", ["asga", pytest.param("csga-xavier", marks=pytest.mark.slow)])
 def test_short_run_keeps_the_actor_non_negative_and_logs_every_episode(env, method):
-  agent = _agent(env, method)
-  state, metrics, chunk = _train(agent)
+  state, metrics, chunk = _train(env, method)
   assert np.asarray(state.episodes).tolist() == [24, 24] and np.asarray(state.update).tolist() == [24, 24]
   for leaf in jax.tree.leaves(state.actor_params):
     assert float(leaf.min()) >= 0.0
@@ -255,9 +267,8 @@ def test_unconstrained_actor_goes_negative(env):
 def test_a_run_does_not_depend_on_the_runs_beside_it(env):
   # Seeds 0 and 1 alone, and beside seed 2: the while loops run as long as the longest
   # episode of the batch, and the masked iterations must leave the others untouched.
-  agent = _agent(env, "asga")
-  two, _, _ = _train(agent, seeds=(0, 1))
-  three, _, _ = _train(agent, seeds=(0, 1, 2), actor_lrs=(0.1, 0.1, 0.1))
+  two, _, _ = _train(env, "asga", seeds=(0, 1))
+  three, _, _ = _train(env, "asga", seeds=(0, 1, 2), actor_lrs=(0.1, 0.1, 0.1))
   for a, b in zip(jax.tree.leaves((two.actor_params, two.critic_params, two.episode_log)),
                   jax.tree.leaves((three.actor_params, three.critic_params, three.episode_log))):
     np.testing.assert_array_equal(a, b[:2])
@@ -265,8 +276,8 @@ def test_a_run_does_not_depend_on_the_runs_beside_it(env):
 
 @pytest.mark.slow
 def test_whole_run_program_equals_the_chunked_run(env):
-  agent = _agent(env, "asga")
-  chunked, _, _ = _train(agent)
+  agent = _programs(env, "asga", 2)[0]
+  chunked, _, _ = _train(env, "asga")
   keys = jnp.stack([jax.random.PRNGKey(s) for s in (0, 1)])
   hparams = HParams(jnp.full((2,), 0.1), jnp.full((2,), 0.003), jnp.full((2,), 100.0))
   whole, _ = jax.jit(jax.vmap(agent.train), compiler_options=devices.compiler_options())(keys, hparams)
@@ -277,7 +288,7 @@ def test_whole_run_program_equals_the_chunked_run(env):
 
 def test_nonfinite_update_stops_only_that_run(env):
   # (asga, whose program this module has compiled: |theta + inf * g| is not finite either.)
-  state, metrics, _ = _train(_agent(env, "asga"), chunks=1, actor_lrs=(0.1, float("inf")))
+  state, metrics, _ = _train(env, "asga", chunks=1, actor_lrs=(0.1, float("inf")))
   assert np.asarray(state.nonfinite_update).tolist() == [-1, 0]
   assert np.asarray(state.episodes).tolist() == [6, 1]  # the failed run logs nothing more
   for leaf in jax.tree.leaves(state.actor_params):
