@@ -214,9 +214,9 @@ def _programs(env, method, runs):
 
 
 def _train(env, method, seeds=(0, 1), chunks=None, actor_lrs=(0.1, 0.1)):
-  agent, init, chunk = _programs(env, method, len(seeds))
-  keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
   n = len(seeds)
+  agent, init, chunk = _programs(env, method, n)
+  keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
   hparams = HParams(jnp.asarray(actor_lrs, jnp.float32), jnp.full((n,), 0.003), jnp.full((n,), 100.0))
   state = init(keys, hparams)
   metrics = []
